@@ -1,0 +1,1 @@
+"""hil.grid (see docs/)."""

@@ -1,0 +1,1 @@
+"""Runtime: wire protocol, bus, clock, nodes, launcher, recorder."""
