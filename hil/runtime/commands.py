@@ -1,9 +1,121 @@
-"""CLI commands of hil.runtime (filled in by the runtime)."""
+"""CLI commands of the runtime: run, node, router, kinds, and `hil bench bus`."""
+from __future__ import annotations
+
+import json
+import sys
+
+
+def _load(args):
+    from hil.runtime import config
+
+    overrides = list(args.set or [])
+    for flag, key in (("mode", "run.mode"), ("duration", "run.duration_s"), ("seed", "run.seed"),
+                      ("record", "run.record"), ("run_id", "run.id")):
+        v = getattr(args, flag, None)
+        if v is not None:
+            overrides.append(f"{key}={json.dumps(v)}")
+    return config.load(args.config, overrides)
+
+
+def cmd_run(args) -> int:
+    from hil.runtime import launcher
+    from hil.runtime.config import ConfigError
+
+    try:
+        cfg = _load(args)
+    except ConfigError as e:
+        print(f"hil run: {e}", file=sys.stderr)
+        return 2
+    return launcher.launch(cfg, echo=args.verbose, json_summary=args.json)
+
+
+def cmd_node(args) -> int:
+    from hil.runtime import node
+    from hil.runtime.config import ConfigError
+
+    try:
+        cfg = _load(args)
+        return node.run_node(args.name, cfg)
+    except (ConfigError, node.NodeError) as e:
+        print(f"hil node {args.name}: ERROR {e}", file=sys.stderr)
+        return 2
+
+
+def cmd_router(args) -> int:
+    import signal
+    import threading
+
+    from hil.runtime import bus
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
+    bus.run_router(args.listen, {"lease_ms": args.lease_ms}, stop)
+    return 0
+
+
+def cmd_kinds(args) -> int:
+    from hil.runtime import registry
+
+    for k in registry.kinds():
+        print(f"{k:<12} {registry.NODE_KINDS[k]}")
+    return 0
+
+
+def _common(p, record=True):
+    p.add_argument("--config", "-c", required=True, help="scenario TOML file (configs/...)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), help="override run.mode")
+    p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
+    p.add_argument("--seed", type=int, help="override run.seed")
+    if record:
+        p.add_argument("--record", metavar="FILE.mcap", help="record every message to this MCAP file")
+    p.add_argument("--run-id", help="override run.id")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
 
 
 def register(sub):
-    pass
+    p = sub.add_parser("run", help="run a scenario: router + every node as its own process")
+    p.add_argument("config", help="scenario TOML file (configs/...)")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), help="override run.mode")
+    p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
+    p.add_argument("--seed", type=int, help="override run.seed")
+    p.add_argument("--record", metavar="FILE.mcap", help="record every message to this MCAP file")
+    p.add_argument("--run-id", help="override run.id")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.add_argument("--verbose", "-v", action="store_true", help="echo every node's log lines")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("node", help="run a single node of a scenario (docker-compose, external setups)")
+    p.add_argument("name", help="node name in the config's [nodes] (e.g. emt, tsa, controller, recorder)")
+    _common(p)
+    p.set_defaults(func=cmd_node)
+
+    p = sub.add_parser("router", help="the embedded zenoh router (a zenoh-python session in router mode)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable")
+    p.add_argument("--lease-ms", type=int, default=1000, help="link lease [ms]")
+    p.set_defaults(func=lambda a: cmd_router(_default_listen(a)))
+
+    p = sub.add_parser("kinds", help="list the registered node kinds")
+    p.set_defaults(func=cmd_kinds)
+
+
+def _default_listen(args):
+    if not args.listen:
+        args.listen = ["tcp/0.0.0.0:7447"]
+    return args
 
 
 def register_bench(sub):
-    pass
+    from hil.runtime import bench
+
+    p = sub.add_parser("bus", help="bus latency at 1 kHz, pacer lateness, recorder sustained rate")
+    p.add_argument("--seconds", type=float, default=10.0, help="latency phase duration [s]")
+    p.add_argument("--rate-hz", type=float, default=1000.0, help="paced publish rate of the latency phase [Hz]")
+    p.add_argument("--size", type=int, default=1024, help="message size [bytes]")
+    p.add_argument("--recorder-seconds", type=float, default=60.0, help="recorder phase duration [s]")
+    p.add_argument("--recorder-rate", type=float, default=8000.0, help="recorder phase offered rate [msg/s]")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    p.set_defaults(func=bench.cmd_bench_bus)

@@ -1,0 +1,163 @@
+"""`hil bench bus`: one-way latency and pacer lateness between two processes, and the recorder's sustained rate.
+
+Every role runs in its own OS process against an embedded router on loopback, as a real run does.
+  latency phase : sender paces 1 kB messages at --rate-hz (loop QoS) ; receiver measures recv - wall_ns
+  recorder phase: sender offers --recorder-rate msg/s (record QoS, BLOCK) ; a recorder writes MCAP; file count == sent
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hil.runtime import bus as busmod
+from hil.runtime import clock, wire
+from hil.runtime.wire import Field, MessageType
+
+BENCH = wire.register(MessageType("bench", {"payload": Field("f64[]", "", "filler", shape=(None,))}, "benchmark"))
+RUN = "bench"
+
+
+def _pct(v, q):
+    return float(np.percentile(v, q)) if len(v) else 0.0
+
+
+def role_sender(endpoint: str, seconds: float, rate_hz: float, size: int, qos: str, out: str) -> None:
+    b = busmod.Bus(RUN, "sender", {"connect": [endpoint], "mode": "peer"})
+    pub = b.publisher("data", "bench", qos)
+    payload = np.zeros(max(1, (size - 120) // 8))
+    b.wait_alive({"receiver"}, 10.0)
+    time.sleep(0.5)
+    per_tick = max(1, int(round(rate_hz / 1000.0))) if qos == "record" else 1
+    tick_hz = rate_hz / per_tick
+    pacer = clock.Pacer(1.0 / tick_hz)
+    clock.lower_timer_slack()
+    n = int(seconds * tick_hz)
+    late = np.zeros(n)
+    pacer.start(0.01)
+    sent = 0
+    for k in range(n):
+        late[k] = pacer.wait(k) / 1e3
+        for _ in range(per_tick):
+            pub.send({"payload": payload}, k, k / tick_hz)
+            sent += 1
+    time.sleep(1.0)
+    Path(out).write_text(json.dumps({"sent": sent, "lateness_us_p50": _pct(late, 50), "lateness_us_p99": _pct(late, 99),
+                                     "lateness_us_max": float(late.max()) if n else 0.0}))
+    b.close()
+
+
+def role_receiver(endpoint: str, seconds: float, out: str) -> None:
+    b = busmod.Bus(RUN, "receiver", {"connect": [endpoint], "mode": "peer"})
+    lat = []
+    b.subscribe(f"hil/{RUN}/sender/data", lambda k, m, r: lat.append((r - m.wall_ns) / 1e3), expect_type="bench")
+    b.declare_alive()
+    time.sleep(seconds + 4.0)
+    v = np.array(lat[100:]) if len(lat) > 200 else np.array(lat)  # skip the first 100 (link warm-up)
+    Path(out).write_text(json.dumps({"received": len(lat), "one_way_p50_us": _pct(v, 50), "one_way_p99_us": _pct(v, 99),
+                                     "one_way_max_us": float(v.max()) if len(v) else 0.0}))
+    b.close()
+
+
+def role_recorder(endpoint: str, seconds: float, path: str, out: str) -> None:
+    import queue
+
+    from hil.runtime.recorder import McapRecorder
+
+    b = busmod.Bus(RUN, "receiver", {"connect": [endpoint], "mode": "peer"})
+    rec = McapRecorder(path, {"bench": "recorder"})
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    b.subscribe_raw(f"hil/{RUN}/**", lambda s: q.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
+    b.declare_alive()
+    t_end = time.monotonic() + seconds + 8.0
+    max_backlog = 0
+    while time.monotonic() < t_end:
+        try:
+            key, payload, rns = q.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        rec.write(key, payload, rns)
+        max_backlog = max(max_backlog, q.qsize())
+    rec.close()
+    Path(out).write_text(json.dumps({"recorded": sum(rec.count.values()), "max_backlog_msgs": max_backlog}))
+    b.close()
+
+
+def _spawn(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "hil.runtime.bench", *map(str, args)])
+
+
+def _router() -> tuple[subprocess.Popen, str]:
+    ep = f"tcp/127.0.0.1:{busmod.free_tcp_port()}"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", ep], stderr=subprocess.DEVNULL)
+    time.sleep(0.5)
+    return p, ep
+
+
+def _count_mcap(path: str) -> int:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        st = make_reader(f).get_summary().statistics
+        return st.message_count
+
+
+def run_bench(seconds: float, rate_hz: float, size: int, rec_seconds: float, rec_rate: float) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="hil-bench-"))
+    router, ep = _router()
+    res: dict = {"message_bytes": size, "rate_hz": rate_hz, "seconds": seconds}
+    try:
+        r = _spawn("receiver", ep, seconds, tmp / "rx.json")
+        s = _spawn("sender", ep, seconds, rate_hz, size, "loop", tmp / "tx.json")
+        s.wait(), r.wait()
+        res |= json.loads((tmp / "tx.json").read_text()) | json.loads((tmp / "rx.json").read_text())
+        res["dropped"] = res.pop("sent") - res["received"]
+        if rec_seconds > 0:
+            mcap = tmp / "rec.mcap"
+            r = _spawn("recorder", ep, rec_seconds, mcap, tmp / "rec.json")
+            s = _spawn("sender", ep, rec_seconds, rec_rate, size, "record", tmp / "tx2.json")
+            s.wait(), r.wait()
+            tx, rx = json.loads((tmp / "tx2.json").read_text()), json.loads((tmp / "rec.json").read_text())
+            in_file = _count_mcap(str(mcap))
+            res |= {"recorder_seconds": rec_seconds, "recorder_offered_msg_s": rec_rate,
+                    "recorder_sent": tx["sent"], "recorder_in_file": in_file,
+                    "recorder_dropped": tx["sent"] - in_file,
+                    "recorder_rate_msg_s": in_file / rec_seconds, "recorder_max_backlog_msgs": rx["max_backlog_msgs"],
+                    "recorder_file_mb": round(os.path.getsize(mcap) / 1e6, 2)}
+    finally:
+        router.terminate()
+        router.wait(5)
+    return res
+
+
+def cmd_bench_bus(args) -> int:
+    res = run_bench(args.seconds, args.rate_hz, args.size, args.recorder_seconds, args.recorder_rate)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"bus: {args.size} B at {args.rate_hz:.0f} Hz for {args.seconds:.0f} s between two processes (loopback router)")
+    print(f"  one-way latency  p50 {res['one_way_p50_us']:7.1f} us   p99 {res['one_way_p99_us']:7.1f} us   "
+          f"max {res['one_way_max_us']:8.1f} us   dropped {res['dropped']}")
+    print(f"  pacer lateness   p50 {res['lateness_us_p50']:7.1f} us   p99 {res['lateness_us_p99']:7.1f} us   "
+          f"max {res['lateness_us_max']:8.1f} us")
+    if "recorder_in_file" in res:
+        print(f"  recorder         {res['recorder_rate_msg_s']:8.0f} msg/s sustained for {res['recorder_seconds']:.0f} s, "
+              f"{res['recorder_in_file']} of {res['recorder_sent']} in the file (dropped {res['recorder_dropped']})")
+    return 0
+
+
+if __name__ == "__main__":
+    role = sys.argv[1]
+    a = sys.argv[2:]
+    if role == "sender":
+        role_sender(a[0], float(a[1]), float(a[2]), int(a[3]), a[4], a[5])
+    elif role == "receiver":
+        role_receiver(a[0], float(a[1]), a[2])
+    elif role == "recorder":
+        role_recorder(a[0], float(a[1]), a[2], a[3])

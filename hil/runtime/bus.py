@@ -1,0 +1,196 @@
+"""The one place that opens zenoh sessions and declares publishers with the right QoS.
+
+Key expressions: hil/<run>/<node>/<signal>; liveliness tokens hil/<run>/alive/<node>.
+Endpoints come from config ([bus] connect) or the environment variable HIL_ZENOH_CONNECT (comma-separated,
+it wins over the config), so docker-compose and two-host setups only change the environment.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+
+import zenoh
+
+from hil.runtime import wire
+
+ENV_CONNECT = "HIL_ZENOH_CONNECT"
+DEFAULT_ROUTER_PORT = 7447
+
+
+def key(run: str, node: str, signal: str) -> str:
+    """Key expression of one signal: hil/<run>/<node>/<signal>."""
+    return f"hil/{run}/{node}/{signal}"
+
+
+def alive_key(run: str, node: str = "*") -> str:
+    """Liveliness token key of a node (or the wildcard for all nodes of a run)."""
+    return f"hil/{run}/alive/{node}"
+
+
+def connect_endpoints(bus_cfg: dict) -> list[str]:
+    env = os.environ.get(ENV_CONNECT, "").strip()
+    if env:
+        return [e.strip() for e in env.split(",") if e.strip()]
+    return list(bus_cfg.get("connect", []))
+
+
+def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None) -> zenoh.Config:
+    """Build a zenoh config: mode, endpoints, multicast scouting (off by default), a short lease."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode or bus_cfg.get("mode", "peer")))
+    eps = connect_endpoints(bus_cfg)
+    if eps:
+        conf.insert_json5("connect/endpoints", json.dumps(eps))
+    lst = listen if listen is not None else list(bus_cfg.get("listen", []))
+    if lst:
+        conf.insert_json5("listen/endpoints", json.dumps(lst))
+    elif (mode or bus_cfg.get("mode", "peer")) == "peer":
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus_cfg.get("multicast_scouting", False))))
+    lease = int(bus_cfg.get("lease_ms", 1000))
+    conf.insert_json5("transport/link/tx/lease", str(lease))
+    conf.insert_json5("transport/link/tx/keep_alive", "4")
+    return conf
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A currently free TCP port on host (for a per-run embedded router)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+class Publisher:
+    """Publishes typed messages on one key with header fields filled in (run, src, seq, wall_ns)."""
+
+    def __init__(self, bus: "Bus", signal: str, mtype: str, qos: str):
+        self.bus, self.signal, self.type = bus, signal, mtype
+        self.key = key(bus.run, bus.node, signal)
+        self.seq = 0
+        if qos == "loop":  # boundary exchange and commands: low latency, never queued behind bulk data
+            self._pub = bus.session.declare_publisher(
+                self.key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME,
+                express=True)
+        elif qos == "record":  # everything else: BLOCK so the recorder misses nothing
+            self._pub = bus.session.declare_publisher(
+                self.key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA)
+        else:
+            raise ValueError(f"qos must be 'loop' or 'record', not {qos!r}")
+
+    def send(self, body: dict, k: int, t_s: float) -> None:
+        self.seq += 1
+        msg = wire.Message(type=self.type, body=body, run=self.bus.run, src=self.bus.node, k=k, t_s=t_s,
+                           wall_ns=time.time_ns(), seq=self.seq)
+        self._pub.put(wire.encode(msg))
+        self.bus.count_published(self.signal)
+
+
+class Bus:
+    """A node's zenoh session: typed publishers, validated subscriptions, liveliness."""
+
+    def __init__(self, run: str, node: str, bus_cfg: dict, mode: str | None = None):
+        self.run, self.node = run, node
+        self.session = zenoh.open(zenoh_config(bus_cfg, mode=mode))
+        self.rejects = wire.RejectCounter(node)
+        self.published: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self._subs = []
+        self._token = None
+        self._lock = threading.Lock()
+
+    # --- publishing
+    def publisher(self, signal: str, mtype: str, qos: str = "record") -> Publisher:
+        return Publisher(self, signal, mtype, qos)
+
+    def count_published(self, signal: str) -> None:
+        self.published[signal] = self.published.get(signal, 0) + 1
+
+    # --- subscribing
+    def subscribe(self, keyexpr: str, callback, expect_type: str | None = None) -> None:
+        """Call callback(key, msg, recv_ns) for every valid message; invalid ones are counted and dropped."""
+
+        def _on_sample(sample):
+            recv_ns = time.time_ns()
+            k = str(sample.key_expr)
+            try:
+                msg = wire.decode(sample.payload.to_bytes(), expect_type=expect_type, run=self.run)
+            except wire.WireError as e:
+                self.rejects.reject(e, k)
+                return
+            with self._lock:
+                self.received[k] = self.received.get(k, 0) + 1
+            try:
+                callback(k, msg, recv_ns)
+            except Exception as e:  # a handler bug must not kill zenoh's thread silently
+                self.rejects.reject(wire.WireError("handler", f"handler raised {type(e).__name__}: {e}"), k)
+
+        self._subs.append(self.session.declare_subscriber(keyexpr, _on_sample))
+
+    def subscribe_raw(self, keyexpr: str, callback) -> None:
+        """Call callback(sample) for every sample, undecoded (the recorder)."""
+        self._subs.append(self.session.declare_subscriber(keyexpr, callback))
+
+    # --- liveliness
+    def declare_alive(self) -> None:
+        self._token = self.session.liveliness().declare_token(alive_key(self.run, self.node))
+
+    def alive_nodes(self) -> set[str]:
+        """Names of the nodes of this run whose liveliness token is present now."""
+        names = set()
+        for reply in self.session.liveliness().get(alive_key(self.run), timeout=1.0):
+            try:
+                names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+            except Exception:
+                pass
+        return names
+
+    def watch_alive(self, callback) -> None:
+        """callback(node_name, alive: bool) on every token change, with the current ones first."""
+
+        def _on(sample):
+            callback(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(self.session.liveliness().declare_subscriber(alive_key(self.run), _on, history=True))
+
+    def wait_alive(self, names: set[str], timeout_s: float) -> set[str]:
+        """Wait until all `names` are alive; return the set still missing at the timeout (empty on success)."""
+        present: set[str] = set()
+        ev = threading.Event()
+
+        def _on(name, alive):
+            (present.add if alive else present.discard)(name)
+            if names <= present:
+                ev.set()
+
+        self.watch_alive(_on)
+        ev.wait(timeout_s)
+        return names - present
+
+    def close(self) -> None:
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+            self.session.close()
+        except Exception:
+            pass
+
+
+def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.Event | None = None) -> None:
+    """The embedded router: a zenoh-python session in router mode, until `stop` is set (or forever)."""
+    cfg = dict(bus_cfg or {})
+    cfg["connect"] = []
+    old = os.environ.pop(ENV_CONNECT, None)
+    try:
+        session = zenoh.open(zenoh_config(cfg, mode="router", listen=listen))
+    finally:
+        if old is not None:
+            os.environ[ENV_CONNECT] = old
+    stop = stop or threading.Event()
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()

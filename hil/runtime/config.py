@@ -1,0 +1,202 @@
+"""Scenario configuration: TOML files validated once, before any process starts.
+
+Errors name the file, the key, the allowed values and a fix, e.g.
+  configs/x.toml: [run] mode = 'fast' is not allowed (allowed: 'realtime', 'lockstep'); fix: set run.mode ...
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration mistake; the message says where it is and how to fix it."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One config key: type (bool, int, float, str, list), default (None = required), range or choices, unit, doc."""
+
+    type: type
+    default: Any = None
+    doc: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    item: type | None = None  # element type of list values
+    required: bool = False
+
+
+RUN_SPEC = {
+    "id": Spec(str, "hil", "run id: the <run> part of every key expression (letters, digits, - and _)"),
+    "mode": Spec(str, "lockstep", "realtime: paced to the wall clock, never waits; lockstep: waits for replies, "
+                 "as fast as possible, deterministic", choices=("realtime", "lockstep")),
+    "duration_s": Spec(float, 10.0, "simulated duration [s]", lo=0.0, hi=1e6),
+    "exchange_period_s": Spec(float, 0.001, "exchange period T_x [s] (1 ms = 1 kHz)", lo=1e-5, hi=1.0),
+    "delay_steps": Spec(int, 1, "declared latency d: step k uses the replies to step k-d [exchange steps]", lo=1, hi=1000),
+    "seed": Spec(int, 0, "random seed of every stochastic part (noise, turbulence)", lo=0, hi=2**63 - 1),
+    "record": Spec(str, "", "MCAP file to record every message to ('' = no recording)"),
+    "start_timeout_s": Spec(float, 30.0, "how long the clock node waits for the other nodes to be alive [s]", lo=0.1, hi=3600),
+    "reply_timeout_s": Spec(float, 10.0, "lockstep: how long to wait for one reply before failing [s]", lo=0.01, hi=3600),
+    "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
+    "sched_fifo": Spec(bool, True, "realtime: request SCHED_FIFO for the clock node's loop when permitted"),
+}
+
+BUS_SPEC = {
+    "mode": Spec(str, "peer", "zenoh session mode of the nodes", choices=("peer", "client")),
+    "connect": Spec(list, [], "zenoh endpoints to connect to, e.g. ['tcp/127.0.0.1:7447']; empty: the launcher's "
+                    "embedded router; the environment variable HIL_ZENOH_CONNECT overrides it", item=str),
+    "listen": Spec(list, [], "zenoh endpoints the nodes listen on (peer mode)", item=str),
+    "router_listen": Spec(str, "tcp/127.0.0.1:0", "endpoint of the launcher's embedded router (port 0 = a free port)"),
+    "multicast_scouting": Spec(bool, False, "zenoh multicast scouting (off: explicit endpoints only)"),
+    "lease_ms": Spec(int, 1000, "zenoh link lease [ms]: a hung node is seen as gone after this", lo=100, hi=60000),
+}
+
+NODE_COMMON = {
+    "kind": Spec(str, None, "node kind (see `hil kinds`) or 'module:Class' for your own", required=True),
+    "required": Spec(bool, True, "the clock node waits for this node to be alive before starting"),
+}
+
+
+def _where(source: str, section: str, key: str) -> str:
+    return f"{source}: [{section}] {key}"
+
+
+def check_value(source: str, section: str, key: str, value: Any, spec: Spec) -> Any:
+    """Check one value against its Spec; return it coerced (int -> float where a float is expected)."""
+    w = _where(source, section, key)
+    t = spec.type
+    if t is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if t is float and isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{w} = {value} is not a finite number; fix: give a number")
+    if not isinstance(value, t) or (t in (int, float) and isinstance(value, bool)):
+        raise ConfigError(f"{w} = {value!r} has type {type(value).__name__}, expected {t.__name__}; "
+                          f"fix: {spec.doc or 'see docs/architecture.md'}")
+    if spec.choices is not None and value not in spec.choices:
+        allowed = ", ".join(repr(c) for c in spec.choices)
+        raise ConfigError(f"{w} = {value!r} is not allowed (allowed: {allowed}); fix: set {section}.{key} to one of them")
+    if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
+        raise ConfigError(f"{w} = {value!r} is out of range [{spec.lo}, {spec.hi}]; fix: {spec.doc}")
+    if t is list and spec.item is not None:
+        for i, v in enumerate(value):
+            if not isinstance(v, spec.item):
+                raise ConfigError(f"{w}[{i}] = {v!r} must be {spec.item.__name__}")
+    return value
+
+
+def check_table(source: str, section: str, table: Any, specs: dict[str, Spec]) -> dict:
+    """Validate a table: unknown keys fail (with a suggestion), missing keys take defaults or fail if required."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [{section}] must be a table, not {type(table).__name__}")
+    out = {}
+    for key, value in table.items():
+        if key not in specs:
+            close = difflib.get_close_matches(key, specs, n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            raise ConfigError(f"{source}: unknown key [{section}] {key}; allowed keys: {', '.join(sorted(specs))}.{hint}")
+        out[key] = check_value(source, section, key, value, specs[key])
+    for key, spec in specs.items():
+        if key not in out:
+            if spec.required:
+                raise ConfigError(f"{source}: [{section}] {key} is required; {spec.doc}")
+            out[key] = copy.deepcopy(spec.default)
+    return out
+
+
+def parse_set(item: str) -> tuple[list[str], Any]:
+    """Parse a --set 'a.b.c=value' override; the value is read as TOML (number, bool, string, list), else a string."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set run.mode=realtime")
+    path, raw = item.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return [p for p in path.strip().split(".") if p], value
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    data = copy.deepcopy(data)
+    for item in overrides or []:
+        path, value = parse_set(item)
+        if not path:
+            raise ConfigError(f"--set {item!r}: empty key")
+        d = data
+        for p in path[:-1]:
+            d = d.setdefault(p, {})
+            if not isinstance(d, dict):
+                raise ConfigError(f"--set {item!r}: {p} is not a table")
+        d[path[-1]] = value
+    return data
+
+
+def read_file(path: str | Path) -> dict:
+    """Read a .toml (or a resolved .json) config file into a dict, with a clear error on syntax."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{p}: no such config file; fix: give a path like configs/kundur_two_area.toml")
+    try:
+        if p.suffix == ".json":
+            return json.loads(p.read_text())
+        return tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{p}: syntax error: {e}") from None
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> dict:
+    """Load, override and validate a scenario config; return the resolved dict (every default filled in)."""
+    raw = apply_overrides(read_file(path), overrides or [])
+    return validate(raw, str(path))
+
+
+def validate(raw: dict, source: str = "<config>") -> dict:
+    from hil.runtime import registry  # late: the registry imports node modules
+
+    allowed = {"run", "bus", "nodes", "meta"}
+    for top in raw:
+        if top not in allowed:
+            close = difflib.get_close_matches(top, allowed, n=1)
+            hint = f" Did you mean [{close[0]}]?" if close else ""
+            raise ConfigError(f"{source}: unknown section [{top}]; allowed: {', '.join(sorted(allowed))}.{hint}")
+    cfg = {
+        "run": check_table(source, "run", raw.get("run", {}), RUN_SPEC),
+        "bus": check_table(source, "bus", raw.get("bus", {}), BUS_SPEC),
+        "nodes": {},
+        "meta": raw.get("meta", {}),
+        "source": source,
+    }
+    rid = cfg["run"]["id"]
+    if not rid or not all(c.isalnum() or c in "-_" for c in rid):
+        raise ConfigError(f"{source}: [run] id = {rid!r}: use letters, digits, '-' and '_' only (it is part of key expressions)")
+    nodes = raw.get("nodes", {})
+    if not isinstance(nodes, dict) or not nodes:
+        raise ConfigError(f"{source}: [nodes] needs at least one node, e.g. [nodes.emt] kind = 'emt'")
+    nodes = dict(nodes)
+    if cfg["run"]["record"] and not any(isinstance(t, dict) and t.get("kind") == "recorder" for t in nodes.values()):
+        nodes["recorder"] = {"kind": "recorder", "path": cfg["run"]["record"]}  # --record adds the recorder node
+    clocks = []
+    for name, table in nodes.items():
+        section = f"nodes.{name}"
+        if not name or not all(c.isalnum() or c in "-_" for c in name) or name == "alive":
+            raise ConfigError(f"{source}: [{section}]: node names use letters, digits, '-' and '_' (and not 'alive')")
+        if not isinstance(table, dict) or "kind" not in table:
+            raise ConfigError(f"{source}: [{section}] kind is required; known kinds: {', '.join(registry.kinds())}")
+        cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
+        specs = {**NODE_COMMON, **cls.PARAMS}
+        params = check_table(source, section, table, specs)
+        cls.check_params(params, source, section)
+        cfg["nodes"][name] = params
+        if cls.CLOCK:
+            clocks.append(name)
+    if len(clocks) != 1:
+        raise ConfigError(f"{source}: a run needs exactly one clock node (found {clocks or 'none'}); the EMT node is the "
+                          "clock, as the RTDS is")
+    cfg["clock"] = clocks[0]
+    return cfg

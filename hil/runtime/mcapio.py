@@ -1,0 +1,75 @@
+"""Reading recordings: messages, per-channel counts and the run metadata of an MCAP file written by the recorder."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Iterator
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from hil.runtime import wire
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read (missing, truncated, corrupt); the message says which file and what."""
+
+
+def _open(path):
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: no such recording")
+    return open(p, "rb")
+
+
+def iter_messages(path, topics: str | None = None, decode: bool = True) -> Iterator[tuple[str, int, object]]:
+    """Yield (topic, log_time_ns, Message or raw bytes) in log-time order; invalid messages are skipped when decoding."""
+    import fnmatch
+
+    try:
+        with _open(path) as f:
+            reader = make_reader(f)
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                if topics and not fnmatch.fnmatch(channel.topic, topics):
+                    continue
+                if not decode:
+                    yield channel.topic, message.log_time, message.data
+                    continue
+                try:
+                    yield channel.topic, message.log_time, wire.decode(message.data)
+                except wire.WireError:
+                    continue
+    except (McapError, EOFError, ValueError, KeyError, OSError) as e:
+        if isinstance(e, RecordingError):
+            raise
+        raise RecordingError(f"{path}: cannot read the recording ({type(e).__name__}: {e}); it may be truncated "
+                             "or not an MCAP file") from None
+
+
+def channel_counts(path) -> dict[str, int]:
+    """Messages per topic, from the summary's statistics (every channel of one topic summed)."""
+    try:
+        with _open(path) as f:
+            summary = make_reader(f).get_summary()
+    except (McapError, EOFError, ValueError, OSError) as e:
+        raise RecordingError(f"{path}: cannot read the summary ({type(e).__name__}: {e})") from None
+    if summary is None or summary.statistics is None:
+        raise RecordingError(f"{path}: no summary section (the recorder did not finish the file)")
+    out: dict[str, int] = {}
+    for cid, n in summary.statistics.channel_message_counts.items():
+        topic = summary.channels[cid].topic
+        out[topic] = out.get(topic, 0) + n
+    return out
+
+
+def run_metadata(path) -> dict:
+    """The recorder's `hil.run` metadata record, with config_json and versions_json parsed."""
+    with _open(path) as f:
+        for rec in make_reader(f).iter_metadata():
+            if rec.name == "hil.run":
+                meta = dict(rec.metadata)
+                for k in ("config_json", "versions_json"):
+                    if k in meta:
+                        meta[k.removesuffix("_json")] = json.loads(meta.pop(k))
+                return meta
+    raise RecordingError(f"{path}: no hil.run metadata record")

@@ -1,0 +1,56 @@
+"""Message types of the runtime and the public turbine/pitch interface (see docs/protocol.md).
+
+Physics packages register their own types next to their nodes; every type lives in `hil.runtime.wire.MESSAGE_TYPES`.
+"""
+from __future__ import annotations
+
+from hil.runtime.wire import Field, MessageType, register
+
+STATS = register(MessageType("stats", {
+    "state": Field("str", "", "lifecycle state: configure | ready | run | stop"),
+    "mode": Field("str", "", "realtime | lockstep"),
+    "final": Field("bool", "", "true on the last stats message of a node, whose figures cover the whole run"),
+    "steps": Field("i64", "", "steps computed (clock node) or requests handled (other nodes)"),
+    "compute_us_p50": Field("f64", "us", "compute time per step, median"),
+    "compute_us_p99": Field("f64", "us", "compute time per step, 99th percentile"),
+    "compute_us_max": Field("f64", "us", "compute time per step, maximum"),
+    "latency_us_p50": Field("f64", "us", "input latency (receive wall time - publisher wall_ns), median"),
+    "latency_us_p99": Field("f64", "us", "input latency, 99th percentile"),
+    "lateness_us_p50": Field("f64", "us", "pacer wake-up after the step deadline, median (realtime clock node)"),
+    "lateness_us_p99": Field("f64", "us", "pacer lateness, 99th percentile"),
+    "lateness_us_max": Field("f64", "us", "pacer lateness, maximum"),
+    "deadline_misses": Field("i64", "", "steps whose compute ended after the next step's deadline"),
+    "stale_inputs": Field("i64", "", "inputs due at a step that had not arrived (held last value)"),
+    "rejected": Field("map", "", "dropped messages per reason (see wire.REASONS)"),
+    "published": Field("map", "", "messages published per signal"),
+    "received": Field("map", "", "messages accepted per signal key"),
+}, "per-node timing and health, about 10 Hz, on hil/<run>/<node>/stats"))
+
+CONTROL = register(MessageType("control", {
+    "cmd": Field("str", "", "stop: the run is over, nodes drain and exit"),
+    "reason": Field("str", "", "why (e.g. 'duration reached', 'interrupted')"),
+}, "run control from the clock node or the launcher, on hil/<run>/<node>/control"))
+
+EVENT = register(MessageType("event", {
+    "level": Field("str", "", "info | warning | error"),
+    "code": Field("str", "", "short machine-readable code, e.g. 'fault_applied', 'fallback'"),
+    "text": Field("str", "", "human-readable description"),
+}, "discrete events worth recording, on hil/<run>/<node>/event"))
+
+TURBINE = register(MessageType("turbine", {
+    "omega_r_pu": Field("f64", "pu", "generator rotor speed (1 pu = synchronous)", lo=0.0, hi=3.0),
+    "p_e_mw": Field("f64", "MW", "electrical active power delivered at the PCC"),
+    "q_mvar": Field("f64", "Mvar", "reactive power delivered at the PCC", optional=True),
+    "rated_mw": Field("f64", "MW", "rated active power of the (aggregated) turbine", lo=0.0),
+    "pitch_deg": Field("f64", "deg", "applied blade pitch angle (servo output)", lo=-10.0, hi=95.0),
+    "t_mech_pu": Field("f64", "pu", "aerodynamic (mechanical) torque on the turbine base"),
+    "v_pcc_pu": Field("f64", "pu", "PCC positive-sequence voltage magnitude", lo=0.0),
+    "v_pcc_ang_rad": Field("f64", "rad", "PCC positive-sequence voltage angle"),
+    "v_b_mag_pu": Field("f64", "pu", "boundary-bus positive-sequence voltage magnitude", lo=0.0),
+    "v_b_ang_rad": Field("f64", "rad", "boundary-bus positive-sequence voltage angle"),
+    "x_pu": Field("f64", "pu", "reactance between PCC and boundary bus on the turbine's MVA base", lo=0.0),
+}, "turbine measurements at the controller rate, on hil/<run>/emt/turbine/<wtg>"))
+
+PITCH_CMD = register(MessageType("pitch_cmd", {
+    "pitch_cmd_deg": Field("f64", "deg", "pitch angle command; the turbine servo clamps to its limits and 10 deg/s"),
+}, "pitch command, one per turbine, on hil/<run>/controller/pitch/<wtg>"))

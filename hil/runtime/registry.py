@@ -1,0 +1,45 @@
+"""The one registry of node kinds. A config's `kind` is a name from NODE_KINDS or 'package.module:Class'.
+
+Every kind has an example config under configs/examples/<kind>.toml (checked by tests/runtime/test_registry.py).
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+# kind -> "module:Class" (imported lazily, so listing kinds imports no physics)
+NODE_KINDS: dict[str, str] = {
+    "recorder": "hil.runtime.recorder:RecorderNode",
+}
+
+
+class RegistryError(ValueError):
+    pass
+
+
+def kinds() -> list[str]:
+    return sorted(NODE_KINDS)
+
+
+def resolve(kind: str, source: str = "kind"):
+    """Return the node class for a kind name or a 'module:Class' path, with a clear error otherwise."""
+    from hil.runtime.config import ConfigError
+    from hil.runtime.node import NodeBase
+
+    target = NODE_KINDS.get(kind, kind)
+    if ":" not in target:
+        raise ConfigError(f"{source} = {kind!r} is not a known node kind (known: {', '.join(kinds())}); "
+                          "for your own node give 'package.module:ClassName'")
+    mod_name, cls_name = target.split(":", 1)
+    if kind not in NODE_KINDS and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())  # your own node modules import from the working directory, as with python -m
+    try:
+        mod = importlib.import_module(mod_name)
+    except ImportError as e:
+        raise ConfigError(f"{source} = {kind!r}: cannot import module {mod_name!r} ({e}); fix: check the name or "
+                          "PYTHONPATH") from None
+    cls = getattr(mod, cls_name, None)
+    if not (isinstance(cls, type) and issubclass(cls, NodeBase)):
+        raise ConfigError(f"{source} = {kind!r}: {cls_name!r} in {mod_name} is not a hil.runtime.node.NodeBase subclass")
+    return cls

@@ -1,0 +1,309 @@
+"""Wire protocol: typed messages, msgpack-encoded, validated on decode.
+
+Every message is one msgpack map (see docs/protocol.md):
+
+    {"v": 1, "type": "turbine", "run": "kundur", "src": "emt", "k": 120, "t_s": 0.12,
+     "wall_ns": 1765000000000000000, "seq": 17, "body": {"omega_r_pu": 1.01, ...}}
+
+Bodies are maps of named fields. Each message type declares its fields with kind, unit and (for arrays) shape.
+Arrays travel as typed binary: {"dtype": "<f8", "shape": [3, 20], "data": <bin, row-major>}; decoders also accept
+(nested) lists of numbers. Decoding never raises anything but `WireError`, whose `reason` is one of REASONS.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+HEADER_KEYS = ("v", "type", "run", "src", "k", "t_s", "wall_ns", "seq", "body")
+
+# Every reason a decoder can give for dropping a message.
+REASONS = (
+    "not_msgpack",     # bytes are not one valid msgpack object
+    "not_a_map",       # top level is not a map
+    "version",         # "v" missing or not SCHEMA_VERSION
+    "header",          # a header field is missing or has the wrong type
+    "unknown_type",    # "type" is not a registered message type
+    "wrong_type",      # a known type, but not the one expected on this key expression
+    "wrong_run",       # "run" is not this run's id
+    "missing_field",   # a required body field is absent
+    "bad_type",        # a body field has the wrong kind (e.g. str where a number is required)
+    "bad_shape",       # an array field has the wrong shape or a malformed array encoding
+    "non_finite",      # NaN or infinity in a field that must be finite
+    "out_of_range",    # a value outside the field's declared physical range
+    "handler",         # valid on the wire, but the receiving node refused it (the log says why)
+)
+
+log = logging.getLogger("hil.wire")
+
+
+class WireError(ValueError):
+    """A message that cannot be accepted; `reason` is one of REASONS, `detail` says which field and why."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        assert reason in REASONS, reason
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class Field:
+    """One body field. kind: f64 | i64 | str | bool | f64[] | map; unit: SI/pu unit string ('' if none).
+
+    shape: for f64[] fields, a tuple of ints or None (any length) per dimension.
+    lo/hi: optional physical range (inclusive); decode rejects values outside it with 'out_of_range'.
+    """
+
+    kind: str
+    unit: str = ""
+    doc: str = ""
+    shape: tuple | None = None
+    optional: bool = False
+    finite: bool = True
+    lo: float | None = None
+    hi: float | None = None
+
+
+@dataclass(frozen=True)
+class MessageType:
+    """A named message type: its fields, and a doc line for docs/protocol.md."""
+
+    name: str
+    fields: dict[str, Field]
+    doc: str = ""
+
+    def json_schema(self) -> dict:
+        """JSON schema of the whole message (header + body), with units, for MCAP channels."""
+        props = {}
+        for name, f in self.fields.items():
+            if f.kind == "f64[]":
+                p = {"type": "object", "description": "typed array {dtype '<f8', shape, data}", "x-shape": list(f.shape or ())}
+            elif f.kind == "map":
+                p = {"type": "object"}
+            else:
+                p = {"type": {"f64": "number", "i64": "integer", "str": "string", "bool": "boolean"}[f.kind]}
+            p["x-unit"] = f.unit
+            if f.doc:
+                p["description"] = f.doc
+            if f.lo is not None:
+                p["minimum"] = f.lo
+            if f.hi is not None:
+                p["maximum"] = f.hi
+            props[name] = p
+        required = [n for n, f in self.fields.items() if not f.optional]
+        return {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": self.name,
+            "description": self.doc,
+            "type": "object",
+            "properties": {
+                "v": {"const": SCHEMA_VERSION},
+                "type": {"const": self.name},
+                "run": {"type": "string"},
+                "src": {"type": "string"},
+                "k": {"type": "integer", "description": "exchange step index"},
+                "t_s": {"type": "number", "x-unit": "s", "description": "simulated time"},
+                "wall_ns": {"type": "integer", "x-unit": "ns", "description": "publisher wall clock (Unix epoch)"},
+                "seq": {"type": "integer", "description": "per-publisher sequence number"},
+                "body": {"type": "object", "properties": props, "required": required},
+            },
+            "required": list(HEADER_KEYS),
+        }
+
+
+MESSAGE_TYPES: dict[str, MessageType] = {}
+
+
+def register(mt: MessageType) -> MessageType:
+    """Add a message type to the registry (idempotent for an identical definition)."""
+    old = MESSAGE_TYPES.get(mt.name)
+    if old is not None and old != mt:
+        raise ValueError(f"message type {mt.name!r} registered twice with different fields")
+    MESSAGE_TYPES[mt.name] = mt
+    return mt
+
+
+@dataclass
+class Message:
+    """A decoded (or to-be-encoded) message: header fields plus a body dict of named values."""
+
+    type: str
+    body: dict[str, Any]
+    run: str = ""
+    src: str = ""
+    k: int = 0
+    t_s: float = 0.0
+    wall_ns: int = 0
+    seq: int = 0
+    v: int = SCHEMA_VERSION
+
+
+def _pack_array(a: np.ndarray) -> dict:
+    a = np.ascontiguousarray(a, dtype="<f8")
+    return {"dtype": "<f8", "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _default(obj):
+    if isinstance(obj, np.ndarray):
+        return _pack_array(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message (no validation: senders are trusted to use the declared fields; receivers validate)."""
+    return msgpack.packb(
+        {"v": msg.v, "type": msg.type, "run": msg.run, "src": msg.src, "k": int(msg.k), "t_s": float(msg.t_s),
+         "wall_ns": int(msg.wall_ns), "seq": int(msg.seq), "body": msg.body},
+        default=_default, use_bin_type=True)
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _decode_array(name: str, raw, f: Field) -> np.ndarray:
+    if isinstance(raw, dict):
+        if raw.get("dtype") != "<f8" or not isinstance(raw.get("shape"), list) or not isinstance(raw.get("data"), bytes):
+            raise WireError("bad_shape", f"{name}: array map needs dtype '<f8', shape list and data bytes")
+        shape = raw["shape"]
+        if not all(_is_int(s) and 0 <= s < 1 << 24 for s in shape) or len(shape) > 4:
+            raise WireError("bad_shape", f"{name}: bad shape {shape!r}")
+        n = int(np.prod(shape)) if shape else 1
+        if len(raw["data"]) != 8 * n:
+            raise WireError("bad_shape", f"{name}: {len(raw['data'])} data bytes for shape {shape}")
+        arr = np.frombuffer(raw["data"], dtype="<f8").reshape(shape).astype(np.float64)
+    elif isinstance(raw, list):
+        try:
+            arr = np.array(raw, dtype=np.float64)
+        except (ValueError, TypeError) as e:
+            raise WireError("bad_shape", f"{name}: list is not a rectangular array of numbers ({e})") from None
+        if arr.dtype != np.float64 or any(isinstance(x, (bool, str, bytes)) for x in _flatten(raw)):
+            raise WireError("bad_type", f"{name}: list holds non-numbers")
+    else:
+        raise WireError("bad_type", f"{name}: expected an array, got {type(raw).__name__}")
+    if f.shape is not None:
+        if arr.ndim != len(f.shape) or any(s is not None and s != a for s, a in zip(f.shape, arr.shape)):
+            raise WireError("bad_shape", f"{name}: shape {arr.shape} does not match {f.shape}")
+    if f.finite and not np.all(np.isfinite(arr)):
+        raise WireError("non_finite", f"{name}: NaN or infinity in array")
+    return arr
+
+
+def _flatten(x):
+    if isinstance(x, list):
+        for y in x:
+            yield from _flatten(y)
+    else:
+        yield x
+
+
+def _check_value(name: str, raw, f: Field):
+    k = f.kind
+    if k == "f64":
+        if not _is_num(raw):
+            raise WireError("bad_type", f"{name}: expected a number, got {type(raw).__name__}")
+        v = float(raw)
+        if f.finite and not math.isfinite(v):
+            raise WireError("non_finite", f"{name} = {v}")
+    elif k == "i64":
+        if not _is_int(raw):
+            raise WireError("bad_type", f"{name}: expected an integer, got {type(raw).__name__}")
+        v = raw
+    elif k == "str":
+        if not isinstance(raw, str):
+            raise WireError("bad_type", f"{name}: expected a string, got {type(raw).__name__}")
+        return raw
+    elif k == "bool":
+        if not isinstance(raw, bool):
+            raise WireError("bad_type", f"{name}: expected a boolean, got {type(raw).__name__}")
+        return raw
+    elif k == "f64[]":
+        return _decode_array(name, raw, f)
+    elif k == "map":
+        if not isinstance(raw, dict) or not all(isinstance(kk, str) for kk in raw):
+            raise WireError("bad_type", f"{name}: expected a map with string keys")
+        return raw
+    else:  # pragma: no cover - a programming error in a MessageType
+        raise AssertionError(k)
+    if (f.lo is not None and v < f.lo) or (f.hi is not None and v > f.hi):
+        raise WireError("out_of_range", f"{name} = {v} outside [{f.lo}, {f.hi}] {f.unit}")
+    return v
+
+
+def decode(payload: bytes, expect_type: str | None = None, run: str | None = None) -> Message:
+    """Decode and validate one message; raise WireError with a reason from REASONS on anything wrong.
+
+    Unknown body fields are ignored (forward compatible within one schema version)."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as e:  # msgpack raises several unrelated exception types
+        raise WireError("not_msgpack", type(e).__name__) from None
+    if not isinstance(obj, dict):
+        raise WireError("not_a_map", type(obj).__name__)
+    if obj.get("v") != SCHEMA_VERSION or not _is_int(obj.get("v")):
+        raise WireError("version", f"v={obj.get('v')!r}, this build speaks v={SCHEMA_VERSION}")
+    for key, ok in (("type", isinstance(obj.get("type"), str)), ("run", isinstance(obj.get("run"), str)),
+                    ("src", isinstance(obj.get("src"), str)), ("k", _is_int(obj.get("k"))),
+                    ("t_s", _is_num(obj.get("t_s"))), ("wall_ns", _is_int(obj.get("wall_ns"))),
+                    ("seq", _is_int(obj.get("seq"))), ("body", isinstance(obj.get("body"), dict))):
+        if not ok:
+            raise WireError("header", f"{key} missing or of the wrong type")
+    if not math.isfinite(obj["t_s"]):
+        raise WireError("non_finite", f"t_s = {obj['t_s']}")
+    mt = MESSAGE_TYPES.get(obj["type"])
+    if mt is None:
+        raise WireError("unknown_type", repr(obj["type"])[:60])
+    if expect_type is not None and obj["type"] != expect_type:
+        raise WireError("wrong_type", f"got {obj['type']!r}, expected {expect_type!r}")
+    if run is not None and obj["run"] != run:
+        raise WireError("wrong_run", f"run {obj['run']!r}, this run is {run!r}")
+    raw_body = obj["body"]
+    body = {}
+    for name, f in mt.fields.items():
+        if name not in raw_body:
+            if f.optional:
+                continue
+            raise WireError("missing_field", f"{mt.name}.{name}")
+        body[name] = _check_value(name, raw_body[name], f)
+    return Message(type=obj["type"], body=body, run=obj["run"], src=obj["src"], k=obj["k"], t_s=float(obj["t_s"]),
+                   wall_ns=obj["wall_ns"], seq=obj["seq"], v=obj["v"])
+
+
+@dataclass
+class RejectCounter:
+    """Counts dropped messages per reason and logs once per reason per second (never raises)."""
+
+    node: str = ""
+    counts: dict[str, int] = field(default_factory=dict)
+    _last_log: dict[str, float] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def reject(self, err: WireError, key: str = "") -> None:
+        with self._lock:
+            self.counts[err.reason] = self.counts.get(err.reason, 0) + 1
+            now = time.monotonic()
+            if now - self._last_log.get(err.reason, -1e9) >= 1.0:
+                self._last_log[err.reason] = now
+                log.warning("%s: dropped message on %s (%s); %d so far for this reason",
+                            self.node, key or "?", err, self.counts[err.reason])
+
+    def total(self) -> int:
+        return sum(self.counts.values())

@@ -1,0 +1,73 @@
+"""Test fixture (not a product feature): a discrete second-order plant (clock node) and a PI controller node.
+
+y(k) = -a1 y(k-1) - a2 y(k-2) + b1 u(k-1) + b2 u(k-2) + noise;  u = kp e + ki Ts sum(e),  e = setpoint - y.
+The plant publishes y every `period_steps` steps; the PI replies with u tagged with the same step index.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hil.runtime.config import Spec
+from hil.runtime.node import ClockNode, Input, Output, Responder
+from hil.runtime.wire import Field, MessageType, register
+
+register(MessageType("fixture_y", {"y": Field("f64", "pu", "plant output"),
+                                   "payload": Field("f64[]", "", "padding to a realistic size", shape=(None,))},
+                     "fixture plant output"))
+register(MessageType("fixture_u", {"u": Field("f64", "pu", "control input", lo=-100.0, hi=100.0)},
+                     "fixture control input"))
+
+
+class PlantNode(ClockNode):
+    KIND = "fixture_plant"
+    PARAMS = {
+        "a1": Spec(float, -1.6), "a2": Spec(float, 0.64), "b1": Spec(float, 0.05), "b2": Spec(float, 0.03),
+        "noise_std": Spec(float, 0.01, lo=0.0), "period_steps": Spec(int, 1, lo=1, hi=1000),
+        "controller": Spec(str, "pi", "name of the PI node"), "pad": Spec(int, 16, "payload floats", lo=0, hi=100000),
+    }
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        self.rng = np.random.default_rng(ctx.seed)
+        self.y = [0.0, 0.0]
+        self.u = [0.0, 0.0]
+
+    def inputs(self):
+        return [Input(f"{self.params['controller']}/u", "fixture_u", period=self.params["period_steps"])]
+
+    def outputs(self):
+        return {"y": Output("fixture_y", "loop")}
+
+    def step(self, k, t_s, inputs):
+        p = self.params
+        msg = inputs[f"{p['controller']}/u"]
+        u = msg.body["u"] if msg is not None else 0.0
+        y = -p["a1"] * self.y[0] - p["a2"] * self.y[1] + p["b1"] * self.u[0] + p["b2"] * self.u[1]
+        y += p["noise_std"] * self.rng.standard_normal()
+        self.y = [y, self.y[0]]
+        self.u = [u, self.u[0]]
+        if k % p["period_steps"] == 0:
+            return {"y": {"y": y, "payload": np.full(p["pad"], y)}}
+        return {}
+
+
+class PiNode(Responder):
+    KIND = "fixture_pi"
+    PARAMS = {"kp": Spec(float, 0.5), "ki": Spec(float, 2.0), "setpoint": Spec(float, 1.0),
+              "plant": Spec(str, "plant", "name of the plant node")}
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        self.integral = 0.0
+
+    def subscriptions(self):
+        return {f"{self.params['plant']}/y": "fixture_y"}
+
+    def outputs(self):
+        return {"u": Output("fixture_u", "loop")}
+
+    def handle(self, key, msg):
+        e = self.params["setpoint"] - msg.body["y"]
+        self.integral += e * self.ctx.exchange_period_s
+        u = float(np.clip(self.params["kp"] * e + self.params["ki"] * self.integral, -100, 100))
+        return {"u": {"u": u}}
