@@ -1,0 +1,166 @@
+"""Integration: real `hil` processes, a real embedded zenoh router on loopback, real MCAP files."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import psutil
+import pytest
+import zenoh
+
+from hil.runtime import bus as busmod
+from hil.runtime import mcapio
+from tests.runtime.conftest import FIXTURE, hil, popen_hil
+
+pytestmark = pytest.mark.integration
+
+
+def _loop_payloads(path):
+    """(topic, k, t_s, body) of the loop traffic, wall-clock fields (wall_ns) left out."""
+    out = []
+    for topic, _, msg in mcapio.iter_messages(path):
+        if topic.endswith("/y") or topic.endswith("/u"):
+            body = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in msg.body.items()}
+            out.append((topic, msg.k, msg.t_s, msg.seq, json.dumps(body, sort_keys=True)))
+    return sorted(out)
+
+
+def _final_stats(path):
+    out = {}
+    for topic, _, msg in mcapio.iter_messages(path, topics="*/stats"):
+        if msg.body["final"]:
+            out[msg.src] = msg.body
+    return out
+
+
+def test_lockstep_same_seed_identical_payloads_and_counts(tmp_path, run_id):
+    paths = []
+    for i, seed in enumerate((3, 3, 4)):
+        p = tmp_path / f"r{i}.mcap"
+        r = hil("run", FIXTURE, "--duration", "1.0", "--seed", str(seed), "--record", str(p), "--run-id", run_id,
+                "--set", "nodes.plant.period_steps=5")
+        assert r.returncode == 0, r.stderr
+        paths.append(p)
+    a, b, c = (_loop_payloads(p) for p in paths)
+    assert len(a) == 1000 // 5 * 2
+    assert a == b                    # same config + seed: bit-identical payloads
+    assert a != c                    # another seed changes the noise, so the check can fail
+    # recorder completeness: every published message of the loop is in the file
+    counts = mcapio.channel_counts(paths[0])
+    fs = _final_stats(paths[0])
+    assert fs["plant"]["published"]["y"] == counts[f"hil/{run_id}/plant/y"] == 200
+    assert fs["pi"]["published"]["u"] == counts[f"hil/{run_id}/pi/u"] == 200
+    assert fs["plant"]["stale_inputs"] == 0 and fs["plant"]["steps"] == 1000
+    meta = mcapio.run_metadata(paths[0])
+    assert meta["config"]["run"]["seed"] == 3 and "numpy" in meta["versions"] and meta["git_revision"]
+
+
+def test_realtime_run_reports_stats_and_counts_bad_messages(tmp_path, run_id):
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "rt.mcap"
+    p = popen_hil("run", FIXTURE, "--mode", "realtime", "--duration", "3", "--record", str(rec), "--run-id", run_id,
+                  "--json", "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    # an intruder on the same bus sends garbage and NaN to the PI node's input
+    conf = busmod.zenoh_config({"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
+    s = None
+    for _ in range(50):
+        try:
+            s = zenoh.open(conf)
+            break
+        except zenoh.ZError:
+            time.sleep(0.1)
+    assert s is not None
+    time.sleep(1.5)
+    key = f"hil/{run_id}/plant/y"
+    nan = msgpack.packb({"v": 1, "type": "fixture_y", "run": run_id, "src": "x", "k": 1, "t_s": 0.0, "wall_ns": 0,
+                         "seq": 0, "body": {"y": float("nan"), "payload": []}})
+    for _ in range(5):
+        s.put(key, b"garbage")
+        s.put(key, nan)
+    out, err = p.communicate(timeout=60)
+    s.close()
+    assert p.returncode == 0, err
+    summ = json.loads(out)
+    plant, pi = summ["nodes"]["plant"], summ["nodes"]["pi"]
+    assert plant["steps"] == 3000 and plant["final"]
+    assert plant["lateness_us_p99"] > 0 and plant["compute_us_p50"] > 0
+    assert 0 <= plant["deadline_misses"] < 3000 and 0 <= plant["stale_inputs"] < 3000
+    assert pi["rejected"] == {"not_msgpack": 5, "non_finite": 5}
+    assert pi["latency_us_p50"] > 0
+    # the recorder keeps the garbage too (on a channel without schema): nothing on the bus is lost
+    counts = mcapio.channel_counts(rec)
+    assert counts[key] == 3000 + 10
+
+
+def _child(launcher_pid, name, timeout=20.0):
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        for c in psutil.Process(launcher_pid).children(recursive=True):
+            try:
+                if f"node {name} " in " ".join(c.cmdline()) + " ":
+                    return c
+            except psutil.NoSuchProcess:
+                pass
+        time.sleep(0.1)
+    raise AssertionError(f"node {name} not started")
+
+
+def _wait_steps(rec_dir_hint, proc, seconds):
+    time.sleep(seconds)
+    assert proc.poll() is None, proc.stderr.read()
+
+
+def test_sigint_of_launcher_leaves_complete_recording(tmp_path, run_id):
+    rec = tmp_path / "int.mcap"
+    p = popen_hil("run", FIXTURE, "--mode", "realtime", "--duration", "60", "--record", str(rec), "--run-id", run_id)
+    _child(p.pid, "plant")
+    _wait_steps(rec, p, 4.0)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    counts = mcapio.channel_counts(rec)            # summary present: the file was finished
+    fs = _final_stats(rec)
+    n = counts[f"hil/{run_id}/plant/y"]
+    assert n > 100 and fs["plant"]["published"]["y"] == n
+    assert "interrupted" in err
+
+
+def test_sigkill_of_a_node_is_named_and_recording_survives(tmp_path, run_id):
+    rec = tmp_path / "kill.mcap"
+    p = popen_hil("run", FIXTURE, "--mode", "realtime", "--duration", "60", "--record", str(rec), "--run-id", run_id)
+    victim = _child(p.pid, "pi")
+    _wait_steps(rec, p, 4.0)
+    victim.send_signal(signal.SIGKILL)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "node 'pi' was killed by signal SIGKILL" in err
+    counts = mcapio.channel_counts(rec)
+    assert counts[f"hil/{run_id}/plant/y"] > 100
+    assert sum(1 for _ in mcapio.iter_messages(rec)) > 100
+
+
+def test_missing_node_times_out_with_its_name(run_id):
+    port = busmod.free_tcp_port()
+    router = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", f"tcp/127.0.0.1:{port}"],
+                              stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(0.5)
+        r = hil("node", "plant", "--config", FIXTURE, "--run-id", run_id, "--set", "run.start_timeout_s=1.0",
+                env={"HIL_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}"}, timeout=60)
+    finally:
+        router.terminate()
+        router.wait(5)
+    assert r.returncode == 2
+    assert "waiting for node(s) pi" in r.stderr and "HIL_ZENOH_CONNECT" in r.stderr
+
+
+def test_bad_config_fails_before_any_process_starts(tmp_path):
+    t0 = time.monotonic()
+    r = hil("run", FIXTURE, "--set", "run.duration_s=-5")
+    assert r.returncode == 2 and "[run] duration_s" in r.stderr
+    assert time.monotonic() - t0 < 30
+    r = hil("run", FIXTURE, "--set", "nodes.pi.kq=1")
+    assert r.returncode == 2 and "unknown key [nodes.pi] kq" in r.stderr
