@@ -1,0 +1,183 @@
+"""Small turbine plant for controller studies (pure numpy; no wire code).
+
+One-mass rotor, aerodynamic power from Cp(lambda, beta) (paper eq. 3, c1..c6 = 0.5176, 116, 0.4, 5, 21, 0.0068),
+first-order pitch servo with position and rate limits, electrical power from the MPPT / rated-power torque law.
+
+Per-unit conventions (all on the turbine's rated power and the generator's synchronous speed):
+
+* ``omega_r_pu``: generator rotor speed; rated speed ``omega_rated_pu`` = r_gear = 1.2 pu.
+* tip-speed ratio ``lambda = lambda_nom * (omega_r / omega_rated) / (v / v_base)``: at base wind speed and rated
+  speed the turbine runs at lambda_nom = 8.1 = lambda_opt (Cp_max = 0.48 at beta = 0).
+* aerodynamic power ``P_m = p_base_wind_pu * Cp(lambda, beta) / Cp(lambda_nom, 0) * (v / v_base)**3`` [pu]:
+  ``p_base_wind_pu`` is the paper's k_p (maximum power at base wind speed, eq. 4-5).
+* torque law (converter, not the pitch controller): ``P_e = min(p_rated_pu, k_p * (omega_r / r_gear)**3)``,
+  i.e. MPPT cubic below rated speed, constant rated power above it.
+* swing equation: ``2 H d(omega_r)/dt = (P_m - P_e) / omega_r`` (torques in pu), H in s.
+* pitch servo: ``d(beta)/dt = clip((beta_cmd - beta) / tau_servo_s, -rate, +rate)``, beta clipped to [min, max].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CP_COEFFS = (0.5176, 116.0, 0.4, 5.0, 21.0, 0.0068)
+
+
+def cp(lam, beta_deg, coeffs=CP_COEFFS):
+    """Power coefficient Cp(lambda, beta) of paper eq. (3); beta in degrees; clipped at 0. Works on arrays."""
+    c1, c2, c3, c4, c5, c6 = coeffs
+    lam = np.asarray(lam, dtype=float)
+    beta = np.asarray(beta_deg, dtype=float)
+    inv_li = 1.0 / (lam + 0.08 * beta) - 0.035 / (beta ** 3 + 1.0)
+    val = c1 * (c2 * inv_li - c3 * beta - c4) * np.exp(-c5 * inv_li) + c6 * lam
+    out = np.maximum(val, 0.0)
+    return float(out) if out.ndim == 0 else out
+
+
+@dataclass
+class TurbineParams:
+    """Parameters of :class:`TurbinePlant` (units in the names)."""
+
+    h_s: float = 1.5                 # inertia constant of the one-mass rotor [s] (paper Table 2: 1.5 MWs/MVA)
+    omega_rated_pu: float = 1.2      # rated generator speed = r_gear [pu]
+    lambda_nom: float = 8.1          # tip-speed ratio at base wind and rated speed (= lambda_opt)
+    v_base_mps: float = 12.0         # base (rated) wind speed [m/s] (paper Table 1)
+    p_base_wind_pu: float = 1.0      # k_p: aerodynamic power at base wind, lambda_nom, beta 0 [pu]
+    p_rated_pu: float = 1.0          # converter power limit [pu]
+    tau_servo_s: float = 0.3         # pitch servo time constant [s] (GE, Miller et al. 2003)
+    pitch_min_deg: float = 0.0
+    pitch_max_deg: float = 27.0
+    pitch_rate_max_deg_s: float = 10.0
+    rated_mw: float = 2.0            # rated turbine power [MW] (paper Table 1), for p_e_mw in measurements
+    cp_coeffs: tuple = field(default=CP_COEFFS)
+
+    @property
+    def cp_nom(self) -> float:
+        return cp(self.lambda_nom, 0.0, self.cp_coeffs)
+
+
+class TurbinePlant:
+    """Nonlinear one-mass turbine; ``step(pitch_cmd_deg, wind_mps, dt_s)`` integrates with fixed sub-steps."""
+
+    def __init__(self, params: TurbineParams | None = None, omega_r_pu: float = 1.2, pitch_deg: float = 0.0,
+                 substep_s: float = 1e-3):
+        self.p = params or TurbineParams()
+        self.omega_r_pu = float(omega_r_pu)
+        self.pitch_deg = float(pitch_deg)
+        self.substep_s = float(substep_s)
+        self.t_s = 0.0
+
+    # --- static relations -------------------------------------------------------------------------------------
+    def p_mech_pu(self, omega_r_pu, pitch_deg, wind_mps):
+        p = self.p
+        v = max(float(wind_mps), 1e-3)
+        lam = p.lambda_nom * (omega_r_pu / p.omega_rated_pu) / (v / p.v_base_mps)
+        return p.p_base_wind_pu * cp(lam, pitch_deg, p.cp_coeffs) / p.cp_nom * (v / p.v_base_mps) ** 3
+
+    def p_elec_pu(self, omega_r_pu):
+        p = self.p
+        return min(p.p_rated_pu, p.p_base_wind_pu * (max(omega_r_pu, 0.0) / p.omega_rated_pu) ** 3)
+
+    def derivatives(self, omega_r_pu, pitch_deg, pitch_cmd_deg, wind_mps):
+        p = self.p
+        w = max(omega_r_pu, 0.05)
+        d_omega = (self.p_mech_pu(w, pitch_deg, wind_mps) - self.p_elec_pu(w)) / w / (2.0 * p.h_s)
+        d_beta = (pitch_cmd_deg - pitch_deg) / p.tau_servo_s
+        d_beta = min(max(d_beta, -p.pitch_rate_max_deg_s), p.pitch_rate_max_deg_s)
+        return d_omega, d_beta
+
+    # --- dynamics -----------------------------------------------------------------------------------------------
+    def step(self, pitch_cmd_deg: float, wind_mps: float, dt_s: float) -> dict:
+        """Advance by dt_s holding pitch_cmd_deg and wind_mps (zero-order hold); return the measurements."""
+        p = self.p
+        n = max(1, int(round(dt_s / self.substep_s)))
+        h = dt_s / n
+        cmd = min(max(float(pitch_cmd_deg), p.pitch_min_deg), p.pitch_max_deg)
+        for _ in range(n):  # Heun (explicit trapezoid)
+            w0, b0 = self.omega_r_pu, self.pitch_deg
+            dw1, db1 = self.derivatives(w0, b0, cmd, wind_mps)
+            w1, b1 = w0 + h * dw1, min(max(b0 + h * db1, p.pitch_min_deg), p.pitch_max_deg)
+            dw2, db2 = self.derivatives(w1, b1, cmd, wind_mps)
+            self.omega_r_pu = w0 + 0.5 * h * (dw1 + dw2)
+            self.pitch_deg = min(max(b0 + 0.5 * h * (db1 + db2), p.pitch_min_deg), p.pitch_max_deg)
+        self.t_s += dt_s
+        return self.measurements(wind_mps)
+
+    def measurements(self, wind_mps: float, x_pu: float = 0.1, v_b_mag_pu: float = 1.0) -> dict:
+        """Controller measurement dict (hil.control keys); PCC/boundary phasors consistent with P_e over X."""
+        pe = self.p_elec_pu(self.omega_r_pu)
+        v_pcc = 1.0
+        s = max(-1.0, min(1.0, pe * x_pu / (v_pcc * v_b_mag_pu)))
+        delta = math.asin(s)
+        pm = self.p_mech_pu(self.omega_r_pu, self.pitch_deg, wind_mps)
+        return {
+            "t_s": self.t_s, "omega_r_pu": self.omega_r_pu, "pitch_deg": self.pitch_deg,
+            "p_e_mw": pe * self.p.rated_mw, "rated_mw": self.p.rated_mw,
+            "t_mech_pu": pm / max(self.omega_r_pu, 0.05), "v_pcc_pu": v_pcc,
+            "v_pcc_mag_pu": v_pcc, "v_pcc_ang_rad": delta, "v_b_mag_pu": v_b_mag_pu, "v_b_ang_rad": 0.0,
+            "x_pu": x_pu,
+        }
+
+    # --- operating points and linearisation ----------------------------------------------------------------------
+    def trim_pitch_deg(self, wind_mps: float, omega_r_pu: float | None = None) -> float:
+        """Pitch [deg] that balances P_m = P_e at omega_r (default rated) for wind_mps (0 if below rated)."""
+        from scipy.optimize import brentq
+
+        p = self.p
+        w = p.omega_rated_pu if omega_r_pu is None else omega_r_pu
+        pe = self.p_elec_pu(w)
+        f = lambda b: self.p_mech_pu(w, b, wind_mps) - pe  # noqa: E731
+        if f(p.pitch_min_deg) <= 0.0:
+            return p.pitch_min_deg
+        if f(p.pitch_max_deg) > 0.0:
+            raise ValueError(f"wind {wind_mps} m/s: no trim pitch within {p.pitch_max_deg} deg")
+        return float(brentq(f, p.pitch_min_deg, p.pitch_max_deg, xtol=1e-12))
+
+    def linearize(self, wind_mps: float, omega_r_pu: float | None = None, eps: float = 1e-6):
+        """Continuous linear model around the trim point (above rated: constant-power branch of the torque law).
+
+        States x = [d_omega_r_pu, d_pitch_deg], input u = d_pitch_cmd_deg, disturbance d = d_wind_mps:
+        ``dx/dt = A x + B u + E d``. Returns (A, B, E, pitch0_deg).
+        """
+        p = self.p
+        w0 = p.omega_rated_pu if omega_r_pu is None else omega_r_pu
+        b0 = self.trim_pitch_deg(wind_mps, w0)
+        pe0 = self.p_elec_pu(w0)
+
+        def f_omega(w, b, v):  # constant electrical power at the trim point (saturated torque controller)
+            return (self.p_mech_pu(w, b, v) - pe0) / w / (2.0 * p.h_s)
+
+        a11 = (f_omega(w0 + eps, b0, wind_mps) - f_omega(w0 - eps, b0, wind_mps)) / (2 * eps)
+        a12 = (f_omega(w0, b0 + eps, wind_mps) - f_omega(w0, b0 - eps, wind_mps)) / (2 * eps)
+        e1 = (f_omega(w0, b0, wind_mps + eps) - f_omega(w0, b0, wind_mps - eps)) / (2 * eps)
+        A = np.array([[a11, a12], [0.0, -1.0 / p.tau_servo_s]])
+        B = np.array([[0.0], [1.0 / p.tau_servo_s]])
+        E = np.array([[e1], [0.0]])
+        return A, B, E, b0
+
+
+def discretize(A, B, ts_s: float):
+    """Zero-order-hold discretisation (Ad, Bd) of dx/dt = A x + B u."""
+    from scipy.linalg import expm
+
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A * ts_s
+    M[:n, n:] = B * ts_s
+    Me = expm(M)
+    return Me[:n, :n], Me[:n, n:]
+
+
+def arx_from_ss(Ad, Bd, C):
+    """Second-order ARX (a1, a2, b1, b2) of y = C x for a 2-state discrete system (exact transfer function)."""
+    Ad = np.asarray(Ad, float)
+    Bd = np.asarray(Bd, float).reshape(2)
+    C = np.asarray(C, float).reshape(2)
+    a1 = -np.trace(Ad)
+    a2 = np.linalg.det(Ad)
+    # B(z)/A(z) with z = q^-1: b1 = C B, b2 = C (A + a1 I) B
+    b1 = C @ Bd
+    b2 = C @ ((Ad + a1 * np.eye(2)) @ Bd)
+    return float(a1), float(a2), float(b1), float(b2)
