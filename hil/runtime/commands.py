@@ -63,6 +63,17 @@ def cmd_kinds(args) -> int:
     return 0
 
 
+def cmd_protocol(args) -> int:
+    from hil.runtime import protocol_doc
+
+    if args.write:
+        protocol_doc.write(args.write)
+        print(f"updated the message tables in {args.write}")
+    else:
+        print(protocol_doc.markdown(), end="")
+    return 0
+
+
 def _common(p, record=True):
     p.add_argument("--config", "-c", required=True, help="scenario TOML file (configs/...)")
     p.add_argument("--mode", choices=("realtime", "lockstep"), help="override run.mode")
@@ -97,6 +108,10 @@ def register(sub):
                    help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable")
     p.add_argument("--lease-ms", type=int, default=1000, help="link lease [ms]")
     p.set_defaults(func=lambda a: cmd_router(_default_listen(a)))
+
+    p = sub.add_parser("protocol", help="print the message types (fields, kinds, units) as Markdown")
+    p.add_argument("--write", metavar="DOC.md", help="replace the generated tables in this file (docs/protocol.md)")
+    p.set_defaults(func=cmd_protocol)
 
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
