@@ -12,7 +12,8 @@ Sensorless reference (all powers in pu of the turbine rating, speeds in pu of sy
 The paper's step-3 update ``omega(t+1) = (P_m - P_e) / (J (omega(t) - omega(t-1)) / dt)`` is 0/0 at convergence.
 Its intent is to run the rotor equation to equilibrium; :func:`omega_ref_iterative` does that robustly with a
 virtual rotor driven by P_e and loaded by the MPPT characteristic, ``J omega d(omega)/d(tau) = P_e - P_m(omega)``,
-integrated in pseudo-time with a self-scaled (Newton-limited) step so it converges for any J, then capped.
+integrated in pseudo-time with the self-scaled step J w / P_m'(w) (which makes each step a Newton step, so J and
+the step size cancel out), kept within the same cap.
 """
 from __future__ import annotations
 
@@ -38,31 +39,28 @@ def omega_ref_closed_form(p_e_pu, k_p_pu=1.0, r_gear=1.2, omega_rated_pu=1.2, om
 
 
 def omega_ref_iterative(p_e_pu, k_p_pu=1.0, r_gear=1.2, omega_rated_pu=1.2, omega_min_pu=0.7, omega0_pu=1.0,
-                        j_pu=3.0, dtau_s=0.05, tol_pu=1e-12, max_iter=200) -> tuple[float, int]:
-    """Steps 1-3 iterated: virtual rotor ``J w dw/dtau = P_e - P_m(w)`` to equilibrium; returns (omega_ref, iters).
+                        relax=1.0, tol_pu=1e-13, max_iter=100) -> tuple[float, int]:
+    """Steps 1-3 iterated to the fixed point; returns (omega_ref, iterations).
 
-    The explicit step ``dw = dtau (P_e - P_m) / (J w)`` is limited to the Newton step ``(P_e - P_m) / P_m'(w)``,
-    so it is stable for any J and dtau and converges to the fixed point of the closed form. Iteration stops when
-    |P_m(w) - P_e| <= tol_pu or the speed leaves [omega_min, omega_rated] (the cap applies, as in the closed form).
+    Virtual rotor ``J w dw/dtau = P_e - P_m(w)``, one explicit pseudo-time step per iteration with the step
+    ``dtau = relax * J w / P_m'(w)`` (the step that reaches the equilibrium of the linearised virtual rotor), i.e.
+    ``w <- w + relax (P_e - P_m(w)) / P_m'(w)`` (Newton's method on P_m(w) = P_e; J and the time step cancel).
+    P_m is convex and increasing for w > 0, so it converges monotonically (quadratically for relax = 1) from any
+    start; the iterate is kept inside [omega_min, omega_rated] (the cap of the closed form).
     """
     if not math.isfinite(p_e_pu) or p_e_pu <= 0.0:
         return omega_min_pu, 0
+    if not 0.0 < relax <= 1.0:
+        raise ValueError(f"relax = {relax!r} must be in (0, 1]")
     w = min(max(float(omega0_pu), omega_min_pu), omega_rated_pu)
     for it in range(1, max_iter + 1):
-        pm = mppt_power_pu(w, k_p_pu, r_gear)
-        dp = p_e_pu - pm
-        if abs(dp) <= tol_pu:
+        dp = p_e_pu - mppt_power_pu(w, k_p_pu, r_gear)
+        if abs(dp) <= tol_pu * max(1.0, p_e_pu):
             return w, it
         dpm = 3.0 * k_p_pu * w * w / r_gear ** 3
-        step = dtau_s * dp / (j_pu * w)
-        newton = dp / dpm
-        if abs(step) > abs(newton):
-            step = newton
-        w_new = w + step
-        if w_new >= omega_rated_pu and dp > 0:
-            return omega_rated_pu, it
-        if w_new <= omega_min_pu and dp < 0:
-            return omega_min_pu, it
+        w_new = min(max(w + relax * dp / dpm, omega_min_pu), omega_rated_pu)
+        if w_new == w:  # pinned at a bound (fixed point outside the range)
+            return w, it
         w = w_new
     return w, max_iter
 
