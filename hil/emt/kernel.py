@@ -1,0 +1,521 @@
+"""Numba kernel: advances the study area by up to one exchange interval (n steps of dt) per call.
+
+Per step: sources at t_{k+1}; right-hand side from branch-group histories, injections, FDNE histories;
+x = Minv @ rhs (Minv: inverse of the MNA matrix, computed once per topology by the caller); group
+updates; FDNE recursion; one-cycle DFT phasors; DFIG models (they predict their EMFs for the next step).
+A step flagged for critical damping adjustment is done as two backward-Euler half steps (same matrix).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+SQ2 = math.sqrt(2.0)
+SQ3 = math.sqrt(3.0)
+A_RE, A_IM = -0.5, SQ3 / 2.0  # a = exp(j 2 pi / 3)
+
+# ---- turbine parameter indices (tb_p) ------------------------------------------------------------
+(P_LM, P_LR, P_LS, P_RR, P_SIGLR, P_WB, P_VBPK, P_IBPK, P_HT, P_HG, P_KSH, P_DSH, P_KOPT, P_PMAX,
+ P_LOPT, P_CPMAX, P_VRATED, P_PRATED, P_TAUP, P_RATEP, P_BMIN, P_BMAX, P_PLLKP, P_PLLKI, P_KPR, P_KIR,
+ P_IRMAX, P_VRMAX, P_QMODE, P_KIQ, P_KPV, P_KIV, P_XF, P_RF, P_KPG, P_KIG, P_IGMAX, P_EGMAX, P_KPDC,
+ P_KIDC, P_TAUDC, P_VDCREF, P_CBION, P_CBR, P_CBTMIN, P_CBVREL, P_CHVON, P_CHK, P_C1, P_C2, P_C3, P_C4,
+ P_C5, P_C6, P_WTRATED, P_VPINV) = range(56)
+N_TP = 56
+# ---- turbine state indices (tb_s) ----------------------------------------------------------------
+(S_PSIRD, S_PSIRQ, S_WR, S_WT, S_TW, S_BETA, S_THPLL, S_WPLL, S_XPLL, S_XRD, S_XRQ, S_XQ, S_XV, S_VDC,
+ S_XDC, S_XGD, S_XGQ, S_CB, S_CBT, S_CH, S_PSIS, S_VRD, S_VRQ, S_EGD, S_EGQ, S_TE, S_TM, S_TSH, S_PE,
+ S_QE, S_LOCK, S_VS, S_QREF, S_PREF, S_CBN) = range(35)
+N_TS = 35
+# ---- turbine inputs (tb_in) ----------------------------------------------------------------------
+I_WIND, I_PITCH, I_QREF, I_VREF = range(4)
+N_TI = 4
+# ---- per-exchange accumulators (tb_acc) -----------------------------------------------------------
+A_P, A_Q, A_N, A_PSTAT = range(4)
+N_TA = 4
+
+
+@njit(cache=True)
+def cp_coefficient(lam, beta_deg, c1, c2, c3, c4, c5, c6):
+    """Power coefficient Cp(lambda, beta), paper eq. 3 (clipped at 0)."""
+    if lam < 1e-3:
+        lam = 1e-3
+    inv_li = 1.0 / (lam + 0.08 * beta_deg) - 0.035 / (beta_deg ** 3 + 1.0)
+    cp = c1 * (c2 * inv_li - c3 * beta_deg - c4) * math.exp(-c5 * inv_li) + c6 * lam
+    return cp if cp > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _space_vector(xa, xb, xc):
+    """(2/3)(xa + a xb + a^2 xc) as (re, im)."""
+    re = (2.0 / 3.0) * (xa - 0.5 * xb - 0.5 * xc)
+    im = (xb - xc) / SQ3
+    return re, im
+
+
+@njit(cache=True)
+def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, th0, w0, dt, v_pcc, e_m, e_g):
+    """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
+    the GSC (A); th0 = w0 t (rad). Writes the machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt."""
+    wb = tp[P_WB]
+    vbpk, ibpk = tp[P_VBPK], tp[P_IBPK]
+    c0, s0 = math.cos(th0), math.sin(th0)
+    # --- measurements in the nominal frame (pu)
+    ar, ai = _space_vector(va, vb, vc)
+    vsr = (ar * c0 + ai * s0) / vbpk
+    vsi = (ai * c0 - ar * s0) / vbpk
+    ar, ai = _space_vector(isa, isb, isc)
+    isr = (ar * c0 + ai * s0) / ibpk
+    isi = (ai * c0 - ar * s0) / ibpk
+    ar, ai = _space_vector(jga, jgb, jgc)
+    jgr = (ar * c0 + ai * s0) / ibpk
+    jgi = (ai * c0 - ar * s0) / ibpk
+    lm, lr, ls, rr = tp[P_LM], tp[P_LR], tp[P_LS], tp[P_RR]
+    psr, psi_ = ts[S_PSIRD], ts[S_PSIRQ]
+    irr = (psr - lm * isr) / lr
+    iri = (psi_ - lm * isi) / lr
+    vmag = math.sqrt(vsr * vsr + vsi * vsi)
+    ts[S_VS] = vmag
+    # --- PLL (SRF, normalised error), angle relative to the nominal frame
+    thp = ts[S_THPLL]   # theta_pll - th0
+    cp_, sp_ = math.cos(thp), math.sin(thp)
+    vpd = vsr * cp_ + vsi * sp_
+    vpq = vsi * cp_ - vsr * sp_
+    if vmag > 0.1:
+        err = vpq / vmag
+        ts[S_XPLL] += tp[P_PLLKI] * err * dt
+        wp = 1.0 + tp[P_PLLKP] * err + ts[S_XPLL]
+        if wp > 1.2:
+            wp = 1.2
+        elif wp < 0.8:
+            wp = 0.8
+        ts[S_WPLL] = wp
+    wp = ts[S_WPLL]
+    # --- quantities in the stator-flux frame: theta_sfo = theta_pll - pi/2 (i.e. multiply PLL-frame by +j)
+    # x_sfo = x_pll * exp(j pi/2) = j x_pll
+    irpr = irr * cp_ + iri * sp_
+    irpi = iri * cp_ - irr * sp_
+    ir_sd, ir_sq = -irpi, irpr           # j * (irpr + j irpi)
+    ispr = isr * cp_ + isi * sp_
+    ispi = isi * cp_ - isr * sp_
+    # --- flux magnitude estimate (filtered |v|/w)
+    ts[S_PSIS] += dt / 0.02 * (vmag / wp - ts[S_PSIS])
+    psis = ts[S_PSIS]
+    if psis < 0.05:
+        psis = 0.05
+    wr = ts[S_WR]
+    # --- power and reactive power at the terminal (pu, generator convention)
+    pe = -(vsr * (isr + jgr) + vsi * (isi + jgi))
+    qe = -(vsi * (isr + jgr) - vsr * (isi + jgi))
+    ts[S_PE] = pe
+    ts[S_QE] = qe
+    tacc[A_P] += pe
+    tacc[A_Q] += qe
+    tacc[A_PSTAT] += -(vsr * isr + vsi * isi)
+    tacc[A_N] += 1.0
+    # --- crowbar logic
+    irmag = math.sqrt(irr * irr + iri * iri)
+    if ts[S_CB] < 0.5:
+        if irmag > tp[P_CBION] or ts[S_VDC] > 1.25:
+            ts[S_CB] = 1.0
+            ts[S_CBT] = 0.0
+            ts[S_CBN] += 1.0
+    else:
+        ts[S_CBT] += dt
+        if ts[S_CBT] > tp[P_CBTMIN] and vmag > tp[P_CBVREL]:
+            ts[S_CB] = 0.0
+    # --- RSC control (stator-flux oriented)
+    vdc = ts[S_VDC]
+    pref = tp[P_KOPT] * wr * wr * wr
+    if pref > tp[P_PMAX]:
+        pref = tp[P_PMAX]
+    if pref < 0.0:
+        pref = 0.0
+    ts[S_PREF] = pref
+    wrc = wr if wr > 0.3 else 0.3
+    te_ref = pref / wrc
+    irq_ref = te_ref * ls / (lm * psis)
+    # reactive power reference (pu, delivered), Q or V mode
+    if tp[P_QMODE] > 0.5:
+        ev = tin[I_VREF] - v_pcc
+        ts[S_XV] += tp[P_KIV] * ev * dt
+        if ts[S_XV] > 0.5:
+            ts[S_XV] = 0.5
+        elif ts[S_XV] < -0.5:
+            ts[S_XV] = -0.5
+        qref = tp[P_KPV] * ev + ts[S_XV]
+    else:
+        qref = tin[I_QREF]
+    ts[S_QREF] = qref
+    vmc = vmag if vmag > 0.2 else 0.2
+    ird_ref = psis / lm + ls * qref / (lm * vmc) + ts[S_XQ]
+    if ts[S_CB] < 0.5 and vmag > 0.5:
+        ts[S_XQ] += tp[P_KIQ] * (qref - qe) * dt
+        if ts[S_XQ] > 0.5:
+            ts[S_XQ] = 0.5
+        elif ts[S_XQ] < -0.5:
+            ts[S_XQ] = -0.5
+    mag = math.sqrt(ird_ref * ird_ref + irq_ref * irq_ref)
+    if mag > tp[P_IRMAX]:
+        # keep d (magnetising + Q) priority up to the limit, then q
+        if abs(ird_ref) >= tp[P_IRMAX]:
+            ird_ref = math.copysign(tp[P_IRMAX], ird_ref)
+            irq_ref = 0.0
+        else:
+            irq_ref = math.copysign(math.sqrt(tp[P_IRMAX] ** 2 - ird_ref ** 2), irq_ref)
+    wslip = wp - wr
+    siglr = tp[P_SIGLR]
+    if ts[S_CB] > 0.5:
+        # crowbar: rotor shorted through R_cb (nominal frame)
+        vrr = -tp[P_CBR] * irr
+        vri = -tp[P_CBR] * iri
+        # bumpless re-entry: integrators track the applied voltage minus feed-forward
+        vsd_ = -(vri * cp_ - vrr * sp_)
+        vsq_ = vrr * cp_ + vri * sp_
+        ffd = -wslip * siglr * ir_sq
+        ffq = wslip * (siglr * ir_sd + lm / ls * psis)
+        ts[S_XRD] = vsd_ - ffd
+        ts[S_XRQ] = vsq_ - ffq
+    else:
+        ed = ird_ref - ir_sd
+        eq = irq_ref - ir_sq
+        ffd = -wslip * siglr * ir_sq
+        ffq = wslip * (siglr * ir_sd + lm / ls * psis)
+        xd = ts[S_XRD] + tp[P_KIR] * ed * dt
+        xq = ts[S_XRQ] + tp[P_KIR] * eq * dt
+        vd = tp[P_KPR] * ed + xd + ffd
+        vq = tp[P_KPR] * eq + xq + ffq
+        vmax = tp[P_VRMAX] * vdc
+        vm = math.sqrt(vd * vd + vq * vq)
+        if vm > vmax:
+            sc = vmax / vm
+            vd *= sc
+            vq *= sc
+            xd = vd - tp[P_KPR] * ed - ffd
+            xq = vq - tp[P_KPR] * eq - ffq
+        ts[S_XRD] = xd
+        ts[S_XRQ] = xq
+        # sfo -> pll frame (multiply by -j) -> nominal frame (rotate by thp)
+        vpr, vpi = vq, -vd
+        vrr = vpr * cp_ - vpi * sp_
+        vri = vpi * cp_ + vpr * sp_
+    ts[S_VRD] = vrr
+    ts[S_VRQ] = vri
+    p_rotor = vrr * irr + vri * iri          # power into the rotor (drawn from the DC link)
+    # --- GSC: DC voltage and reactive current control (PLL frame), current into converter jg = -i_g
+    jgpr = jgr * cp_ + jgi * sp_
+    jgpi = jgi * cp_ - jgr * sp_
+    edc = vdc - tp[P_VDCREF]
+    ts[S_XDC] += tp[P_KIDC] * edc * dt
+    if ts[S_XDC] > tp[P_IGMAX]:
+        ts[S_XDC] = tp[P_IGMAX]
+    elif ts[S_XDC] < -tp[P_IGMAX]:
+        ts[S_XDC] = -tp[P_IGMAX]
+    vpc = vpd if vpd > 0.2 else 0.2
+    igd = tp[P_KPDC] * edc + ts[S_XDC] - p_rotor / vpc
+    igq = 0.0
+    if igd > tp[P_IGMAX]:
+        igd = tp[P_IGMAX]
+    elif igd < -tp[P_IGMAX]:
+        igd = -tp[P_IGMAX]
+    jd_ref, jq_ref = -igd, -igq
+    ed_ = jd_ref - jgpr
+    eq_ = jq_ref - jgpi
+    xgd = ts[S_XGD] + tp[P_KIG] * ed_ * dt
+    xgq = ts[S_XGQ] + tp[P_KIG] * eq_ * dt
+    xf, rf = tp[P_XF], tp[P_RF]
+    # e_g = v - R j - j w X j - PI(j* - j)
+    egd = vpd - rf * jgpr + wp * xf * jgpi - (tp[P_KPG] * ed_ + xgd)
+    egq = vpq - rf * jgpi - wp * xf * jgpr - (tp[P_KPG] * eq_ + xgq)
+    emax = tp[P_EGMAX] * vdc
+    em = math.sqrt(egd * egd + egq * egq)
+    if em > emax:
+        sc = emax / em
+        egd *= sc
+        egq *= sc
+    else:
+        ts[S_XGD] = xgd
+        ts[S_XGQ] = xgq
+    # power into the GSC from the AC side at the converter EMF (pu)
+    p_gsc = egd * jgpr + egq * jgpi
+    # --- DC link with chopper
+    if ts[S_CH] < 0.5:
+        if vdc > tp[P_CHVON]:
+            ts[S_CH] = 1.0
+    elif vdc < tp[P_CHVON] - 0.05:
+        ts[S_CH] = 0.0
+    p_ch = 0.0
+    if ts[S_CH] > 0.5:
+        p_ch = tp[P_CHK] * vdc * vdc
+    vdcc = vdc if vdc > 0.3 else 0.3
+    vdc_new = vdc + dt * (-p_rotor + p_gsc - p_ch) / (tp[P_TAUDC] * vdcc)
+    if vdc_new < 0.05:
+        vdc_new = 0.05
+    ts[S_VDC] = vdc_new
+    # --- mechanics: aero, pitch servo, two-mass drive train
+    beta = ts[S_BETA]
+    rate = (tin[I_PITCH] - beta) / tp[P_TAUP]
+    if rate > tp[P_RATEP]:
+        rate = tp[P_RATEP]
+    elif rate < -tp[P_RATEP]:
+        rate = -tp[P_RATEP]
+    beta += rate * dt
+    if beta > tp[P_BMAX]:
+        beta = tp[P_BMAX]
+    elif beta < tp[P_BMIN]:
+        beta = tp[P_BMIN]
+    ts[S_BETA] = beta
+    wind = tin[I_WIND]
+    wt = ts[S_WT]
+    if wind > 0.1:
+        lam = tp[P_LOPT] * (wt / tp[P_WTRATED]) * (tp[P_VRATED] / wind)
+        cp = cp_coefficient(lam, beta, tp[P_C1], tp[P_C2], tp[P_C3], tp[P_C4], tp[P_C5], tp[P_C6])
+        pm = tp[P_PRATED] * (cp / tp[P_CPMAX]) * (wind / tp[P_VRATED]) ** 3
+    else:
+        pm = 0.0
+    wtc = wt if wt > 0.05 else 0.05
+    tm = pm / wtc
+    te = -lm * (irr * isi - iri * isr)   # generator torque = -Im(conj(psi_s) i_s) = -Lm Im(conj(ir) is)
+    ts[S_TE] = te
+    ts[S_TM] = tm
+    tsh = tp[P_KSH] * ts[S_TW] + tp[P_DSH] * (wt - wr)
+    ts[S_TSH] = tsh
+    if ts[S_LOCK] < 0.5:
+        wt_new = wt + dt * (tm - tsh) / (2.0 * tp[P_HT])
+        wr_new = wr + dt * (tsh - te) / (2.0 * tp[P_HG])
+        ts[S_TW] += dt * wb * (wt_new - wr_new)
+        ts[S_WT] = wt_new
+        ts[S_WR] = wr_new
+    # --- rotor flux (nominal frame, w_frame = 1 pu): exact rotation + Euler forcing
+    ang = -(1.0 - wr) * wb * dt
+    ca, sa = math.cos(ang), math.sin(ang)
+    fr = vrr - rr * irr
+    fi = vri - rr * iri
+    npsr = psr * ca - psi_ * sa + wb * dt * fr
+    npsi = psr * sa + psi_ * ca + wb * dt * fi
+    ts[S_PSIRD] = npsr
+    ts[S_PSIRQ] = npsi
+    # --- machine EMF e''' = (Lm/Lr)(vr - (Rr/Lr) psi_r + j wr psi_r), predicted for t + dt
+    wr = ts[S_WR]
+    k = lm / lr
+    emr = k * (vrr - rr / lr * npsr - wr * npsi)
+    emi = k * (vri - rr / lr * npsi + wr * npsr)
+    th1 = th0 + w0 * dt
+    c1, s1 = math.cos(th1), math.sin(th1)
+    er = (emr * c1 - emi * s1) * vbpk
+    ei = (emi * c1 + emr * s1) * vbpk
+    e_m[0] = er
+    e_m[1] = -0.5 * er + A_IM * ei
+    e_m[2] = -0.5 * er - A_IM * ei
+    # GSC EMF: PLL frame -> stationary at theta_pll(t+dt)
+    ts[S_THPLL] = thp + (wp - 1.0) * wb * dt
+    if ts[S_THPLL] > math.pi:
+        ts[S_THPLL] -= 2.0 * math.pi
+    elif ts[S_THPLL] < -math.pi:
+        ts[S_THPLL] += 2.0 * math.pi
+    thg = th1 + ts[S_THPLL]
+    cg, sg = math.cos(thg), math.sin(thg)
+    gr = (egd * cg - egq * sg) * vbpk
+    gi = (egq * cg + egd * sg) * vbpk
+    e_g[0] = gr
+    e_g[1] = -0.5 * gr + A_IM * gi
+    e_g[2] = -0.5 * gr - A_IM * gi
+    ts[S_EGD] = egd
+    ts[S_EGQ] = egq
+    return 0.0
+
+
+@njit(cache=True)
+def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
+                   vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h):
+    """One (half) step of the nodal solution: builds rhs, solves, updates group states.
+    half = 0: trapezoidal; 1: backward-Euler half step (critical damping adjustment)."""
+    for i in range(n):
+        rhs[i] = 0.0
+    G = g_m.shape[0]
+    sa = 1 if half == 0 else 3
+    sb = 2 if half == 0 else 4
+    ih = np.empty(3)
+    for g in range(G):
+        m = g_m[g]
+        for r in range(m):
+            h = 0.0
+            for c in range(m):
+                h += g_K[g, sa, r, c] * g_u[g, c] + g_K[g, sb, r, c] * g_j[g, c]
+            ih[r] = h
+        for r in range(m):
+            val = -ih[r]
+            for c in range(m):
+                val += g_K[g, 0, r, c] * g_e[g, c]
+            for q in range(4):
+                nd = g_node[g, r, q]
+                if nd < 0:
+                    break
+                rhs[nd] += g_coef[g, r, q] * val
+        # stash history for the post-update
+        for r in range(m):
+            g_j[g, r] = ih[r]   # temporarily holds Ih
+    for k in range(inj_node.shape[0]):
+        for p in range(3):
+            rhs[inj_node[k, p]] += inj_val[k, p]
+    for pp in range(pt_node.shape[0]):
+        for p in range(3):
+            rhs[pt_node[pp, p]] -= pt_h[pp, p]
+    for r in range(vs_a.shape[0]):
+        rhs[N + r] = vs_amp[r] * math.cos(w0 * t + vs_phase[r])
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Minv[i, j] * rhs[j]
+        x[i] = s
+    for g in range(G):
+        m = g_m[g]
+        u = np.zeros(3)
+        for r in range(m):
+            s = 0.0
+            for q in range(4):
+                nd = g_node[g, r, q]
+                if nd < 0:
+                    break
+                s += g_coef[g, r, q] * x[nd]
+            u[r] = s - g_e[g, r]
+        for r in range(m):
+            s = g_j[g, r]
+            for c in range(m):
+                s += g_K[g, 0, r, c] * u[c]
+            ih[r] = s
+        for r in range(m):
+            g_u[g, r] = u[r]
+            g_j[g, r] = ih[r]
+
+
+@njit(cache=True)
+def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
+            g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
+            sw_kind, sw_a, sw_b, sw_g, sw_row, sw_closed, sw_pending, sw_iprev,
+            vs_a, vs_amp, vs_phase,
+            inj_node, inj_ph0, inj_ph1, ramp_k, ramp_n, inj_val,
+            ge_group, ge_ph0, ge_ph1,
+            pt_node, pt_inj, pt_thev, pt_b0, pt_a, pt_b, pt_vh, pt_ih, pt_h,
+            mt_node, dft_buf, dft_pos, dft_sum, dft_ph, nwin, frac,
+            tb_p, tb_s, tb_in, tb_acc, tb_grp, tb_node, tb_meter,
+            out_v, out_i, out_t):
+    """Advance up to n_steps steps. Returns the number of steps done; it stops early (after the step) when a
+    pending switch opening reaches its current zero (the caller changes topology and resumes with CDA)."""
+    n = Minv.shape[0]
+    P = pt_node.shape[0]
+    NM = mt_node.shape[0]
+    NSIG = 2 * P + NM
+    sig = np.zeros((NSIG, 3))
+    B = nwin + 2
+    e_m = np.zeros(3)
+    e_g = np.zeros(3)
+    for s in range(n_steps):
+        k = k0 + s
+        nsub = 2 if (cda_first and s == 0) else 1
+        for sub in range(nsub):
+            if nsub == 2:
+                t = (k + 0.5 * (sub + 1)) * dt
+                half = 1
+            else:
+                t = (k + 1) * dt
+                half = 0
+            fr = (ramp_k + s + 1.0) / ramp_n
+            if fr > 1.0:
+                fr = 1.0
+            wt = w0 * t
+            for q in range(inj_node.shape[0]):
+                Ire = inj_ph0[q].real + fr * (inj_ph1[q].real - inj_ph0[q].real)
+                Iim = inj_ph0[q].imag + fr * (inj_ph1[q].imag - inj_ph0[q].imag)
+                for p in range(3):
+                    ang = wt - 2.0 * math.pi * p / 3.0
+                    inj_val[q, p] = SQ2 * (Ire * math.cos(ang) - Iim * math.sin(ang))
+            for q in range(ge_group.shape[0]):
+                Ere = ge_ph0[q].real + fr * (ge_ph1[q].real - ge_ph0[q].real)
+                Eim = ge_ph0[q].imag + fr * (ge_ph1[q].imag - ge_ph0[q].imag)
+                for p in range(3):
+                    ang = wt - 2.0 * math.pi * p / 3.0
+                    g_e[ge_group[q], p] = SQ2 * (Ere * math.cos(ang) - Eim * math.sin(ang))
+            _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
+                           vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h)
+        t = (k + 1) * dt
+        out_t[s] = t
+        # --- boundary ports: FDNE recursion, boundary current i_b (into the external network)
+        for pp in range(P):
+            order = pt_a.shape[1]
+            for p in range(3):
+                v = x[pt_node[pp, p]]
+                ib = pt_b0[pp] * v + pt_h[pp, p]
+                ifd = ib
+                q = pt_inj[pp]
+                if q >= 0:
+                    ib -= inj_val[q, p]
+                gq = pt_thev[pp]
+                if gq >= 0:
+                    ib += g_j[gq, p]
+                # shift histories
+                for i in range(order - 1, 0, -1):
+                    pt_vh[pp, p, i] = pt_vh[pp, p, i - 1]
+                    pt_ih[pp, p, i] = pt_ih[pp, p, i - 1]
+                pt_vh[pp, p, 0] = v
+                pt_ih[pp, p, 0] = ifd
+                h = 0.0
+                for i in range(order):
+                    h += -pt_a[pp, i] * pt_ih[pp, p, i] + pt_b[pp, i] * pt_vh[pp, p, i]
+                pt_h[pp, p] = h
+                out_v[pp, s, p] = v
+                out_i[pp, s, p] = ib
+                sig[pp, p] = v
+                sig[P + pp, p] = ib
+        for mm in range(NM):
+            for p in range(3):
+                sig[2 * P + mm, p] = x[mt_node[mm, p]]
+        # --- one-cycle DFT (trapezoid over exactly one nominal period, fractional end interpolated)
+        wt = w0 * t
+        cw, sw = math.cos(wt), math.sin(wt)
+        pos = (dft_pos[0] + 1) % B
+        dft_pos[0] = pos
+        for z in range(NSIG):
+            ar, ai = _space_vector(sig[z, 0], sig[z, 1], sig[z, 2])
+            zr = (ar * cw + ai * sw) / SQ2
+            zi = (ai * cw - ar * sw) / SQ2
+            znew = complex(zr, zi)
+            old = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1] leaves the running sum
+            dft_sum[z] += znew - old
+            dft_buf[z, pos] = znew
+            zw = dft_buf[z, (pos + 2) % B]           # z[k - nwin]
+            zw1 = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1]
+            zend = zw + frac * (zw1 - zw)
+            integ = dft_sum[z] - 0.5 * (znew + zw) + frac * 0.5 * (zw + zend)
+            dft_ph[z] = integ / (nwin + frac)
+        # --- switches: currents, pending openings at current zero
+        stop = False
+        for w in range(sw_kind.shape[0]):
+            a, b = sw_a[w], sw_b[w]
+            va = x[a] if a >= 0 else 0.0
+            vb = x[b] if b >= 0 else 0.0
+            if sw_kind[w] == 0:
+                i_sw = sw_g[w] * (va - vb)
+            else:
+                i_sw = x[sw_row[w]] if sw_closed[w] else 0.0
+            if sw_pending[w] == 1 and sw_closed[w]:
+                if i_sw == 0.0 or (i_sw > 0.0) != (sw_iprev[w] > 0.0):
+                    sw_pending[w] = 2   # caller opens it now
+                    stop = True
+            sw_iprev[w] = i_sw
+        # --- turbines
+        for tt in range(tb_p.shape[0]):
+            nd = tb_node[tt]
+            gm, gg = tb_grp[tt, 0], tb_grp[tt, 1]
+            mi = tb_meter[tt]
+            vp = abs(dft_ph[2 * P + mi]) * tb_p[tt, P_VPINV] if mi >= 0 else 1.0
+            _turbine_step(tb_p[tt], tb_s[tt], tb_in[tt], tb_acc[tt], x[nd[0]], x[nd[1]], x[nd[2]],
+                          g_j[gm, 0], g_j[gm, 1], g_j[gm, 2], g_j[gg, 0], g_j[gg, 1], g_j[gg, 2],
+                          w0 * t, w0, dt, vp, e_m, e_g)
+            for p in range(3):
+                g_e[gm, p] = e_m[p]
+                g_e[gg, p] = e_g[p]
+        if stop:
+            return s + 1
+    return n_steps

@@ -1,0 +1,318 @@
+"""`StudyArea`: the EMT study area built from a plain dict, advanced one exchange interval per call.
+
+Topology per turbine: DFIG (LV bus) -> transformer chain -> PCC bus -> connection R + jX -> boundary bus.
+Boundary buses carry the external-network equivalent: Thevenin (EMF behind R + jX, default) or FDNE
+(paper eq. 7) plus the Norton current phasor from the TSA node. Optional loads, lines and fault switches.
+Sign convention (DESIGN 2): i_b = y_ext * v_b + I_N is the current from the study area *into* the external
+network; phasors are RMS, phase-a, referred to the synchronous frame w0 t (t = 0 at the end of warm-up).
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+
+from . import kernel as K
+from .dfig import DfigTurbine
+from .network import Network
+from .solver import Port, Simulator
+
+TOP_KEYS = {"dt_s", "f0_hz", "exchange_steps", "s_base_mva", "warmup_s", "boundaries", "turbines", "loads",
+            "faults", "lines", "fdne_max_order", "name"}
+BOUNDARY_KEYS = {"name", "kv", "equivalent", "thevenin", "fdne", "i_norton_pu"}
+TURBINE_KEYS = {"name", "boundary", "pcc_bus", "pcc_kv", "connection", "transformers", "wind_mps", "pitch_deg",
+                "dfig"}
+FAULT_KEYS = {"name", "bus", "kind", "phase", "r_ohm", "t_on_s", "t_off_s", "switch"}
+LOAD_KEYS = {"name", "bus", "p_mw", "q_mvar"}
+LINE_KEYS = {"name", "from", "to", "length_km", "r1_ohm_km", "x1_ohm_km", "b1_us_km", "r0_ohm_km", "x0_ohm_km",
+             "b0_us_km", "sections", "exact_at_f0"}
+
+EXAMPLE_CONFIG = {
+    "name": "single-turbine",
+    "dt_s": 50e-6, "f0_hz": 60.0, "exchange_steps": 20, "s_base_mva": 100.0, "warmup_s": 0.1,
+    "boundaries": [{"name": "B1", "kv": 230.0, "equivalent": "thevenin",
+                    "thevenin": {"e_pu": 1.0, "e_deg": 0.0, "r_pu": 0.002, "x_pu": 0.02},
+                    "i_norton_pu": [0.0, 0.0]}],
+    "turbines": [{"name": "WT1", "boundary": "B1", "pcc_bus": "PCC1", "pcc_kv": 230.0,
+                  "connection": {"r_pu": 0.002, "x_pu": 0.05},
+                  "transformers": [{"s_mva": 250.0, "v1_kv": 0.69, "v2_kv": 34.5, "r_pu": 0.005, "x_pu": 0.06,
+                                    "conn": "DYg"},
+                                   {"s_mva": 250.0, "v1_kv": 34.5, "v2_kv": 230.0, "r_pu": 0.003, "x_pu": 0.08,
+                                    "conn": "DYg"}],
+                  "wind_mps": 10.0, "pitch_deg": 0.0, "dfig": {}}],
+    "loads": [],
+    "faults": [{"name": "F_PCC1", "bus": "PCC1", "kind": "3ph", "r_ohm": 0.5, "t_on_s": None, "t_off_s": None}],
+}
+
+
+def _check(d: dict, allowed: set, where: str) -> None:
+    bad = set(d) - allowed
+    if bad:
+        raise ValueError(f"{where}: unknown keys {sorted(bad)}; allowed {sorted(allowed)}")
+
+
+def _cplx(v) -> complex:
+    if isinstance(v, (list, tuple)):
+        return complex(v[0], v[1])
+    return complex(v)
+
+
+class StudyArea:
+    """EMT study area (see module doc). `advance_exchange(inputs)` advances exchange_steps steps of dt_s."""
+
+    def __init__(self, config: dict):
+        cfg = copy.deepcopy(config)
+        _check(cfg, TOP_KEYS, "study area")
+        self.cfg = cfg
+        self.dt_s = float(cfg.get("dt_s", 50e-6))
+        self.f0_hz = float(cfg.get("f0_hz", 60.0))
+        self.exchange_steps = int(cfg.get("exchange_steps", 20))
+        self.s_base_va = float(cfg.get("s_base_mva", 100.0)) * 1e6
+        self.w0 = 2 * math.pi * self.f0_hz
+        net = Network(self.dt_s, self.f0_hz)
+        self.net = net
+        self.bus_kv: dict[str, float] = {}
+        # --- boundaries
+        self.boundaries = []
+        ports = []
+        for b in cfg.get("boundaries", []):
+            _check(b, BOUNDARY_KEYS, f"boundary {b.get('name')}")
+            name, kv = b["name"], float(b["kv"])
+            self.bus_kv[name] = kv
+            zb = (kv * 1e3) ** 2 / self.s_base_va
+            ib = self.s_base_va / (math.sqrt(3) * kv * 1e3)
+            vb = kv * 1e3 / math.sqrt(3)
+            mode = b.get("equivalent", "thevenin")
+            th = {"e_pu": 1.0, "e_deg": 0.0, "r_pu": 0.0, "x_pu": 0.05, **b.get("thevenin", {})}
+            fd = {"a": [], "b": [], "b0": 0.0, "units": "pu", **b.get("fdne", {})}
+            fa, fb, fb0 = self._fdne_si(fd, zb)
+            e = th["e_pu"] * np.exp(1j * math.radians(th["e_deg"])) * vb
+            iN = _cplx(b.get("i_norton_pu", 0.0)) * ib
+            ports.append(Port(name, mode, th["r_pu"] * zb, th["x_pu"] * zb / self.w0, e, fa, fb, fb0, iN))
+            self.boundaries.append({"name": name, "kv": kv, "zb": zb, "ib": ib, "vb": vb, "mode": mode})
+        self.boundary_index = {b["name"]: i for i, b in enumerate(self.boundaries)}
+        # --- turbines
+        self.turbines: list[DfigTurbine] = []
+        self.turbine_info = []
+        meters = []
+        for t in cfg.get("turbines", []):
+            _check(t, TURBINE_KEYS, f"turbine {t.get('name')}")
+            name = t["name"]
+            bnd = t["boundary"]
+            if bnd not in self.boundary_index:
+                raise ValueError(f"turbine {name}: boundary={bnd!r}; allowed {sorted(self.boundary_index)}")
+            pcc = t.get("pcc_bus", f"{name}.pcc")
+            pcc_kv = float(t.get("pcc_kv", self.bus_kv[bnd]))
+            self.bus_kv[pcc] = pcc_kv
+            dcfg = dict(t.get("dfig", {}))
+            lv = f"{name}.lv"
+            prev = lv
+            xfs = t.get("transformers", [])
+            self.bus_kv[lv] = dcfg.get("v_kv", 0.69)
+            for i, x in enumerate(xfs):
+                nxt = pcc if i == len(xfs) - 1 else f"{name}.x{i + 1}"
+                net.add_transformer(prev, nxt, x["s_mva"], x["v1_kv"], x["v2_kv"], x.get("r_pu", 0.0),
+                                    x["x_pu"], x.get("conn", "YgYg"), name=f"{name}.xf{i}")
+                self.bus_kv[nxt] = x["v2_kv"]
+                prev = nxt
+            if not xfs:
+                raise ValueError(f"turbine {name}: at least one transformer (0.69 kV -> PCC) is required")
+            con = {"r_pu": 0.0, "x_pu": 0.05, **t.get("connection", {})}
+            zb_pcc = (pcc_kv * 1e3) ** 2 / self.s_base_va
+            net.add_rl3(pcc, bnd, con["r_pu"] * zb_pcc, con["x_pu"] * zb_pcc / self.w0, name=f"{name}.conn")
+            wt = DfigTurbine(name, dcfg, lv, pcc, pcc_kv, self.f0_hz)
+            self.turbines.append(wt)
+            if pcc not in meters:
+                meters.append(pcc)
+            self.turbine_info.append({"name": name, "boundary": bnd, "pcc": pcc, "x_pu": con["x_pu"],
+                                      "wind": float(t.get("wind_mps", 10.0)), "pitch": float(t.get("pitch_deg", 0.0)),
+                                      "q_ref_pu": wt.cfg["q_ref_mvar"] * 1e6 / wt.s_va})
+        self.turbine_index = {t["name"]: i for i, t in enumerate(self.turbine_info)}
+        # --- lines
+        for ln in cfg.get("lines", []):
+            _check(ln, LINE_KEYS, f"line {ln.get('name')}")
+            w = self.w0
+            r1, x1, b1 = ln["r1_ohm_km"], ln["x1_ohm_km"], ln.get("b1_us_km", 0.0)
+            net.add_pi_line(ln["from"], ln["to"], ln["length_km"], r1, x1 / w, max(b1, 1e-9) * 1e-6 / w,
+                            ln.get("r0_ohm_km", r1), ln.get("x0_ohm_km", x1) / w,
+                            max(ln.get("b0_us_km", b1), 1e-9) * 1e-6 / w, ln.get("sections", 1),
+                            ln.get("exact_at_f0", False), name=ln.get("name", "line"))
+        # --- loads
+        for ld in cfg.get("loads", []):
+            _check(ld, LOAD_KEYS, f"load {ld.get('name')}")
+            kv = self.bus_kv.get(ld["bus"])
+            if kv is None:
+                raise ValueError(f"load {ld.get('name')}: bus={ld['bus']!r}; allowed {sorted(self.bus_kv)}")
+            net.add_shunt_rlc3(ld["bus"], ld["p_mw"] * 1e6, ld.get("q_mvar", 0.0) * 1e6, kv * 1e3,
+                               name=ld.get("name", "load"))
+        # --- faults
+        self.faults = {}
+        for f in cfg.get("faults", []):
+            _check(f, FAULT_KEYS, f"fault {f.get('name')}")
+            kind = f.get("kind", "3ph")
+            if kind not in ("3ph", "1ph"):
+                raise ValueError(f"fault {f.get('name')}: kind={kind!r}; allowed '3ph', '1ph'")
+            nodes = net.bus(f["bus"])
+            phases = [0, 1, 2] if kind == "3ph" else ["abc".index(f.get("phase", "a"))]
+            sws = [net.add_switch(nodes[p], -1, kind=f.get("switch", "resistive"),
+                                  r_on_ohm=max(f.get("r_ohm", 0.01), 1e-6), closed=False, name=f["name"])
+                   for p in phases]
+            self.faults[f["name"]] = sws
+        self.sim = Simulator(net, ports, meters, self.turbines, cfg.get("fdne_max_order", 8))
+        for f in cfg.get("faults", []):
+            if f.get("t_on_s") is not None:
+                self.schedule_fault(f["name"], f["t_on_s"], f.get("t_off_s"))
+        self.exchange_count = 0
+        self._initialise(float(cfg.get("warmup_s", 0.1)))
+
+    # ---------------------------------------------------------------- helpers
+    def _fdne_si(self, fd: dict, zb: float):
+        units = fd.get("units", "pu")
+        if units not in ("pu", "S"):
+            raise ValueError(f"fdne units={units!r}; allowed 'pu' (system base at the boundary kV), 'S'")
+        sc = 1.0 / zb if units == "pu" else 1.0
+        return list(fd.get("a", [])), [x * sc for x in fd.get("b", [])], float(fd.get("b0", 0.0)) * sc
+
+    def _initialise(self, warmup_s: float) -> None:
+        """Phasor steady state with the turbines as PQ sources, EMT states set from it, then a short
+        speed-locked warm-up over negative time so that t = 0 at its end."""
+        sim, net = self.sim, self.net
+        n_w = int(round(warmup_s / self.dt_s))
+        sim.k = -n_w
+        a = np.exp(2j * np.pi / 3)
+        vlv = [1.0 + 0j for _ in self.turbines]
+        skip = set()
+        for t in self.turbines:
+            skip |= {t.g_machine, t.g_gsc}
+        for it in range(60):
+            inj = {}
+            res = []
+            for i, t in enumerate(self.turbines):
+                info = self.turbine_info[i]
+                s, isv, jg, em, eg = t.steady_state(vlv[i], info["wind"], info["pitch"], info["q_ref_pu"])
+                res.append((s, isv, jg, em, eg))
+                I = -(isv + jg) * t.ib_rms
+                for ph, nd in enumerate(net.bus(t.bus_lv)):
+                    inj[nd] = inj.get(nd, 0) + I * a ** (-ph)
+            X = sim.phasor_solution(inj, skip_groups=skip)
+            new = [Simulator.pos_seq(X[list(net.bus(t.bus_lv))]) / t.vb_rms for t in self.turbines]
+            err = max([abs(x - y) for x, y in zip(new, vlv)] + [0.0])
+            vlv = new
+            if err < 1e-11:
+                break
+        emf = {}
+        for i, t in enumerate(self.turbines):
+            s, isv, jg, em, eg = res[i]
+            sim.tb_s[i] = s
+            sim.tb_s[i, K.S_LOCK] = 1.0
+            sim.tb_in[i, K.I_WIND] = self.turbine_info[i]["wind"]
+            sim.tb_in[i, K.I_PITCH] = self.turbine_info[i]["pitch"]
+            sim.tb_in[i, K.I_QREF] = self.turbine_info[i]["q_ref_pu"]
+            sim.tb_in[i, K.I_VREF] = t.cfg["v_ref_pu"]
+            emf[t.g_machine] = em * t.vb_rms * a ** (-np.arange(3))
+            emf[t.g_gsc] = eg * t.vb_rms * a ** (-np.arange(3))
+        self.init_phasors = X
+        sim.init_from_phasors(X, emf)
+        # EMFs used by the first step are the predictions for t + dt
+        rot1 = np.exp(1j * self.w0 * (sim.k + 1) * self.dt_s)
+        for g, E in emf.items():
+            sim.g_e[g, :3] = np.real(np.sqrt(2) * E * rot1)
+        if n_w > 0:
+            sim.run(n_w)
+        sim.tb_s[:, K.S_LOCK] = 0.0
+        sim.tb_acc[:] = 0.0
+
+    # ----------------------------------------------------------------- events
+    def schedule_fault(self, name: str, t_on_s: float, t_off_s: float | None = None) -> None:
+        """Close fault `name` at t_on_s and (optionally) clear it at t_off_s (each phase at its current zero)."""
+        if name not in self.faults:
+            raise ValueError(f"fault {name!r}; allowed {sorted(self.faults)}")
+        for s in self.faults[name]:
+            self.sim.schedule_switch(t_on_s, s, True)
+            if t_off_s is not None:
+                self.sim.schedule_switch(t_off_s, s, False)
+
+    def set_fault(self, name: str, on: bool) -> None:
+        """Apply or clear fault `name` at the start of the next exchange."""
+        self.schedule_fault(name, self.t_s) if on else [self.sim.schedule_switch(self.t_s, s, False)
+                                                         for s in self.faults[name]]
+
+    def set_fdne(self, port: str | int, coeffs: dict) -> None:
+        """Hot-swap the FDNE of boundary `port` between steps. coeffs: {'a': [...], 'b': [...], 'b0': float,
+        'units': 'pu' | 'S'} (recursion I(k) = -sum a_i I(k-i) + b0 V(k) + sum b_i V(k-i), per phase)."""
+        i = self.boundary_index[port] if isinstance(port, str) else int(port)
+        b = self.boundaries[i]
+        if b["mode"] != "fdne":
+            raise ValueError(f"boundary {b['name']}: equivalent is {b['mode']!r}; set_fdne needs 'fdne'")
+        a, bb, b0 = self._fdne_si({"units": "pu", **coeffs}, b["zb"])
+        self.sim.set_fdne(i, a, bb, b0)
+
+    @property
+    def t_s(self) -> float:
+        return self.sim.k * self.dt_s
+
+    # --------------------------------------------------------------- exchange
+    def advance_exchange(self, inputs: dict | None = None) -> dict:
+        """Advance one exchange interval. inputs (all optional, keyed by boundary / turbine name):
+        i_norton_pu {b: complex | [re, im]}, e_thevenin_pu {b: ...}, pitch_cmd_deg {t: deg}, wind_mps {t: m/s},
+        q_ref_mvar {t: Mvar}, v_ref_pu {t: pu}. Phasor inputs ramp linearly over the interval."""
+        inputs = inputs or {}
+        sim = self.sim
+        for name, v in inputs.get("i_norton_pu", {}).items():
+            i = self.boundary_index[name]
+            sim.inj_ph1[sim.port_inj[i]] = -_cplx(v) * self.boundaries[i]["ib"]
+        for name, v in inputs.get("e_thevenin_pu", {}).items():
+            i = self.boundary_index[name]
+            q = list(sim.ge_port).index(i)
+            sim.ge_ph1[q] = _cplx(v) * self.boundaries[i]["vb"]
+        for key, idx in (("pitch_cmd_deg", K.I_PITCH), ("wind_mps", K.I_WIND), ("v_ref_pu", K.I_VREF)):
+            for name, v in inputs.get(key, {}).items():
+                sim.tb_in[self.turbine_index[name], idx] = float(v)
+        for name, v in inputs.get("q_ref_mvar", {}).items():
+            i = self.turbine_index[name]
+            sim.tb_in[i, K.I_QREF] = float(v) * 1e6 / self.turbines[i].s_va
+        sim.tb_acc[:] = 0.0
+        n = self.exchange_steps
+        sim.run(n)
+        self.exchange_count += 1
+        return self.measurements()
+
+    def measurements(self) -> dict:
+        """Measurements of the last exchange (pu on s_base_mva unless the key says otherwise)."""
+        sim = self.sim
+        P = len(self.boundaries)
+        out = {"t_s": self.t_s, "step": int(sim.k), "exchange": self.exchange_count, "boundaries": {},
+               "turbines": {}}
+        for i, b in enumerate(self.boundaries):
+            v = sim.dft_ph[i] / b["vb"]
+            ib = sim.dft_ph[P + i] / b["ib"]
+            out["boundaries"][b["name"]] = {
+                "v_pu": v, "i_pu": ib,
+                "v_mag_pu": abs(v), "v_ang_deg": math.degrees(np.angle(v)),
+                "i_mag_pu": abs(ib), "i_ang_deg": math.degrees(np.angle(ib)),
+                "v_samples_kv": sim._last_v[i] * 1e-3, "i_samples_ka": sim._last_i[i] * 1e-3,
+            }
+        for i, t in enumerate(self.turbines):
+            info = self.turbine_info[i]
+            s, acc = sim.tb_s[i], sim.tb_acc[i]
+            nacc = max(acc[K.A_N], 1.0)
+            mi = sim.meters.index(info["pcc"])
+            vp = sim.dft_ph[2 * P + mi] / (t.pcc_kv * 1e3 / math.sqrt(3))
+            bi = self.boundary_index[info["boundary"]]
+            vb = sim.dft_ph[bi] / self.boundaries[bi]["vb"]
+            sva = t.s_va
+            out["turbines"][t.name] = {
+                "omega_r_pu": float(s[K.S_WR]), "omega_t_pu": float(s[K.S_WT]),
+                "p_e_mw": float(acc[K.A_P] / nacc * sva * 1e-6), "q_mvar": float(acc[K.A_Q] / nacc * sva * 1e-6),
+                "p_stator_mw": float(acc[K.A_PSTAT] / nacc * sva * 1e-6),
+                "pitch_deg": float(s[K.S_BETA]), "pitch_cmd_deg": float(sim.tb_in[i, K.I_PITCH]),
+                "v_pcc_pu": abs(vp), "v_pcc_phasor_pu": vp, "v_boundary_phasor_pu": vb,
+                "v_terminal_pu": float(s[K.S_VS]), "x_pu": info["x_pu"],
+                "t_mech_pu": float(s[K.S_TM]), "t_shaft_pu": float(s[K.S_TSH]), "t_elec_pu": float(s[K.S_TE]),
+                "p_mech_mw": float(s[K.S_TM] * s[K.S_WT] * sva * 1e-6),
+                "wind_mps": float(sim.tb_in[i, K.I_WIND]), "v_dc_pu": float(s[K.S_VDC]),
+                "crowbar_on": bool(s[K.S_CB] > 0.5), "crowbar_count": int(s[K.S_CBN]),
+                "p_ref_mw": float(s[K.S_PREF] * sva * 1e-6), "s_base_mva": sva * 1e-6,
+            }
+        return out
