@@ -99,6 +99,7 @@ class PitchController:
         self.initialised = False
         self.n_invalid = 0
         self.n_stale = 0
+        self.emitted = False
         self.telemetry = self._blank_telemetry()
 
     def _blank_telemetry(self) -> dict:
@@ -121,7 +122,11 @@ class PitchController:
         for key in self.required_keys():
             if m.get(key) is None:
                 problems.append(f"bad_{key}" if key in meas else f"missing_{key}")
+        problems += self._extra_problems(m)
         return m, problems
+
+    def _extra_problems(self, m: dict) -> list[str]:
+        return []
 
     def limit(self, raw_deg: float, flags: set) -> float:
         p = self.params
@@ -161,7 +166,7 @@ class PitchController:
             flags.add("gap")
         if not self.initialised:
             pm = m.get("pitch_deg")
-            if pm is not None:  # bumpless start from the measured pitch
+            if pm is not None and not self.emitted:  # bumpless start from the measured pitch
                 self.last_cmd_deg = min(max(pm, self.params["pitch_min_deg"]), self.params["pitch_max_deg"])
             flags.add("init")
         self.last_t_s = t
@@ -183,6 +188,7 @@ class PitchController:
         return self._output(cmd, flags, held=False, mode=self.telemetry["mode"])
 
     def _output(self, cmd: float, flags: set, held: bool, mode: str) -> dict:
+        self.emitted = True
         out = dict(self.telemetry)
         out.update({"pitch_cmd_deg": float(cmd), "mode": mode, "held": held, "clamped": "clamped" in flags,
                     "rate_limited": "rate_limited" in flags, "flags": sorted(flags), "n_invalid": self.n_invalid,
@@ -347,6 +353,18 @@ class STRController(PitchController):
         if self.params["rls_input"] == "measured":
             keys.append("pitch_deg")
         return tuple(keys)
+
+    def _extra_problems(self, m):
+        if self.params["pe_source"] == "auto":
+            has_ph = all(m.get(k) is not None for k in PHASOR_KEYS)
+            has_meas = m.get("p_e_mw") is not None and (m.get("rated_mw") is not None or self.params["rated_mw"] > 0)
+            if not (has_ph or has_meas):
+                return ["no_power_measurement"]
+        if self.params["pe_source"] == "measured" and m.get("rated_mw") is None and self.params["rated_mw"] <= 0:
+            return ["missing_rated_mw"]
+        if self.params["x_base_mva"] > 0 and m.get("rated_mw") is None and self.params["rated_mw"] <= 0:
+            return ["missing_rated_mw"]
+        return []
 
     def reset(self):
         super().reset()

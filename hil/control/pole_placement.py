@@ -118,12 +118,17 @@ def design(a1, a2, b1, b2, alpha: float, extra_pole="paper", r1_max: float = 0.9
         return Design(False, flags={"b_sum_zero"}, reason="b1 + b2 = 0: no static gain, integral action impossible")
     M = sylvester(a1, a2, b1, b2)
     scale = np.diag([1.0, 1.0 / bn, 1.0 / bn, 1.0 / bn])  # column scaling: b-columns to unit size
-    cond = float(np.linalg.cond(M @ scale))
+    sv = np.linalg.svd(M @ scale, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     if not math.isfinite(cond) or cond > cond_max:
         return Design(False, cond=cond, flags={"common_factor"},
                       reason=f"A and B (nearly) share a root: condition number {cond:.3g} > {cond_max:g}")
-    roots = np.roots([1.0, a1, a2])  # roots in q of q^2 + a1 q + a2
-    rho = float(np.max(np.abs(roots))) if roots.size else 0.0
+    disc = a1 * a1 - 4.0 * a2  # roots in q of q^2 + a1 q + a2
+    if disc >= 0.0:
+        sq = math.sqrt(disc)
+        rho = max(abs(-a1 + sq), abs(-a1 - sq)) / 2.0
+    else:
+        rho = math.sqrt(a2)
     alpha0 = float(alpha)
     if rho * alpha0 > pole_max:
         alpha0 = pole_max / rho
