@@ -14,6 +14,11 @@ def _load(args):
         v = getattr(args, flag, None)
         if v is not None:
             overrides.append(f"{key}={json.dumps(v)}")
+    ctrl = getattr(args, "controller", None)
+    if ctrl == "external":
+        overrides.append('nodes.controller={kind="external", hint="e.g. python nodes/controller_template.py"}')
+    elif ctrl:
+        overrides.append(f"nodes.controller.controller={json.dumps(ctrl)}")
     return config.load(args.config, overrides)
 
 
@@ -82,6 +87,7 @@ def _common(p, record=True):
     if record:
         p.add_argument("--record", metavar="FILE.mcap", help="record every message to this MCAP file")
     p.add_argument("--run-id", help="override run.id")
+    p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="pitch controller")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
 
 
@@ -94,6 +100,8 @@ def register(sub):
     p.add_argument("--record", metavar="FILE.mcap", help="record every message to this MCAP file")
     p.add_argument("--run-id", help="override run.id")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
+    p.add_argument("--controller", choices=("str", "pi", "none", "external"),
+                   help="pitch controller of the [nodes.controller] node; external: start your own")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--verbose", "-v", action="store_true", help="echo every node's log lines")
     p.set_defaults(func=cmd_run)

@@ -130,7 +130,15 @@ class Launcher:
         t_start = time.monotonic()
         failed: tuple[str, int] | None = None
         try:
+            from hil.runtime import registry
+
             for name in order:
+                if registry.resolve(self.cfg["nodes"][name]["kind"]).EXTERNAL:
+                    hint = self.cfg["nodes"][name].get("hint") or "your own process"
+                    print(f"hil run: waiting for external node '{name}' ({hint}) on run '{run_id}', bus "
+                          f"{', '.join(busmod.connect_endpoints(self.cfg['bus']))}; it must declare "
+                          f"hil/{run_id}/alive/{name} within {self.cfg['run']['start_timeout_s']} s", file=sys.stderr)
+                    continue
                 argv = [sys.executable, "-m", "hil", "node", name, "--config", str(cfg_path)]
                 self.procs[name] = NodeProcess(name, argv, self.log_dir, env, self.echo)
             failed = self._supervise(clock_name, t_start)

@@ -8,6 +8,7 @@ from typing import Iterator
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from hil.runtime import messages  # noqa: F401  (registers the runtime and public types)
 from hil.runtime import wire
 
 
@@ -37,8 +38,13 @@ def iter_messages(path, topics: str | None = None, decode: bool = True) -> Itera
                     continue
                 try:
                     yield channel.topic, message.log_time, wire.decode(message.data)
-                except wire.WireError:
-                    continue
+                except wire.WireError as e:
+                    if e.reason != "unknown_type":
+                        continue  # recorded as sent, but not a valid message
+                    try:
+                        yield channel.topic, message.log_time, wire.decode_unchecked(message.data)
+                    except Exception:
+                        continue
     except (McapError, EOFError, ValueError, KeyError, OSError) as e:
         if isinstance(e, RecordingError):
             raise

@@ -131,6 +131,7 @@ class NodeBase:
 
     KIND = ""
     CLOCK = False
+    EXTERNAL = False     # True: the launcher does not start it (someone else's process takes the name)
     PARAMS: dict[str, Spec] = {}
 
     def __init__(self, name: str, params: dict, ctx: Context):

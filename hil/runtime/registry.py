@@ -11,6 +11,8 @@ import sys
 # kind -> "module:Class" (imported lazily, so listing kinds imports no physics)
 NODE_KINDS: dict[str, str] = {
     "recorder": "hil.runtime.recorder:RecorderNode",
+    "controller": "nodes.controller:ControllerNode",
+    "external": "nodes.external:ExternalNode",
 }
 
 

@@ -287,6 +287,16 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
                    wall_ns=obj["wall_ns"], seq=obj["seq"], v=obj["v"])
 
 
+def decode_unchecked(payload: bytes) -> Message:
+    """Decode a message of a type this process does not know (reading recordings): header checked, body as sent,
+    typed arrays turned into numpy arrays."""
+    obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    body = {k: (_decode_array(k, v, Field("f64[]", finite=False)) if isinstance(v, dict) and "dtype" in v else v)
+            for k, v in obj["body"].items()}
+    return Message(type=obj["type"], body=body, run=obj["run"], src=obj["src"], k=obj["k"], t_s=float(obj["t_s"]),
+                   wall_ns=obj["wall_ns"], seq=obj["seq"], v=obj["v"])
+
+
 @dataclass
 class RejectCounter:
     """Counts dropped messages per reason and logs once per reason per second (never raises)."""

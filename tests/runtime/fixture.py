@@ -71,3 +71,45 @@ class PiNode(Responder):
         self.integral += e * self.ctx.exchange_period_s
         u = float(np.clip(self.params["kp"] * e + self.params["ki"] * self.integral, -100, 100))
         return {"u": {"u": u}}
+
+
+class TurbinePlantNode(ClockNode):
+    """Fixture clock node for controller tests: hil.control's one-mass turbine plant behind the public turbine and
+    pitch key expressions (name it 'emt' in the config)."""
+
+    KIND = "fixture_turbine"
+    PARAMS = {
+        "wind_mps": Spec(float, 13.0, "mean wind [m/s]"), "wind_step_mps": Spec(float, 3.0, "wind step at 1 s [m/s]"),
+        "period_steps": Spec(int, 10, "controller period [exchange steps]", lo=1),
+        "turbines": Spec(list, ["wt1"], item=str), "controller": Spec(str, "controller"),
+    }
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        from hil.control.plant import TurbinePlant
+
+        self.plants = {w: TurbinePlant(omega_r_pu=1.2) for w in params["turbines"]}
+        self.cmd = {w: 0.0 for w in params["turbines"]}
+
+    def inputs(self):
+        return [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.params["period_steps"])
+                for w in self.params["turbines"]]
+
+    def outputs(self):
+        return {f"turbine/{w}": Output("turbine", "loop") for w in self.params["turbines"]}
+
+    def step(self, k, t_s, inputs):
+        p = self.params
+        wind = p["wind_mps"] + (p["wind_step_mps"] if t_s >= 1.0 else 0.0)
+        out = {}
+        for w, plant in self.plants.items():
+            msg = inputs[f"{p['controller']}/pitch/{w}"]
+            if msg is not None:
+                self.cmd[w] = msg.body["pitch_cmd_deg"]
+            plant.step(self.cmd[w], wind, self.ctx.exchange_period_s)
+            if k % p["period_steps"] == 0:
+                m = plant.measurements(wind)
+                out[f"turbine/{w}"] = {key: m[key] for key in (
+                    "omega_r_pu", "p_e_mw", "rated_mw", "pitch_deg", "t_mech_pu", "v_pcc_pu", "v_pcc_ang_rad",
+                    "v_b_mag_pu", "v_b_ang_rad", "x_pu")}
+        return out

@@ -1,0 +1,79 @@
+"""Controller node: one pitch controller per wind turbine (str | pi | none), a thin adapter over hil.control.
+
+Subscribes hil/<run>/<emt>/turbine/<wtg>, replies hil/<run>/controller/pitch/<wtg> (same k) and publishes the
+controller's telemetry (identified model, gains, omega_ref) on hil/<run>/controller/telemetry/<wtg>.
+"""
+from __future__ import annotations
+
+from hil.control import CONTROLLERS, build_controller
+from hil.runtime.config import ConfigError, Spec
+from hil.runtime.node import Output, Responder
+from hil.runtime.wire import Field, MessageType, register
+
+TELEMETRY = register(MessageType("controller_telemetry", {
+    "omega_ref_pu": Field("f64", "pu", "speed reference (sensorless for str, GE curve for pi)"),
+    "speed_error_pu": Field("f64", "pu", "omega_r - omega_ref"),
+    "p_e_pu": Field("f64", "pu", "electrical power the controller used (on rated_mw)"),
+    "a1": Field("f64", "", "identified ARX denominator coefficient a1 (str)"),
+    "a2": Field("f64", "", "identified ARX denominator coefficient a2 (str)"),
+    "b1": Field("f64", "pu/deg", "identified ARX numerator coefficient b1 (str)"),
+    "b2": Field("f64", "pu/deg", "identified ARX numerator coefficient b2 (str)"),
+    "kp": Field("f64", "deg/pu", "proportional gain in use"),
+    "ki": Field("f64", "deg/(pu s)", "integral gain in use"),
+    "kd": Field("f64", "deg s/pu", "derivative gain in use"),
+    "r1": Field("f64", "", "pole-placement R polynomial root parameter (str)"),
+    "alpha": Field("f64", "", "pole-shifting factor in use (str)"),
+    "mode": Field("str", "", "adaptive | fallback | fixed | hold | none"),
+    "held": Field("bool", "", "the last valid command was held (bad or stale measurement)"),
+    "clamped": Field("bool", "", "the command hit a pitch angle limit"),
+    "rate_limited": Field("bool", "", "the command hit the pitch rate limit"),
+    "n_invalid": Field("i64", "", "measurements rejected as invalid so far"),
+    "n_stale": Field("i64", "", "measurements rejected as stale so far"),
+    "flags": Field("str", "", "comma-separated flags of this step"),
+}, "pitch controller telemetry, one per turbine, on hil/<run>/controller/telemetry/<wtg>"))
+
+_F64 = [n for n, f in TELEMETRY.fields.items() if f.kind == "f64"]
+
+
+class ControllerNode(Responder):
+    KIND = "controller"
+    PARAMS = {
+        "controller": Spec(str, "str", "pitch control algorithm", choices=tuple(sorted(CONTROLLERS))),
+        "turbines": Spec(list, ["wt1"], "wind-turbine names (the <wtg> of the key expressions)", item=str),
+        "emt": Spec(str, "emt", "name of the node publishing the turbine measurements"),
+        "params": Spec(dict, {}, "the algorithm's parameters (see docs/control.md), e.g. {ts_s = 0.01}"),
+    }
+
+    @classmethod
+    def check_params(cls, params, source, section):
+        if not params["turbines"]:
+            raise ConfigError(f"{source}: [{section}] turbines is empty; fix: name at least one, e.g. ['wt1']")
+        try:
+            build_controller(params["controller"], params["params"])
+        except ValueError as e:
+            raise ConfigError(f"{source}: [{section}] params: {e}") from None
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        self.ctrls = {w: build_controller(params["controller"], params["params"]) for w in params["turbines"]}
+
+    def subscriptions(self):
+        return {f"{self.params['emt']}/turbine/{w}": "turbine" for w in self.params["turbines"]}
+
+    def outputs(self):
+        out = {}
+        for w in self.params["turbines"]:
+            out[f"pitch/{w}"] = Output("pitch_cmd", "loop")
+            out[f"telemetry/{w}"] = Output("controller_telemetry", "record")
+        return out
+
+    def handle(self, key, msg):
+        wtg = key.rsplit("/", 1)[-1]
+        meas = dict(msg.body, t_s=msg.t_s, v_pcc_mag_pu=msg.body["v_pcc_pu"])
+        res = self.ctrls[wtg].step(meas, t_now_s=msg.t_s)
+        tel = {n: float(res.get(n, 0.0)) for n in _F64}
+        tel.update(mode=str(res.get("mode", "")), held=bool(res.get("held", False)),
+                   clamped=bool(res.get("clamped", False)), rate_limited=bool(res.get("rate_limited", False)),
+                   n_invalid=int(res.get("n_invalid", 0)), n_stale=int(res.get("n_stale", 0)),
+                   flags=",".join(res.get("flags", [])))
+        return {f"pitch/{wtg}": {"pitch_cmd_deg": float(res["pitch_cmd_deg"])}, f"telemetry/{wtg}": tel}

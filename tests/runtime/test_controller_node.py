@@ -1,0 +1,63 @@
+"""The controller node (str | pi | none) and the external-controller template, over the real bus."""
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hil.runtime import bus as busmod
+from hil.runtime import mcapio
+from tests.runtime.conftest import hil, popen_hil
+
+pytestmark = pytest.mark.integration
+TURB = "tests/runtime/turbine_fixture.toml"
+
+
+def _series(path, run_id, wtg="wt1"):
+    meas, cmd, tel = [], [], []
+    for topic, _, m in mcapio.iter_messages(path):
+        if topic == f"hil/{run_id}/emt/turbine/{wtg}":
+            meas.append((m.k, m.body["omega_r_pu"], m.body["pitch_deg"]))
+        elif topic == f"hil/{run_id}/controller/pitch/{wtg}":
+            cmd.append((m.k, m.body["pitch_cmd_deg"], m.src))
+        elif topic == f"hil/{run_id}/controller/telemetry/{wtg}":
+            tel.append(m.body)
+    return meas, cmd, tel
+
+
+@pytest.mark.parametrize("ctrl", ["str", "pi", "none"])
+def test_builtin_controllers_reply_to_every_measurement_within_limits(tmp_path, run_id, ctrl):
+    rec = tmp_path / f"{ctrl}.mcap"
+    r = hil("run", TURB, "--controller", ctrl, "--duration", "2", "--record", str(rec), "--run-id", run_id)
+    assert r.returncode == 0, r.stderr
+    for wtg in ("wt1", "wt2"):
+        meas, cmd, tel = _series(rec, run_id, wtg)
+        assert [k for k, *_ in meas] == [k for k, *_ in cmd] == list(range(0, 2000, 10))  # one reply per request
+        c = np.array([x[1] for x in cmd])
+        assert np.all((c >= 0.0) & (c <= 27.0))
+        assert np.max(np.abs(np.diff(c))) <= 10.0 * 0.01 + 1e-9     # 10 deg/s at the 10 ms controller period
+        assert len(tel) == len(cmd)
+    if ctrl == "none":
+        assert np.all(c == 0.0)
+    else:
+        assert c.max() > 1.0               # the wind step above rated makes the controller pitch
+        assert {t["mode"] for t in tel} != {"hold"}
+
+
+def test_controller_template_runs_as_the_external_controller(tmp_path, run_id):
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "ext.mcap"
+    run = popen_hil("run", TURB, "--controller", "external", "--duration", "2", "--record", str(rec),
+                    "--run-id", run_id, "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    time.sleep(1.0)
+    tmpl = subprocess.Popen([sys.executable, "nodes/controller_template.py", "--run", run_id, "--connect",
+                             f"tcp/127.0.0.1:{port}", "--turbines", "wt1,wt2"])
+    out, err = run.communicate(timeout=120)
+    tmpl.wait(timeout=30)
+    assert run.returncode == 0, err
+    assert "waiting for external node 'controller'" in err
+    meas, cmd, _ = _series(rec, run_id)
+    assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
+    c = np.array([x[1] for x in cmd])
+    assert c.max() > 0.5 and np.all((c >= 0) & (c <= 27))
