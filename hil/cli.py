@@ -6,7 +6,8 @@ import importlib
 import sys
 
 # Each module provides register(subparsers) and register_bench(subparsers).
-COMMAND_MODULES = ("hil.runtime.commands", "hil.grid.commands", "hil.emt.commands", "hil.control.commands")
+COMMAND_MODULES = ("hil.runtime.commands", "hil.grid.commands", "hil.reduce.commands", "hil.emt.commands",
+                   "hil.control.commands")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -107,7 +107,7 @@ def register(sub):
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("node", help="run a single node of a scenario (docker-compose, external setups)")
-    p.add_argument("name", help="node name in the config's [nodes] (e.g. emt, tsa, controller, recorder)")
+    p.add_argument("name", help="node name in the config's [nodes] (e.g. emt, tsa, controller, recorder), or a kind that one node has")
     _common(p)
     p.set_defaults(func=cmd_node)
 

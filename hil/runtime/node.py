@@ -350,8 +350,12 @@ def run_node(name: str, cfg: dict) -> int:
     from hil.runtime import registry
 
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
-    if name not in cfg["nodes"]:
-        raise ConfigError(f"{cfg['source']}: no node named {name!r} (nodes: {', '.join(cfg['nodes'])})")
+    if name not in cfg["nodes"]:  # a kind names its node when exactly one node has that kind (docker services)
+        of_kind = [n for n, p in cfg["nodes"].items() if p["kind"] == name]
+        if len(of_kind) != 1:
+            raise ConfigError(f"{cfg['source']}: no node named {name!r} and {len(of_kind)} nodes of that kind "
+                              f"(nodes: {', '.join(cfg['nodes'])}); fix: give a node name")
+        name = of_kind[0]
     ctx = Context.from_config(cfg)
     params = cfg["nodes"][name]
     cls = registry.resolve(params["kind"])

@@ -1,0 +1,1 @@
+"""hil.reduce: reduced-order external equivalent (coherency, Kron reduction, RLS-identified FDNE); see docs/reduction.md."""
