@@ -355,7 +355,7 @@ def clip_states(x, P):
 
 @njit(cache=True)
 def run_steps(nsteps, h, x, V, V_prev, f_old, act, P, mbus, ws, G, B, lbus, L, vbrk, iext, J, piv, jac_state,
-              tol, maxit, out_V, out_x, record):
+              jac_theta, dpos, tol, maxit, out_V, out_x, record):
     """Advance nsteps trapezoidal steps in place (x, V = [Vr, Vi], f_old). jac_state[0] = 1 if J holds a valid LU
     for this h. Returns (total Newton iterations, 0 if ok else number of failed steps)."""
     nb = G.shape[0]
@@ -385,17 +385,32 @@ def run_steps(nsteps, h, x, V, V_prev, f_old, act, P, mbus, ws, G, B, lbus, L, v
             if err < tol:
                 ok = True
                 break
+            th = 0.0
+            for m in range(dpos.shape[0]):
+                th += u[dpos[m]]
+            th /= max(dpos.shape[0], 1)
             if jac_state[0] == 0 or (it >= 4 and not refreshed):
                 fd_jacobian(u, x, f_old, h, act, P, mbus, ws, G, B, lbus, L, vbrk, iext, J)
                 lu_factor(J, piv)
                 jac_state[0] = 1
                 jac_state[1] += 1
+                jac_theta[0] = th
                 refreshed = True
-            for i in range(n):
+            c = math.cos(th - jac_theta[0])
+            sn = math.sin(th - jac_theta[0])
+            for i in range(na):
                 du[i] = -F[i]
+            for i in range(nb):
+                fr = F[na + i]; fi = F[na + nb + i]
+                du[na + i] = -(c * fr + sn * fi)
+                du[na + nb + i] = -(-sn * fr + c * fi)
             lu_solve(J, piv, du)
-            for i in range(n):
+            for i in range(na):
                 u[i] += du[i]
+            for i in range(nb):
+                a = du[na + i]; b = du[na + nb + i]
+                u[na + i] += c * a - sn * b
+                u[na + nb + i] += sn * a + c * b
             it += 1
             iters += 1
         if not ok:

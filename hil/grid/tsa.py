@@ -197,6 +197,9 @@ class TransientSimulator:
         self.J = np.zeros((n, n))
         self.piv = np.zeros(n, dtype=np.int64)
         self.jac_state = np.zeros(2, dtype=np.int64)
+        self.jac_theta = np.zeros(1)
+        self.dpos = np.array([int(np.where(self.act == k * K.NS + K.S_DELTA)[0][0]) for k in range(len(self.names))],
+                             dtype=np.int64)
         self._jac_h = None
         self.newton_iterations = 0
         self.failed_steps = 0
@@ -433,7 +436,8 @@ class TransientSimulator:
         """Solve the network with states frozen (after a switching event) and refresh derivatives."""
         self.jac_state[0] = 0
         K.run_steps(1, 0.0, self.x, self.V, self.V.copy(), self.f, self.act, self.P, self.mbus, self.ws, self.G, self.B, self.lbus,
-                    self.L, self.vbrk, self.iext, self.J, self.piv, self.jac_state, self.tol, 50,
+                    self.L, self.vbrk, self.iext, self.J, self.piv, self.jac_state, self.jac_theta, self.dpos,
+                    self.tol, 50,
                     np.zeros((1, 1)), np.zeros((1, 1)), False)
         self.jac_state[0] = 0
         self._jac_h = None
@@ -507,7 +511,7 @@ class TransientSimulator:
         ox = np.zeros((n, self.x.size)) if record else np.zeros((1, 1))
         it, fails = K.run_steps(n, self.dt_s, self.x, self.V, self.V_prev, self.f, self.act, self.P, self.mbus, self.ws, self.G,
                                 self.B, self.lbus, self.L, self.vbrk, self.iext, self.J, self.piv, self.jac_state,
-                                self.tol, self.max_iter, oV, ox, record)
+                                self.jac_theta, self.dpos, self.tol, self.max_iter, oV, ox, record)
         self.newton_iterations += it
         self.failed_steps += fails
         self.t_s += n * self.dt_s
