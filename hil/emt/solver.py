@@ -122,6 +122,7 @@ class Simulator:
         self.rhs = np.zeros(self.n)
         self.k = 0                      # global step counter
         self.cda_next = False
+        self.cda_enabled = True          # critical damping adjustment after every topology change
         self._cache: dict = {}
         self._fdne_version = 0
         self.n_refactor = 0
@@ -205,7 +206,7 @@ class Simulator:
                 changed = True
             if changed:
                 self._topology()
-                self.cda_next = True
+                self.cda_next = self.cda_enabled
             todo = n_steps - done
             if self.events:
                 todo = min(todo, max(1, self.events[0][0] - self.k))

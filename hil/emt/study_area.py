@@ -19,7 +19,8 @@ from .network import Network
 from .solver import Port, Simulator
 
 TOP_KEYS = {"dt_s", "f0_hz", "exchange_steps", "s_base_mva", "warmup_s", "boundaries", "turbines", "loads",
-            "faults", "lines", "fdne_max_order", "name"}
+            "faults", "lines", "transformers", "fdne_max_order", "name", "initialise", "meters"}
+XFMR_KEYS = {"name", "from", "to", "s_mva", "v1_kv", "v2_kv", "r_pu", "x_pu", "conn"}
 BOUNDARY_KEYS = {"name", "kv", "equivalent", "thevenin", "fdne", "i_norton_pu"}
 TURBINE_KEYS = {"name", "boundary", "pcc_bus", "pcc_kv", "connection", "transformers", "wind_mps", "pitch_deg",
                 "dfig"}
@@ -129,6 +130,13 @@ class StudyArea:
                                       "wind": float(t.get("wind_mps", 10.0)), "pitch": float(t.get("pitch_deg", 0.0)),
                                       "q_ref_pu": wt.cfg["q_ref_mvar"] * 1e6 / wt.s_va})
         self.turbine_index = {t["name"]: i for i, t in enumerate(self.turbine_info)}
+        # --- stand-alone transformers
+        for i, x in enumerate(cfg.get("transformers", [])):
+            _check(x, XFMR_KEYS, f"transformer {x.get('name', i)}")
+            net.add_transformer(x["from"], x["to"], x["s_mva"], x["v1_kv"], x["v2_kv"], x.get("r_pu", 0.0),
+                                x["x_pu"], x.get("conn", "YgYg"), name=x.get("name", f"xf{i}"))
+            self.bus_kv.setdefault(x["from"], x["v1_kv"])
+            self.bus_kv.setdefault(x["to"], x["v2_kv"])
         # --- lines
         for ln in cfg.get("lines", []):
             _check(ln, LINE_KEYS, f"line {ln.get('name')}")
@@ -138,6 +146,9 @@ class StudyArea:
                             ln.get("r0_ohm_km", r1), ln.get("x0_ohm_km", x1) / w,
                             max(ln.get("b0_us_km", b1), 1e-9) * 1e-6 / w, ln.get("sections", 1),
                             ln.get("exact_at_f0", False), name=ln.get("name", "line"))
+            kv = self.bus_kv.get(ln["from"], self.bus_kv.get(ln["to"]))
+            self.bus_kv.setdefault(ln["from"], kv)
+            self.bus_kv.setdefault(ln["to"], kv)
         # --- loads
         for ld in cfg.get("loads", []):
             _check(ld, LOAD_KEYS, f"load {ld.get('name')}")
@@ -159,12 +170,25 @@ class StudyArea:
                                   r_on_ohm=max(f.get("r_ohm", 0.01), 1e-6), closed=False, name=f["name"])
                    for p in phases]
             self.faults[f["name"]] = sws
+        for bname in cfg.get("meters", []):
+            if bname not in self.bus_kv:
+                raise ValueError(f"meters: bus {bname!r}; allowed {sorted(self.bus_kv)}")
+            if bname not in meters:
+                meters.append(bname)
         self.sim = Simulator(net, ports, meters, self.turbines, cfg.get("fdne_max_order", 8))
         for f in cfg.get("faults", []):
             if f.get("t_on_s") is not None:
                 self.schedule_fault(f["name"], f["t_on_s"], f.get("t_off_s"))
         self.exchange_count = 0
-        self._initialise(float(cfg.get("warmup_s", 0.1)))
+        init = cfg.get("initialise", "phasor")
+        if init not in ("phasor", "flat"):
+            raise ValueError(f"study area: initialise={init!r}; allowed 'phasor', 'flat'")
+        if init == "phasor":
+            self._initialise(float(cfg.get("warmup_s", 0.1)))
+        else:
+            if self.turbines:
+                raise ValueError("study area: initialise='flat' is for passive study areas (no turbines)")
+            self.init_phasors = None
 
     # ---------------------------------------------------------------- helpers
     def _fdne_si(self, fd: dict, zb: float):
@@ -293,6 +317,8 @@ class StudyArea:
                 "i_mag_pu": abs(ib), "i_ang_deg": math.degrees(np.angle(ib)),
                 "v_samples_kv": sim._last_v[i] * 1e-3, "i_samples_ka": sim._last_i[i] * 1e-3,
             }
+        out["buses"] = {b: sim.dft_ph[2 * P + i] / (self.bus_kv[b] * 1e3 / math.sqrt(3))
+                        for i, b in enumerate(sim.meters)}
         for i, t in enumerate(self.turbines):
             info = self.turbine_info[i]
             s, acc = sim.tb_s[i], sim.tb_acc[i]
