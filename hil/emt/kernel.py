@@ -55,6 +55,25 @@ def _space_vector(xa, xb, xc):
 
 
 @njit(cache=True)
+def dft_push(dft_buf, dft_sum, z, pos, xa, xb, xc, cw, sw, nwin, frac):
+    """Push one three-phase sample of signal z into its one-cycle DFT and return the positive-sequence
+    phasor (RMS, phase a, synchronous frame). cw, sw = cos/sin(w0 t); pos: ring position of this sample.
+    Trapezoidal integral of the demodulated space vector over exactly one nominal period T0 = (nwin + frac) dt
+    (the fractional end interpolated linearly)."""
+    B = nwin + 2
+    ar, ai = _space_vector(xa, xb, xc)
+    znew = complex((ar * cw + ai * sw) / SQ2, (ai * cw - ar * sw) / SQ2)
+    old = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1] leaves the running sum
+    dft_sum[z] += znew - old
+    dft_buf[z, pos] = znew
+    zw = dft_buf[z, (pos + 2) % B]           # z[k - nwin]
+    zw1 = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1]
+    zend = zw + frac * (zw1 - zw)
+    integ = dft_sum[z] - 0.5 * (znew + zw) + frac * 0.5 * (zw + zend)
+    return integ / (nwin + frac)
+
+
+@njit(cache=True)
 def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, th0, w0, dt, v_pcc, e_m, e_g):
     """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
     the GSC (A); th0 = w0 t (rad). Writes the machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt."""
@@ -477,18 +496,7 @@ def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
         pos = (dft_pos[0] + 1) % B
         dft_pos[0] = pos
         for z in range(NSIG):
-            ar, ai = _space_vector(sig[z, 0], sig[z, 1], sig[z, 2])
-            zr = (ar * cw + ai * sw) / SQ2
-            zi = (ai * cw - ar * sw) / SQ2
-            znew = complex(zr, zi)
-            old = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1] leaves the running sum
-            dft_sum[z] += znew - old
-            dft_buf[z, pos] = znew
-            zw = dft_buf[z, (pos + 2) % B]           # z[k - nwin]
-            zw1 = dft_buf[z, (pos + 1) % B]          # z[k - nwin - 1]
-            zend = zw + frac * (zw1 - zw)
-            integ = dft_sum[z] - 0.5 * (znew + zw) + frac * 0.5 * (zw + zend)
-            dft_ph[z] = integ / (nwin + frac)
+            dft_ph[z] = dft_push(dft_buf, dft_sum, z, pos, sig[z, 0], sig[z, 1], sig[z, 2], cw, sw, nwin, frac)
         # --- switches: currents, pending openings at current zero
         stop = False
         for w in range(sw_kind.shape[0]):
