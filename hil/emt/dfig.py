@@ -165,7 +165,9 @@ class DfigTurbine:
             return [te_g - te, qs - q_ref_pu]
 
         guess = -(te * wr / vs).conjugate()
-        z = fsolve(eqs, [guess.real, guess.imag], xtol=1e-13)
+        z, _, ier, msg = fsolve(eqs, [guess.real, guess.imag], xtol=1e-12, full_output=True)
+        if max(abs(r) for r in eqs(z)) > 1e-8:
+            raise RuntimeError(f"turbine {self.name}: machine steady state not found ({msg})")
         isv = complex(z[0], z[1])
         psis, ir = mach(isv)
         psir = lm * isv + lr * ir

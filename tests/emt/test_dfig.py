@@ -1,0 +1,198 @@
+"""DFIG wind turbine in the study area: aerodynamics, steady state, overspeed, FRT, servo, Q/V, determinism."""
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from hil.emt.dfig import DfigTurbine, cp, cp_optimum
+from hil.emt.study_area import EXAMPLE_CONFIG, StudyArea
+
+
+def _cfg(wind=10.0, pitch=0.0, **dfig):
+    c = copy.deepcopy(EXAMPLE_CONFIG)
+    c["turbines"][0]["wind_mps"] = wind
+    c["turbines"][0]["pitch_deg"] = pitch
+    c["turbines"][0]["dfig"] = dict(dfig)
+    return c
+
+
+def _run(sa, n, inputs=None):
+    return [sa.advance_exchange(inputs or {}) for _ in range(n)]
+
+
+@pytest.mark.reference
+def test_cp_curve_facts():
+    """Cp eq. 3 with c1..c6 = 0.5176, 116, 0.4, 5, 21, 0.0068. Source: DESIGN 5 (checked numerically):
+    lambda_opt 8.1, Cp_max 0.48 at 0 deg, 0.358 at 5 deg, 0.256 at 10 deg. Tolerance 0.5 %."""
+    lam, cmax = cp_optimum(0.0)
+    assert abs(lam - 8.1) < 0.05
+    assert abs(cmax - 0.48) / 0.48 < 5e-3
+    assert abs(cp_optimum(5.0)[1] - 0.358) / 0.358 < 5e-3
+    assert abs(cp_optimum(10.0)[1] - 0.256) / 0.256 < 5e-3
+    assert cp(8.1, 0.0) > cp(6.0, 0.0) and cp(8.1, 0.0) > cp(10.0, 0.0)
+
+
+@pytest.mark.reference
+def test_steady_state_power_vs_wind_matches_cp_model():
+    """Between cut-in (6 m/s) and rated (12 m/s) the settled electrical output matches the Cp model:
+    P_cp = Cp(lambda, beta)/Cp_max * 200 MW * (v/12)^3 at the measured turbine speed, and the MPPT ideal
+    Cp_max curve (lambda = lambda_opt). Source: paper eq. 1-3 and Table 1. Tolerance 2 % (losses included).
+    The speed follows lambda_opt: w_r = 1.2 v / 12 within 1 %."""
+    for v in (6.0, 8.0, 10.0, 12.0):
+        sa = StudyArea(_cfg(v))
+        ms = _run(sa, 600)
+        t = sa.turbines[0]
+        p_e = np.mean([m["turbines"]["WT1"]["p_e_mw"] for m in ms[-100:]])
+        w_t = ms[-1]["turbines"]["WT1"]["omega_t_pu"]
+        p_cp = t.p_aero_pu(w_t, v, 0.0) * t.s_va * 1e-6
+        p_mppt = 200.0 * (v / 12.0) ** 3
+        assert abs(p_e - p_cp) / p_cp < 0.02, v
+        assert abs(p_e - p_mppt) / p_mppt < 0.02, v
+        assert abs(ms[-1]["turbines"]["WT1"]["omega_r_pu"] - 1.2 * v / 12) < 0.01 * 1.2 * v / 12
+
+
+def test_above_rated_constant_pitch_overspeeds():
+    """At 15 m/s with the pitch held at 0 deg the electrical power is limited to the 200 MW rating and the
+    rotor accelerates (nothing inside the EMT model limits the speed: that is the pitch controller's job)."""
+    sa = StudyArea(_cfg(15.0, 0.0))
+    ms = _run(sa, 1500)
+    w = np.array([m["turbines"]["WT1"]["omega_r_pu"] for m in ms])
+    assert w[-1] - w[0] > 0.05
+    assert np.all(np.diff(w[::100]) > 0)
+    p = np.mean([m["turbines"]["WT1"]["p_e_mw"] for m in ms[-200:]])
+    assert abs(p - 200.0) / 200.0 < 0.03
+
+
+def test_three_phase_fault_at_pcc_ride_through_and_recovery():
+    """Three-phase fault at the PCC for 6 cycles (0.1 s): no numerical divergence, the crowbar acts, and the
+    turbine recovers: 1.3 s after clearing P within 3 % and V_pcc within 1 % of prefault."""
+    c = _cfg(11.0)
+    c["faults"][0].update({"t_on_s": 0.2, "t_off_s": 0.2 + 6 / 60})
+    sa = StudyArea(c)
+    ms = _run(sa, 1600)
+    p = np.array([m["turbines"]["WT1"]["p_e_mw"] for m in ms])
+    v = np.array([m["turbines"]["WT1"]["v_pcc_pu"] for m in ms])
+    w = np.array([m["turbines"]["WT1"]["omega_r_pu"] for m in ms])
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(w))
+    assert min(v[210:290]) < 0.1                         # the fault is real
+    assert ms[-1]["turbines"]["WT1"]["crowbar_count"] >= 1
+    assert np.max(np.abs(w - w[0])) < 0.1
+    p0, v0 = np.mean(p[100:190]), np.mean(v[100:190])
+    assert abs(np.mean(p[-100:]) - p0) / p0 < 0.03
+    assert abs(np.mean(v[-100:]) - v0) / v0 < 0.01
+    for m in ms[-5:]:
+        assert np.all(np.isfinite(m["boundaries"]["B1"]["v_samples_kv"]))
+
+
+def test_single_phase_fault_is_ridden_through():
+    """Single-phase-to-ground fault at the PCC for 6 cycles: finite, and recovers (P within 3 %)."""
+    c = _cfg(10.0)
+    c["faults"] = [{"name": "F1", "bus": "PCC1", "kind": "1ph", "phase": "a", "r_ohm": 1.0,
+                    "t_on_s": 0.1, "t_off_s": 0.2}]
+    sa = StudyArea(c)
+    ms = _run(sa, 1500)
+    p = np.array([m["turbines"]["WT1"]["p_e_mw"] for m in ms])
+    assert np.all(np.isfinite(p))
+    assert abs(np.mean(p[-100:]) - np.mean(p[:90])) / np.mean(p[:90]) < 0.03
+
+
+def test_pitch_servo_rate_and_angle_limits():
+    """Pitch command step 0 -> 20 deg: the applied pitch moves at <= 10 deg/s (first-order servo, 0.3 s),
+    exactly 10 deg/s while (cmd - beta)/tau exceeds it; a 60 deg command stops at the 45 deg limit."""
+    sa = StudyArea(_cfg(14.0, 0.0))
+    ms = _run(sa, 3000, {"pitch_cmd_deg": {"WT1": 20.0}})
+    b = np.array([m["turbines"]["WT1"]["pitch_deg"] for m in ms])
+    rate = np.diff(b) / 1e-3
+    assert np.max(rate) <= 10.0 + 1e-9
+    assert abs(b[499] - 5.0) < 1e-6          # 0.5 s at the rate limit
+    assert abs(b[-1] - 20.0) < 0.1
+    ms = _run(sa, 5000, {"pitch_cmd_deg": {"WT1": 60.0}})
+    assert abs(ms[-1]["turbines"]["WT1"]["pitch_deg"] - 45.0) < 1e-9
+
+
+def test_pitching_reduces_power_and_speed():
+    """At 14 m/s, pitching to 10 deg reduces the aerodynamic torque: the speed falls below its
+    constant-pitch trajectory and the mechanical power drops (Cp_max(10 deg) = 0.256 < 0.48)."""
+    sa0 = StudyArea(_cfg(14.0))
+    sa1 = StudyArea(_cfg(14.0))
+    m0 = _run(sa0, 1500)[-1]["turbines"]["WT1"]
+    m1 = _run(sa1, 1500, {"pitch_cmd_deg": {"WT1": 10.0}})[-1]["turbines"]["WT1"]
+    assert m1["omega_r_pu"] < m0["omega_r_pu"] - 0.02
+    assert m1["p_mech_mw"] < m0["p_mech_mw"]
+
+
+def test_reactive_power_and_voltage_control():
+    """Q mode: q_ref 40 Mvar is delivered (within 2 Mvar). V mode: V_pcc follows v_ref 1.01 pu (0.003)."""
+    sa = StudyArea(_cfg(10.0))
+    ms = _run(sa, 800, {"q_ref_mvar": {"WT1": 40.0}})
+    q = np.mean([m["turbines"]["WT1"]["q_mvar"] for m in ms[-100:]])
+    assert abs(q - 40.0) < 2.0
+    sa = StudyArea(_cfg(10.0, q_mode="v", v_ref_pu=1.01))
+    ms = _run(sa, 1500)
+    assert abs(ms[-1]["turbines"]["WT1"]["v_pcc_pu"] - 1.01) < 3e-3
+
+
+def test_steady_shaft_torque_equals_aero_torque():
+    """Two-mass drive train at steady state (10 m/s): shaft torque = aerodynamic torque = electrical
+    torque within 0.5 %; measurement keys carry units."""
+    sa = StudyArea(_cfg(10.0))
+    m = _run(sa, 400)[-1]["turbines"]["WT1"]
+    assert abs(m["t_shaft_pu"] - m["t_mech_pu"]) / m["t_mech_pu"] < 5e-3
+    assert abs(m["t_elec_pu"] - m["t_mech_pu"]) / m["t_mech_pu"] < 5e-3
+    for k in ("omega_r_pu", "p_e_mw", "q_mvar", "pitch_deg", "v_pcc_pu", "x_pu", "t_mech_pu", "wind_mps",
+              "t_shaft_pu", "v_pcc_phasor_pu", "v_boundary_phasor_pu"):
+        assert k in m
+
+
+def test_deterministic_bit_identical():
+    """Same config and inputs (with a fault and changing wind/pitch/Norton) give bit-identical outputs."""
+    c = _cfg(11.0)
+    c["faults"][0].update({"t_on_s": 0.05, "t_off_s": 0.15})
+    outs = []
+    for _ in range(2):
+        sa = StudyArea(c)
+        rec = []
+        for k in range(300):
+            m = sa.advance_exchange({"wind_mps": {"WT1": 11.0 + 0.001 * k}, "pitch_cmd_deg": {"WT1": 0.01 * k},
+                                     "i_norton_pu": {"B1": [0.001 * k, 0.0]}})
+            rec.append(np.concatenate([m["boundaries"]["B1"]["v_samples_kv"].ravel(),
+                                       m["boundaries"]["B1"]["i_samples_ka"].ravel(),
+                                       [m["turbines"]["WT1"][x] for x in ("omega_r_pu", "p_e_mw", "q_mvar")]]))
+        outs.append(np.array(rec))
+    assert np.array_equal(outs[0], outs[1])
+
+
+def test_two_turbines_two_boundaries():
+    """IEEE 39-style study area: wind farms at boundary buses 17 and 26 (two turbines, two ports) settle to
+    their own MPPT powers (2 %)."""
+    c = copy.deepcopy(EXAMPLE_CONFIG)
+    b = c["boundaries"][0]
+    t = c["turbines"][0]
+    c["boundaries"] = [{**copy.deepcopy(b), "name": "B17", "kv": 345.0},
+                       {**copy.deepcopy(b), "name": "B26", "kv": 345.0}]
+    t1 = {**copy.deepcopy(t), "name": "WT17", "boundary": "B17", "pcc_bus": "P17", "pcc_kv": 345.0, "wind_mps": 9.0}
+    t2 = {**copy.deepcopy(t), "name": "WT26", "boundary": "B26", "pcc_bus": "P26", "pcc_kv": 345.0, "wind_mps": 11.0}
+    for tt in (t1, t2):
+        tt["transformers"][1]["v2_kv"] = 345.0
+    c["turbines"] = [t1, t2]
+    c["faults"] = []
+    sa = StudyArea(c)
+    ms = _run(sa, 500)
+    for name, v in (("WT17", 9.0), ("WT26", 11.0)):
+        p = np.mean([m["turbines"][name]["p_e_mw"] for m in ms[-100:]])
+        ex = 200.0 * (v / 12) ** 3
+        assert abs(p - ex) / ex < 0.02
+    assert set(ms[-1]["boundaries"]) == {"B17", "B26"}
+
+
+def test_config_errors_name_key_and_allowed_values():
+    """Unknown keys and bad values fail with the key and the allowed values."""
+    c = _cfg(10.0)
+    c["turbines"][0]["windspeed"] = 3
+    with pytest.raises(ValueError, match="windspeed"):
+        StudyArea(c)
+    c = _cfg(10.0)
+    c["faults"][0]["kind"] = "2ph"
+    with pytest.raises(ValueError, match="allowed"):
+        StudyArea(c)
