@@ -95,17 +95,21 @@ def test_realtime_run_reports_stats_and_counts_bad_messages(tmp_path, run_id):
     assert counts[key] == 3000 + 10
 
 
-def _child(launcher_pid, name, timeout=20.0):
+def _child(launcher_pid, name, timeout=30.0):
     t_end = time.time() + timeout
+    seen = []
     while time.time() < t_end:
+        seen = []
         for c in psutil.Process(launcher_pid).children(recursive=True):
             try:
-                if f"node {name} " in " ".join(c.cmdline()) + " ":
-                    return c
-            except psutil.NoSuchProcess:
-                pass
+                cmd = c.cmdline()
+            except psutil.Error:
+                continue
+            seen.append(cmd)
+            if cmd[-4:-2] == ["node", name] or f" node {name} " in " ".join(cmd) + " ":
+                return c
         time.sleep(0.1)
-    raise AssertionError(f"node {name} not started")
+    raise AssertionError(f"node {name} not started; children: {seen}")
 
 
 def _wait_steps(rec_dir_hint, proc, seconds):

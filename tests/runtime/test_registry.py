@@ -1,4 +1,6 @@
 """The one registry of node kinds: every kind resolves, has an example config that validates, and documented types."""
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -32,5 +34,7 @@ def test_example_with_a_bad_value_fails_naming_the_key():
 
 
 def test_protocol_doc_tables_match_the_registered_types():
-    assert protocol_doc.current("docs/protocol.md") == protocol_doc.markdown(), \
+    # a fresh process: the types the product registers, not the ones tests add
+    out = subprocess.run([sys.executable, "-m", "hil", "protocol"], capture_output=True, text=True, check=True).stdout
+    assert protocol_doc.current("docs/protocol.md") == out, \
         "docs/protocol.md is out of date: run `hil protocol --write docs/protocol.md`"
