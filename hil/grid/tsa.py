@@ -556,10 +556,12 @@ class TransientSimulator:
         ts, Vs, xs = [np.array([self.t_s])], [self.V.copy()[None]], [self.x.copy()[None]]
         k = 0
         while self.t_s < t_end_s - 1e-12:
+            fired = False
             while k < len(evs) and evs[k]["t_s"] <= self.t_s + 1e-9:
                 self.apply_event(evs[k]); k += 1
-                if self._needs_reinit:
-                    self._reinit_algebraic()
+                fired = True
+            if fired:   # one post-event sample at the same time stamp (pre-event sample is the previous row)
+                self._reinit_algebraic()
                 ts.append(np.array([self.t_s])); Vs.append(self.V.copy()[None]); xs.append(self.x.copy()[None])
             t_next = min(t_end_s, evs[k]["t_s"] if k < len(evs) else t_end_s)
             n = max(1, int(round((t_next - self.t_s) / self.dt_s)))
