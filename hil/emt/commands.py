@@ -1,4 +1,9 @@
 """CLI commands of hil.emt: `register(sub)` adds top-level commands, `register_bench(sub)` adds `hil bench ...` targets."""
+from __future__ import annotations
+
+import copy
+import json
+import time
 
 
 def register(sub):
@@ -7,3 +12,82 @@ def register(sub):
 
 def register_bench(sub):
     """Add this package's benchmark targets to the `hil bench` subparsers `sub`."""
+    p = sub.add_parser("emt", help="EMT study-area kernel speed (single DFIG turbine, FDNE boundary)")
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds to time (default 2.0)")
+    p.add_argument("--equivalent", choices=("fdne", "thevenin"), default="fdne",
+                   help="boundary equivalent (default fdne, order padded to fdne_max_order)")
+    p.add_argument("--turbines", type=int, default=1, help="turbines (each with its own boundary bus)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=bench_emt)
+
+
+def bench_config(equivalent: str = "fdne", turbines: int = 1) -> dict:
+    """The benchmark study area: EXAMPLE_CONFIG (0.69/34.5/230 kV chain, X to the boundary) per turbine."""
+    import numpy as np
+
+    from .boundary import fdne_admittance, fdne_rl_trapezoidal
+    from .study_area import EXAMPLE_CONFIG
+    cfg = copy.deepcopy(EXAMPLE_CONFIG)
+    b0 = cfg["boundaries"][0]
+    t0 = cfg["turbines"][0]
+    th = b0["thevenin"]
+    fd = fdne_rl_trapezoidal(th["r_pu"], th["x_pu"], cfg["dt_s"], cfg["f0_hz"])
+    y = fdne_admittance(fd["a"], fd["b"], fd["b0"], 2 * np.pi * cfg["f0_hz"], cfg["dt_s"])
+    i_n = -y * th["e_pu"]
+    cfg["boundaries"], cfg["turbines"], cfg["faults"] = [], [], []
+    for k in range(turbines):
+        b = copy.deepcopy(b0)
+        b["name"] = f"B{k + 1}"
+        if equivalent == "fdne":
+            b.update({"equivalent": "fdne", "fdne": fd, "i_norton_pu": [i_n.real, i_n.imag]})
+        t = copy.deepcopy(t0)
+        t.update({"name": f"WT{k + 1}", "boundary": b["name"], "pcc_bus": f"PCC{k + 1}"})
+        cfg["boundaries"].append(b)
+        cfg["turbines"].append(t)
+    cfg["faults"] = [{"name": "F1", "bus": "PCC1", "kind": "3ph", "r_ohm": 0.5}]
+    return cfg
+
+
+def run_bench(seconds: float = 2.0, equivalent: str = "fdne", turbines: int = 1) -> dict:
+    """Time advance_exchange (and the bare kernel) on one core; the JIT compile (cached) is timed apart."""
+    t_c0 = time.perf_counter()
+    from .study_area import StudyArea
+    sa = StudyArea(bench_config(equivalent, turbines))
+    t_build = time.perf_counter() - t_c0
+    sa.advance_exchange({})
+    n_x = max(int(round(seconds / (sa.dt_s * sa.exchange_steps))), 10)
+    inputs = {"pitch_cmd_deg": {t.name: 0.0 for t in sa.turbines}, "wind_mps": {t.name: 10.0 for t in sa.turbines}}
+    t0 = time.perf_counter()
+    for _ in range(n_x):
+        m = sa.advance_exchange(inputs)
+    t_full = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n_x):
+        sa.sim.run(sa.exchange_steps)
+    t_kern = time.perf_counter() - t0
+    steps = n_x * sa.exchange_steps
+    us = t_full / steps * 1e6
+    return {
+        "equivalent": equivalent, "turbines": turbines, "dt_us": sa.dt_s * 1e6,
+        "exchange_steps": sa.exchange_steps, "steps": steps, "network_unknowns": int(sa.sim.n),
+        "us_per_step": us, "kernel_us_per_step": t_kern / steps * 1e6,
+        "us_per_exchange": t_full / n_x * 1e6,
+        "speedup_x_realtime": sa.dt_s * 1e6 / us, "target_us_per_step": 2.5,
+        "meets_target": bool(us <= 2.5), "build_and_compile_s": t_build,
+        "p_e_mw_check": m["turbines"]["WT1"]["p_e_mw"],
+    }
+
+
+def bench_emt(args) -> int:
+    r = run_bench(args.seconds, args.equivalent, args.turbines)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(f"hil bench emt: {r['turbines']} turbine(s), {r['equivalent']} boundary, dt {r['dt_us']:.0f} us, "
+              f"{r['network_unknowns']} MNA unknowns")
+        print(f"  advance_exchange : {r['us_per_step']:.3f} us/step  ({r['speedup_x_realtime']:.1f}x real time, "
+              f"{r['us_per_exchange']:.1f} us per {r['exchange_steps']}-step exchange)")
+        print(f"  kernel only      : {r['kernel_us_per_step']:.3f} us/step")
+        print(f"  target <= 2.5 us/step: {'met' if r['meets_target'] else 'NOT met'}; "
+              f"build+compile {r['build_and_compile_s']:.2f} s")
+    return 0

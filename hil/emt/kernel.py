@@ -347,7 +347,7 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
 
 @njit(cache=True)
 def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
-                   vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h):
+                   vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ih, u):
     """One (half) step of the nodal solution: builds rhs, solves, updates group states.
     half = 0: trapezoidal; 1: backward-Euler half step (critical damping adjustment)."""
     for i in range(n):
@@ -355,7 +355,6 @@ def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_
     G = g_m.shape[0]
     sa = 1 if half == 0 else 3
     sb = 2 if half == 0 else 4
-    ih = np.empty(3)
     for g in range(G):
         m = g_m[g]
         for r in range(m):
@@ -390,7 +389,6 @@ def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_
         x[i] = s
     for g in range(G):
         m = g_m[g]
-        u = np.zeros(3)
         for r in range(m):
             s = 0.0
             for q in range(4):
@@ -410,18 +408,18 @@ def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_
 
 
 @njit(cache=True)
-def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
+def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0, N, Minv, x, rhs,
             g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
             sw_kind, sw_a, sw_b, sw_g, sw_row, sw_closed, sw_pending, sw_iprev,
             vs_a, vs_amp, vs_phase,
-            inj_node, inj_ph0, inj_ph1, ramp_k, ramp_n, inj_val,
+            inj_node, inj_ph0, inj_ph1, inj_val,
             ge_group, ge_ph0, ge_ph1,
             pt_node, pt_inj, pt_thev, pt_b0, pt_a, pt_b, pt_vh, pt_ih, pt_h,
             mt_node, dft_buf, dft_pos, dft_sum, dft_ph, nwin, frac,
-            tb_p, tb_s, tb_in, tb_acc, tb_grp, tb_node, tb_meter,
-            out_v, out_i, out_t):
-    """Advance up to n_steps steps. Returns the number of steps done; it stops early (after the step) when a
-    pending switch opening reaches its current zero (the caller changes topology and resumes with CDA)."""
+            tb_p, tb_s, tb_in, tb_acc, tb_grp, tb_node, tb_meter):
+    """Advance up to n_steps steps. Returns the number of steps done, negated when it stopped (after that
+    step) because a pending switch opening reached its current zero (the caller changes topology, resumes
+    with CDA)."""
     n = Minv.shape[0]
     P = pt_node.shape[0]
     NM = mt_node.shape[0]
@@ -430,6 +428,8 @@ def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
     B = nwin + 2
     e_m = np.zeros(3)
     e_g = np.zeros(3)
+    ihw = np.zeros(3)
+    uw = np.zeros(3)
     for s in range(n_steps):
         k = k0 + s
         nsub = 2 if (cda_first and s == 0) else 1
@@ -457,7 +457,7 @@ def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
                     ang = wt - 2.0 * math.pi * p / 3.0
                     g_e[ge_group[q], p] = SQ2 * (Ere * math.cos(ang) - Eim * math.sin(ang))
             _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
-                           vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h)
+                           vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ihw, uw)
         t = (k + 1) * dt
         out_t[s] = t
         # --- boundary ports: FDNE recursion, boundary current i_b (into the external network)
@@ -525,5 +525,5 @@ def advance(n_steps, k0, dt, w0, cda_first, N, Minv, x, rhs,
                 g_e[gm, p] = e_m[p]
                 g_e[gg, p] = e_g[p]
         if stop:
-            return s + 1
+            return -(s + 1)
     return n_steps

@@ -126,6 +126,7 @@ class Simulator:
         self._cache: dict = {}
         self._fdne_version = 0
         self.n_refactor = 0
+        self._zero_stop = False
         self._topology()
 
     # ----------------------------------------------------------- topology
@@ -152,6 +153,18 @@ class Simulator:
             self._cache[key] = np.ascontiguousarray(np.linalg.inv(M))
             self.n_refactor += 1
         self.Minv = self._cache[key]
+        c = self.c
+        self._args = (self.dt, self.w0, self.N, self.Minv, self.x, self.rhs,
+                      c["g_m"], c["g_node"], c["g_coef"], c["g_K"], self.g_u, self.g_j, self.g_e,
+                      c["sw_kind"], c["sw_a"], c["sw_b"], self.sw_g, c["sw_row"], self.sw_closed,
+                      self.sw_pending, self.sw_iprev, c["vs_a"], c["vs_amp"], c["vs_phase"],
+                      c["inj_node"], self.inj_ph0, self.inj_ph1, self.inj_val,
+                      self.ge_group, self.ge_ph0, self.ge_ph1,
+                      self.pt_node, self.pt_inj, self.pt_thev, self.pt_b0, self.pt_a, self.pt_b,
+                      self.pt_vh, self.pt_ih, self.pt_h,
+                      self.mt_node, self.dft_buf, self.dft_pos, self.dft_sum, self.dft_ph, self.nwin,
+                      self.frac, self.tb_p, self.tb_s, self.tb_in, self.tb_acc, self.tb_grp, self.tb_node,
+                      self.tb_meter)
 
     def set_fdne(self, port: int, a, b, b0: float = 0.0) -> None:
         """Hot-swap FDNE coefficients (SI: b, b0 in S) of `port` between steps; histories are kept."""
@@ -200,32 +213,27 @@ class Simulator:
             while self.events and self.events[0][0] <= self.k:
                 _, s, cl = self.events.pop(0)
                 changed |= self._apply_switch(s, cl)
-            for s in np.nonzero(self.sw_pending == 2)[0]:
-                self.sw_pending[s] = 0
-                self.sw_closed[s] = 0
-                changed = True
+            if self._zero_stop:
+                self._zero_stop = False
+                for s in np.nonzero(self.sw_pending == 2)[0]:
+                    self.sw_pending[s] = 0
+                    self.sw_closed[s] = 0
+                    changed = True
             if changed:
                 self._topology()
                 self.cda_next = self.cda_enabled
             todo = n_steps - done
             if self.events:
                 todo = min(todo, max(1, self.events[0][0] - self.k))
-            ov = out_v[:, done:done + todo]
-            oi = out_i[:, done:done + todo]
-            ot = out_t[done:done + todo]
-            c = self.c
-            m = K.advance(todo, self.k, self.dt, self.w0, self.cda_next, self.N, self.Minv, self.x, self.rhs,
-                          c["g_m"], c["g_node"], c["g_coef"], c["g_K"], self.g_u, self.g_j, self.g_e,
-                          c["sw_kind"], c["sw_a"], c["sw_b"], self.sw_g, c["sw_row"], self.sw_closed,
-                          self.sw_pending, self.sw_iprev, c["vs_a"], c["vs_amp"], c["vs_phase"],
-                          c["inj_node"], self.inj_ph0, self.inj_ph1, done, ramp_n, self.inj_val,
-                          self.ge_group, self.ge_ph0, self.ge_ph1,
-                          self.pt_node, self.pt_inj, self.pt_thev, self.pt_b0, self.pt_a, self.pt_b,
-                          self.pt_vh, self.pt_ih, self.pt_h,
-                          self.mt_node, self.dft_buf, self.dft_pos, self.dft_sum, self.dft_ph, self.nwin,
-                          self.frac, self.tb_p, self.tb_s, self.tb_in, self.tb_acc, self.tb_grp, self.tb_node,
-                          self.tb_meter, ov, oi, ot)
+            if done == 0 and todo == n_steps:
+                ov, oi, ot = out_v, out_i, out_t
+            else:
+                ov, oi, ot = out_v[:, done:done + todo], out_i[:, done:done + todo], out_t[done:done + todo]
+            m = K.advance(todo, self.k, self.cda_next, done, ramp_n, ov, oi, ot, *self._args)
             self.cda_next = False
+            if m < 0:
+                m = -m
+                self._zero_stop = True
             self.k += m
             done += m
         self._last_v, self._last_i = out_v, out_i

@@ -8,6 +8,7 @@ network; phasors are RMS, phase-a, referred to the synchronous frame w0 t (t = 0
 """
 from __future__ import annotations
 
+import cmath
 import copy
 import math
 
@@ -176,6 +177,12 @@ class StudyArea:
             if bname not in meters:
                 meters.append(bname)
         self.sim = Simulator(net, ports, meters, self.turbines, cfg.get("fdne_max_order", 8))
+        self._meter_vb = [self.bus_kv[b] * 1e3 / math.sqrt(3) for b in self.sim.meters]
+        for info in self.turbine_info:
+            info["meter"] = self.sim.meters.index(info["pcc"])
+            info["pcc_vb"] = self.bus_kv[info["pcc"]] * 1e3 / math.sqrt(3)
+            info["bidx"] = self.boundary_index[info["boundary"]]
+            info["bnd_vb"] = self.boundaries[info["bidx"]]["vb"]
         for f in cfg.get("faults", []):
             if f.get("t_on_s") is not None:
                 self.schedule_fault(f["name"], f["t_on_s"], f.get("t_off_s"))
@@ -306,39 +313,37 @@ class StudyArea:
         """Measurements of the last exchange (pu on s_base_mva unless the key says otherwise)."""
         sim = self.sim
         P = len(self.boundaries)
+        ph = sim.dft_ph.tolist()
         out = {"t_s": self.t_s, "step": int(sim.k), "exchange": self.exchange_count, "boundaries": {},
                "turbines": {}}
         for i, b in enumerate(self.boundaries):
-            v = sim.dft_ph[i] / b["vb"]
-            ib = sim.dft_ph[P + i] / b["ib"]
+            v = ph[i] / b["vb"]
+            ib = ph[P + i] / b["ib"]
             out["boundaries"][b["name"]] = {
                 "v_pu": v, "i_pu": ib,
-                "v_mag_pu": abs(v), "v_ang_deg": math.degrees(np.angle(v)),
-                "i_mag_pu": abs(ib), "i_ang_deg": math.degrees(np.angle(ib)),
+                "v_mag_pu": abs(v), "v_ang_deg": math.degrees(cmath.phase(v)),
+                "i_mag_pu": abs(ib), "i_ang_deg": math.degrees(cmath.phase(ib)),
                 "v_samples_kv": sim._last_v[i] * 1e-3, "i_samples_ka": sim._last_i[i] * 1e-3,
             }
-        out["buses"] = {b: sim.dft_ph[2 * P + i] / (self.bus_kv[b] * 1e3 / math.sqrt(3))
-                        for i, b in enumerate(sim.meters)}
+        out["buses"] = {b: ph[2 * P + i] / self._meter_vb[i] for i, b in enumerate(sim.meters)}
+        tb_s, tb_acc, tb_in = sim.tb_s.tolist(), sim.tb_acc.tolist(), sim.tb_in.tolist()
         for i, t in enumerate(self.turbines):
             info = self.turbine_info[i]
-            s, acc = sim.tb_s[i], sim.tb_acc[i]
-            nacc = max(acc[K.A_N], 1.0)
-            mi = sim.meters.index(info["pcc"])
-            vp = sim.dft_ph[2 * P + mi] / (t.pcc_kv * 1e3 / math.sqrt(3))
-            bi = self.boundary_index[info["boundary"]]
-            vb = sim.dft_ph[bi] / self.boundaries[bi]["vb"]
-            sva = t.s_va
+            s, acc, tin = tb_s[i], tb_acc[i], tb_in[i]
+            sc = t.s_va * 1e-6 / max(acc[K.A_N], 1.0)
+            vp = ph[2 * P + info["meter"]] / info["pcc_vb"]
+            vb = ph[info["bidx"]] / info["bnd_vb"]
+            sm = t.s_va * 1e-6
             out["turbines"][t.name] = {
-                "omega_r_pu": float(s[K.S_WR]), "omega_t_pu": float(s[K.S_WT]),
-                "p_e_mw": float(acc[K.A_P] / nacc * sva * 1e-6), "q_mvar": float(acc[K.A_Q] / nacc * sva * 1e-6),
-                "p_stator_mw": float(acc[K.A_PSTAT] / nacc * sva * 1e-6),
-                "pitch_deg": float(s[K.S_BETA]), "pitch_cmd_deg": float(sim.tb_in[i, K.I_PITCH]),
+                "omega_r_pu": s[K.S_WR], "omega_t_pu": s[K.S_WT],
+                "p_e_mw": acc[K.A_P] * sc, "q_mvar": acc[K.A_Q] * sc, "p_stator_mw": acc[K.A_PSTAT] * sc,
+                "pitch_deg": s[K.S_BETA], "pitch_cmd_deg": tin[K.I_PITCH],
                 "v_pcc_pu": abs(vp), "v_pcc_phasor_pu": vp, "v_boundary_phasor_pu": vb,
-                "v_terminal_pu": float(s[K.S_VS]), "x_pu": info["x_pu"],
-                "t_mech_pu": float(s[K.S_TM]), "t_shaft_pu": float(s[K.S_TSH]), "t_elec_pu": float(s[K.S_TE]),
-                "p_mech_mw": float(s[K.S_TM] * s[K.S_WT] * sva * 1e-6),
-                "wind_mps": float(sim.tb_in[i, K.I_WIND]), "v_dc_pu": float(s[K.S_VDC]),
-                "crowbar_on": bool(s[K.S_CB] > 0.5), "crowbar_count": int(s[K.S_CBN]),
-                "p_ref_mw": float(s[K.S_PREF] * sva * 1e-6), "s_base_mva": sva * 1e-6,
+                "v_terminal_pu": s[K.S_VS], "x_pu": info["x_pu"],
+                "t_mech_pu": s[K.S_TM], "t_shaft_pu": s[K.S_TSH], "t_elec_pu": s[K.S_TE],
+                "p_mech_mw": s[K.S_TM] * s[K.S_WT] * sm,
+                "wind_mps": tin[K.I_WIND], "v_dc_pu": s[K.S_VDC],
+                "crowbar_on": s[K.S_CB] > 0.5, "crowbar_count": int(s[K.S_CBN]),
+                "p_ref_mw": s[K.S_PREF] * sm, "s_base_mva": sm,
             }
         return out
