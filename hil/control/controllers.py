@@ -40,7 +40,7 @@ MEAS_RANGES = {
 PHASOR_KEYS = ("v_pcc_mag_pu", "v_pcc_ang_rad", "v_b_mag_pu", "v_b_ang_rad", "x_pu")
 
 TELEMETRY_KEYS = ("pitch_cmd_deg", "omega_ref_pu", "speed_error_pu", "p_e_pu", "a1", "a2", "b1", "b2",
-                  "kp", "ki", "kd", "r1", "alpha", "rel_std_b", "n_updates", "mode", "held", "clamped", "rate_limited", "flags",
+                  "kp", "ki", "kd", "r1", "alpha", "rel_std_b", "n_updates", "dither_deg", "mode", "held", "clamped", "rate_limited", "flags",
                   "n_invalid", "n_stale", "t_s")
 
 COMMON_PARAMS = {
@@ -105,7 +105,7 @@ class PitchController:
     def _blank_telemetry(self) -> dict:
         return {"omega_ref_pu": 0.0, "speed_error_pu": 0.0, "p_e_pu": 0.0, "a1": 0.0, "a2": 0.0, "b1": 0.0,
                 "b2": 0.0, "kp": 0.0, "ki": 0.0, "kd": 0.0, "r1": 0.0, "alpha": 0.0, "mode": self.NAME,
-                "rel_std_b": 0.0, "n_updates": 0}
+                "rel_std_b": 0.0, "n_updates": 0, "dither_deg": 0.0}
 
     def _read(self, meas) -> tuple[dict, list[str]]:
         problems, m = [], {}
@@ -298,7 +298,9 @@ def _str_params():
         "design_hold_samples": Param(100, "samples a failed design may reuse the last good one", kind="int", lo=0),
         "fallback_kp_deg_per_pu": Param(150.0, "fallback PI proportional gain on w - w_ref [deg/pu]", lo=0.0),
         "fallback_ki_deg_per_pu_s": Param(25.0, "fallback PI integral gain [deg/(pu s)]", lo=0.0),
-        "dither_deg": Param(0.0, "PRBS excitation amplitude added while pitching [deg]", lo=0.0, hi=1.0),
+        "dither_deg": Param(0.05, "PRBS excitation amplitude added while pitching [deg] (0: off)", lo=0.0, hi=1.0),
+        "dither_when": Param("always", "'needed': only while the estimate is not converged; 'always'",
+                             kind="choice", choices=("needed", "always")),
         "dither_seed": Param(0, "PRBS seed", kind="int", lo=0),
         "rls_input": Param("command", "RLS input: 'command' (limited command sent, plant includes the servo) "
                                       "or 'measured' (meas pitch_deg)", kind="choice",
@@ -312,6 +314,9 @@ def _str_params():
         "omega_ref_method": Param("closed_form", "sensorless reference: 'closed_form' or 'iteration'",
                                   kind="choice", choices=("closed_form", "iteration", "fixed")),
         "omega_ref_fixed_pu": Param(1.2, "reference when omega_ref_method = 'fixed' [pu]", lo=0.5, hi=2.0),
+        "error_mode": Param("two_sided", "regulated error y: 'paper' = w - w_ref; 'two_sided' = max(w - w_ref, 0) + "
+                                         "min(w - w_rated, 0) (see docs/control.md)", kind="choice",
+                            choices=("two_sided", "paper")),
         "pe_source": Param("auto", "P_e: 'phasor' (eq. 39), 'measured' (p_e_mw/rated_mw), 'auto' (phasor, "
                                    "else measured)", kind="choice", choices=("phasor", "measured", "auto")),
         "x_base_mva": Param(0.0, "MVA base of x_pu (0: turbine rating)", lo=0.0),
@@ -458,7 +463,11 @@ class STRController(PitchController):
             self._on_invalid()
         pe = self.p_e_pu(m, flags)
         w_ref = self.omega_ref(pe)
-        y = m["omega_r_pu"] - w_ref
+        w = m["omega_r_pu"]
+        if p["error_mode"] == "paper":
+            y = w - w_ref
+        else:  # two-sided: overspeed w.r.t. the sensorless reference, underspeed w.r.t. rated speed
+            y = max(w - w_ref, 0.0) + min(w - p["omega_rated_pu"], 0.0)
         e = -y
         if not self.initialised:
             self.uc_hist.clear()
@@ -505,7 +514,8 @@ class STRController(PitchController):
         u_ctrl = (1.0 - r1) * u1 + r1 * u2 + s0 * e0 + s1 * e1 + s2 * e2
         # excitation: PRBS dither while the pitch is away from its limits
         self.dither = 0.0
-        if p["dither_deg"] > 0.0 and p["pitch_min_deg"] + 2 * p["dither_deg"] < u_ctrl < \
+        needed = p["dither_when"] == "always" or not (self.adaptive and rel <= p["conv_rel_std"])
+        if needed and p["dither_deg"] > 0.0 and p["pitch_min_deg"] + 2 * p["dither_deg"] < u_ctrl < \
                 p["pitch_max_deg"] - 2 * p["dither_deg"]:
             self.dither = p["dither_deg"] * (1.0 if self.rng.random() < 0.5 else -1.0)
             flags.add("dither")
@@ -513,7 +523,8 @@ class STRController(PitchController):
         kp_e, ki_e, kd_e = rs_to_pid(r1, s0, s1, s2, ts)
         tel = {"omega_ref_pu": w_ref, "speed_error_pu": y, "p_e_pu": pe, "a1": a1, "a2": a2, "b1": b1n * sc,
                "b2": b2n * sc, "kp": -kp_e, "ki": -ki_e, "kd": -kd_e, "r1": r1, "alpha": alpha_used, "mode": mode,
-               "rel_std_b": min(rel, 1e6) if math.isfinite(rel) else 1e6, "n_updates": self.rls.n_updates}
+               "rel_std_b": min(rel, 1e6) if math.isfinite(rel) else 1e6, "n_updates": self.rls.n_updates,
+               "dither_deg": self.dither}
         return u_ctrl + self.dither, tel
 
     def _applied(self, cmd, m, flags):

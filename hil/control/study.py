@@ -31,8 +31,7 @@ def linear_wind_step(wind_mps: float, name: str, params: dict | None = None, ste
 
 
 def compare_linear(winds=(13.0, 15.0, 18.0, 21.0), str_params: dict | None = None) -> list[dict]:
-    sp = {"dither_deg": 0.05}
-    sp.update(str_params or {})
+    sp = dict(str_params or {})
     rows = []
     for v in winds:
         rows.append(linear_wind_step(v, "pi"))
@@ -49,3 +48,70 @@ def format_rows(rows) -> str:
                      f"{r['overshoot_pct']:8.2f} {r['rms_error_pu']:9.2e} {r['max_rate_deg_s']:8.2f} {r['kp']:7.1f} "
                      f"{r['ki']:7.1f} {r['kd']:6.1f} {r['mode_end']}")
     return "\n".join(lines)
+
+
+def nonlinear_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float, substep_s: float = 0.0025) -> dict:
+    """Nonlinear one-mass plant driven by a hil.wind source (the controller never sees the wind)."""
+    from collections import Counter
+
+    from hil.wind import WindSource
+
+    from .plant import TurbinePlant
+    from .sim import run_nonlinear
+
+    wind = WindSource.from_config(wind_cfg)
+    plant = TurbinePlant(substep_s=substep_s)
+    v0 = wind.speed_mps(0.0)
+    if v0 > 12.0:
+        plant.pitch_deg = plant.trim_pitch_deg(min(v0, 21.0))
+    else:
+        plant.omega_r_pu = 1.2 * v0 / 12.0  # on the MPPT curve (lambda = 8.1)
+    ctrl = build_controller(name, params)
+    r = run_nonlinear(ctrl, plant, wind.speed_mps, t_end_s)
+    u = r["pitch_cmd_deg"]
+    du = np.diff(u)
+    modes = Counter(o["mode"] for o in r["out"])
+    return {
+        "controller": name, "omega_max_pu": float(r["omega_r_pu"].max()), "omega_min_pu": float(r["omega_r_pu"].min()),
+        "rms_overspeed_pu": float(np.sqrt(np.mean(np.maximum(r["omega_r_pu"] - 1.2, 0.0) ** 2))),
+        "max_rate_deg_s": float(np.max(np.abs(du)) / ctrl.ts_s), "pitch_min_deg": float(u.min()),
+        "pitch_max_deg": float(u.max()), "pitch_end_deg": float(u[-1]), "omega_end_pu": float(r["omega_r_pu"][-1]),
+        "pitch_travel_deg": float(np.sum(np.abs(du))), "mode_fraction": {k: v / len(u) for k, v in modes.items()},
+        "p_max_pu": float(r["p_e_pu"].max()), "rec": r,
+    }
+
+
+def chatter_count(u) -> int:
+    """Number of sign reversals of the command increment (pitch actuator reversals)."""
+    du = np.diff(np.asarray(u))
+    du = du[np.abs(du) > 1e-9]
+    return int(np.sum(du[1:] * du[:-1] < 0))
+
+
+def exact_design_loop(wind_mps: float, alpha: float = 0.98, extra_pole=0.98, step_mps: float = 1.0,
+                      t_end_s: float = 20.0, ts_s: float = 0.01, r1_max: float = 0.95) -> dict:
+    """Pole-shifting design from the exact ARX of the linearisation (no identification), applied with the pitch
+    rate (10 deg/s) and position (0-27 deg) limits and applied-pitch anti-windup, wind step at t = 0."""
+    from .pole_placement import design
+
+    lin = LinearPlant(wind_mps, ts_s)
+    d = design(*lin.arx, alpha, extra_pole, r1_max=r1_max)
+    if not d.ok:
+        raise ValueError(d.reason)
+    n = int(round(t_end_s / ts_s))
+    u1 = u2 = 0.0
+    e1 = e2 = 0.0
+    ys, us = np.empty(n), np.empty(n)
+    x = np.zeros(2)
+    b0 = lin.pitch0_deg
+    for k in range(n):
+        e0 = -x[0]
+        u = (1 - d.r1) * u1 + d.r1 * u2 + d.s0 * e0 + d.s1 * e1 + d.s2 * e2
+        u = min(max(u, u1 - 10.0 * ts_s, -b0), u1 + 10.0 * ts_s, 27.0 - b0)
+        ys[k], us[k] = x[0], u
+        x = lin.Ad @ x + lin.Bd[:, 0] * u + lin.Ed[:, 0] * step_mps
+        u2, u1, e2, e1 = u1, u, e1, e0
+    t = np.arange(n) * ts_s
+    met = response_metrics(t, ys, 0.0, BAND_PU)
+    met.update({"reversals": chatter_count(us), "r1": d.r1, "alpha_used": d.alpha_used, "flags": sorted(d.flags)})
+    return met

@@ -42,3 +42,69 @@ def test_str_beats_pi_and_respects_limits(runs, v):
     assert s["settling_s"] < 5.0 and s["settling_s"] < 0.5 * p["settling_s"]
     assert s["peak_pu"] <= 1.05 * p["peak_pu"]
     assert s["rms_error_pu"] < p["rms_error_pu"]
+
+
+def test_paper_target_chatters_or_rings_real_extra_pole_does_not():
+    # eq. 33 literally puts a closed-loop pole at q = -alpha: with |r1| free the pitch command reverses direction
+    # hundreds of times (Nyquist-rate chatter); with |r1| <= 0.95 the design backs alpha off and rings.
+    from hil.control.study import exact_design_loop
+
+    real = exact_design_loop(18.0, 0.98, 0.98)
+    chat = exact_design_loop(18.0, 0.98, "paper", r1_max=0.999)
+    ring = exact_design_loop(18.0, 0.98, "paper", r1_max=0.95)
+    assert real["reversals"] <= 2 and real["overshoot_pct"] < 1.0 and real["settling_s"] < 4.0
+    assert chat["reversals"] > 100 * max(real["reversals"], 1)
+    assert ring["overshoot_pct"] > 20.0 and "alpha_backed_off" in ring["flags"]
+
+
+RAMP = {"mean_mps": 9.0, "events": [{"type": "ramp", "t_start_s": 2, "duration_s": 15, "delta_mps": 7},
+                                    {"type": "ramp", "t_start_s": 30, "duration_s": 15, "delta_mps": -7}]}
+
+
+@pytest.mark.parametrize("name,params", [("pi", {}), ("str", {})])
+def test_pitch_returns_to_fine_pitch_below_rated(name, params):
+    from hil.control.study import nonlinear_run
+
+    r = nonlinear_run(name, params, RAMP, 55.0)
+    assert r["pitch_max_deg"] > 5.0  # it did pitch above rated (16 m/s)
+    assert r["pitch_end_deg"] == 0.0  # and released at 9 m/s
+    assert r["omega_end_pu"] == pytest.approx(0.9, abs=0.005)  # back on the MPPT curve (lambda_opt at 9 m/s)
+    assert r["max_rate_deg_s"] <= 10.0 + 1e-9 and 0.0 <= r["pitch_min_deg"] and r["pitch_max_deg"] <= 27.0
+    assert r["omega_max_pu"] < 1.25
+
+
+def test_paper_error_mode_sticks_below_rated():
+    # With y = w - w_ref_sensorless, a perfect MPPT torque law gives w_ref = w below rated: zero error, the pitch
+    # integrator holds and the rotor decelerates to the speed floor (why error_mode 'two_sided' is the default).
+    from hil.control.study import nonlinear_run
+
+    r = nonlinear_run("str", {"error_mode": "paper"}, RAMP, 55.0)
+    assert r["pitch_end_deg"] > 5.0 and r["omega_end_pu"] < 0.8
+
+
+def test_extreme_operating_gust_str_vs_pi():
+    # IEC EOG at 15 m/s (class I, cat. A, D 80 m: V_gust 7.47 m/s): both respect the limits, the STR overspeeds
+    # less than the GE PI; without control the rotor runs away.
+    from hil.control.study import nonlinear_run
+
+    cfg = {"mean_mps": 15.0, "events": [{"type": "eog", "t_start_s": 15.0}]}
+    res = {n: nonlinear_run(n, {}, cfg, 30.0) for n in ("pi", "str", "none")}
+    for n in ("pi", "str"):
+        r = res[n]
+        assert r["max_rate_deg_s"] <= 10.0 + 1e-9 and 0.0 <= r["pitch_min_deg"] and r["pitch_max_deg"] <= 27.0
+    assert res["str"]["omega_max_pu"] < res["pi"]["omega_max_pu"]
+    assert res["none"]["omega_max_pu"] > 2.0
+
+
+def test_turbulence_str_stays_safe():
+    # IEC NTM category A at 16 m/s (sigma1 2.8 m/s; gusts beyond what 27 deg can shed): the per-sample ARX is
+    # swamped by the unmeasured wind, the STR must keep to its limits and do no worse than the GE PI (+0.01 pu).
+    from hil.control.study import nonlinear_run
+
+    cfg = {"mean_mps": 16.0, "turbulence": {"category": "A", "seed": 4, "duration_s": 600.0, "dt_s": 0.05}}
+    s = nonlinear_run("str", {}, cfg, 60.0)
+    p = nonlinear_run("pi", {}, cfg, 60.0)
+    assert s["max_rate_deg_s"] <= 10.0 + 1e-9 and 0.0 <= s["pitch_min_deg"] and s["pitch_max_deg"] <= 27.0
+    assert np.all(np.isfinite(s["rec"]["pitch_cmd_deg"]))
+    assert s["omega_max_pu"] <= p["omega_max_pu"] + 0.01
+    assert s["rms_overspeed_pu"] <= 1.1 * p["rms_overspeed_pu"]
