@@ -301,6 +301,8 @@ def _str_params():
         "dither_deg": Param(0.05, "PRBS excitation amplitude added while pitching [deg] (0: off)", lo=0.0, hi=1.0),
         "dither_when": Param("always", "'needed': only while the estimate is not converged; 'always'",
                              kind="choice", choices=("needed", "always")),
+        "dither_max_error_pu": Param(0.01, "dither only while |speed error| is below this (loop quiet) [pu]",
+                                     lo=0.0),
         "dither_seed": Param(0, "PRBS seed", kind="int", lo=0),
         "rls_input": Param("command", "RLS input: 'command' (limited command sent, plant includes the servo) "
                                       "or 'measured' (meas pitch_deg)", kind="choice",
@@ -387,7 +389,7 @@ class STRController(PitchController):
         self.bad_design_count = 0
         self.rng = np.random.default_rng(p["dither_seed"])
         self.dither = 0.0
-        self.pe_filt = None
+        self._last_clamped = False
 
     def _on_invalid(self):
         self.y_hist.clear()
@@ -515,7 +517,8 @@ class STRController(PitchController):
         # excitation: PRBS dither while the pitch is away from its limits
         self.dither = 0.0
         needed = p["dither_when"] == "always" or not (self.adaptive and rel <= p["conv_rel_std"])
-        if needed and p["dither_deg"] > 0.0 and p["pitch_min_deg"] + 2 * p["dither_deg"] < u_ctrl < \
+        quiet = abs(y) <= p["dither_max_error_pu"] and not self._last_clamped
+        if needed and quiet and p["dither_deg"] > 0.0 and p["pitch_min_deg"] + 2 * p["dither_deg"] < u_ctrl < \
                 p["pitch_max_deg"] - 2 * p["dither_deg"]:
             self.dither = p["dither_deg"] * (1.0 if self.rng.random() < 0.5 else -1.0)
             flags.add("dither")
@@ -528,6 +531,7 @@ class STRController(PitchController):
         return u_ctrl + self.dither, tel
 
     def _applied(self, cmd, m, flags):
+        self._last_clamped = "clamped" in flags
         d = self.dither if "clamped" not in flags else 0.0
         self.uc_hist.appendleft(cmd - d)
         u_id = cmd
