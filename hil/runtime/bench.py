@@ -96,7 +96,7 @@ def _spawn(*args) -> subprocess.Popen:
 def _router() -> tuple[subprocess.Popen, str]:
     ep = f"tcp/127.0.0.1:{busmod.free_tcp_port()}"
     p = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", ep], stderr=subprocess.DEVNULL)
-    time.sleep(0.5)
+    busmod.wait_listening(ep)
     return p, ep
 
 

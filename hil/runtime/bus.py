@@ -63,6 +63,31 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
+def wait_listening(endpoint: str, timeout_s: float = 15.0) -> bool:
+    """Wait until a tcp/<host>:<port> endpoint accepts connections (a router that is still starting)."""
+    host, port = endpoint.split("/", 1)[-1].rsplit(":", 1)
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def open_session(conf_fn, timeout_s: float = 10.0):
+    """zenoh.open with retries: a router started a moment ago may not listen yet."""
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(conf_fn())
+        except zenoh.ZError:
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.2)
+
+
 class Publisher:
     """Publishes typed messages on one key with header fields filled in (run, src, seq, wall_ns)."""
 
@@ -93,7 +118,7 @@ class Bus:
 
     def __init__(self, run: str, node: str, bus_cfg: dict, mode: str | None = None):
         self.run, self.node = run, node
-        self.session = zenoh.open(zenoh_config(bus_cfg, mode=mode))
+        self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
         self.rejects = wire.RejectCounter(node)
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}

@@ -93,7 +93,7 @@ def _common(p, record=True):
 
 def register(sub):
     p = sub.add_parser("run", help="run a scenario: router + every node as its own process")
-    p.add_argument("config", help="scenario TOML file (configs/...)")
+    p.add_argument("config", help="scenario TOML file (configs/...), or a recording (.mcap) to re-run its config and seed")
     p.add_argument("--mode", choices=("realtime", "lockstep"), help="override run.mode")
     p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
     p.add_argument("--seed", type=int, help="override run.seed")
@@ -120,6 +120,27 @@ def register(sub):
     p = sub.add_parser("protocol", help="print the message types (fields, kinds, units) as Markdown")
     p.add_argument("--write", metavar="DOC.md", help="replace the generated tables in this file (docs/protocol.md)")
     p.set_defaults(func=cmd_protocol)
+
+    p = sub.add_parser("replay", help="publish a recording's messages on the bus again, with their original timing")
+    p.add_argument("file", help="recording (MCAP)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    g.add_argument("--asap", action="store_true", help="as fast as possible")
+    p.add_argument("--topics", nargs="+", metavar="PATTERN", help="only topics matching these glob patterns")
+    p.add_argument("--loop", action="store_true", help="start again at the end (Ctrl-C stops)")
+    p.add_argument("--run-id", help="publish under this run id instead of the recorded one")
+    p.add_argument("--connect", help="zenoh endpoint (default HIL_ZENOH_CONNECT or tcp/127.0.0.1:7447)")
+    p.add_argument("--json", action="store_true", help="print the timing figures as one JSON object")
+    p.set_defaults(func=lambda a: __import__("hil.runtime.replay", fromlist=["x"]).cmd_replay(a))
+
+    p = sub.add_parser("regress", help="replay a recording's measurements into a controller under test, compare commands")
+    p.add_argument("file", help="recording (MCAP) of a run with a controller")
+    p.add_argument("--controller", choices=("str", "pi", "none"), help="controller under test (default: the recorded one)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override, e.g. nodes.controller.params.kp_fallback=20")
+    p.add_argument("--out", default="recordings/regress", help="folder for the new recording and the figure")
+    p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
+    p.set_defaults(func=lambda a: __import__("hil.runtime.regress", fromlist=["x"]).cmd_regress(a))
 
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)

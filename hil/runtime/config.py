@@ -142,6 +142,18 @@ def read_file(path: str | Path) -> dict:
     p = Path(path)
     if not p.exists():
         raise ConfigError(f"{p}: no such config file; fix: give a path like configs/kundur_two_area.toml")
+    if p.suffix == ".mcap":  # re-run a recording: its embedded config and seed (not its file, not its bus)
+        from hil.runtime import mcapio
+
+        try:
+            rec = mcapio.run_metadata(p)["config"]
+        except (mcapio.RecordingError, KeyError) as e:
+            raise ConfigError(f"{p}: no embedded config to re-run ({e})") from None
+        raw = {k: rec[k] for k in ("run", "bus", "nodes", "meta") if k in rec}
+        raw["run"] = dict(raw["run"], record="")
+        raw["bus"] = {k: v for k, v in raw["bus"].items() if k != "connect"}
+        raw["nodes"] = {n: t for n, t in raw["nodes"].items() if t.get("kind") != "recorder"}
+        return raw
     try:
         if p.suffix == ".json":
             return json.loads(p.read_text())

@@ -104,8 +104,7 @@ class Launcher:
         self.router = NodeProcess("router", [sys.executable, "-m", "hil", "router", "--listen", listen],
                                   self.log_dir, env, self.echo)
         self.cfg["bus"]["connect"] = [listen]
-        time.sleep(0.3)
-        if self.router.proc.poll() is not None:
+        if not busmod.wait_listening(listen, 20.0) or self.router.proc.poll() is not None:
             raise RuntimeError(f"embedded router {_describe_rc(self.router.proc.returncode)}: {self.router.last_error()}")
 
     def _on_stats(self, key, msg, recv_ns):

@@ -13,6 +13,7 @@ NODE_KINDS: dict[str, str] = {
     "recorder": "hil.runtime.recorder:RecorderNode",
     "controller": "nodes.controller:ControllerNode",
     "external": "nodes.external:ExternalNode",
+    "replay": "hil.runtime.replay:ReplayClockNode",
 }
 
 

@@ -50,7 +50,7 @@ def test_controller_template_runs_as_the_external_controller(tmp_path, run_id):
     rec = tmp_path / "ext.mcap"
     run = popen_hil("run", TURB, "--controller", "external", "--duration", "2", "--record", str(rec),
                     "--run-id", run_id, "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
-    time.sleep(1.0)
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}")
     tmpl = subprocess.Popen([sys.executable, "nodes/controller_template.py", "--run", run_id, "--connect",
                              f"tcp/127.0.0.1:{port}", "--turbines", "wt1,wt2"])
     out, err = run.communicate(timeout=120)

@@ -151,7 +151,7 @@ def test_missing_node_times_out_with_its_name(run_id):
     router = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", f"tcp/127.0.0.1:{port}"],
                               stderr=subprocess.DEVNULL)
     try:
-        time.sleep(0.5)
+        busmod.wait_listening(f"tcp/127.0.0.1:{port}")
         r = hil("node", "plant", "--config", FIXTURE, "--run-id", run_id, "--set", "run.start_timeout_s=1.0",
                 env={"HIL_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}"}, timeout=60)
     finally:
