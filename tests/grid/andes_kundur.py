@@ -19,7 +19,11 @@ def sat_points(a, b, t1):
     return f(1.0), f(1.2)
 
 
-def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1, fault_bus: int = 8):
+def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1, fault_bus: int = 8,
+          exciter: str = "exst1"):
+    """exciter: "exst1" (TR 0.01, KA 200, TA 0.001; its output limiter acts on the rate-feedback signal in ANDES 2.0,
+    so it never binds with KF = 0) or "sexs" (KA 200 with a 0.01 s anti-windup lag limited to the case ceiling;
+    compare with our ST1A with TR = 0, TA = 0.01 s)."""
     import andes
     andes.config_logger(stream_level=40)
     case = load_case("kundur", wind=False)
@@ -51,7 +55,11 @@ def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1,
                           "xq": md["xq_pu"], "xd1": md["xd1_pu"], "xq1": md["xq1_pu"], "xd2": md["xd2_pu"],
                           "xq2": md["xq2_pu"], "Td10": md["td01_s"], "Tq10": md["tq01_s"], "Td20": md["td02_s"],
                           "Tq20": md["tq02_s"], "S10": s10, "S12": s12})
-        if not manual_excitation:
+        if not manual_excitation and exciter == "sexs":
+            ex = g.exciter
+            ss.add("SEXS", {"idx": f"EX{g.name}", "syn": f"GR{g.name}", "TATB": 1.0, "TB": 1.0, "K": ex["ka"],
+                            "TE": ex["tr_s"], "EMIN": ex["efd_min_pu"], "EMAX": ex["efd_max_pu"]})
+        elif not manual_excitation:
             ex = g.exciter
             ss.add("EXST1", {"idx": f"EX{g.name}", "syn": f"GR{g.name}", "TR": ex["tr_s"], "VIMAX": 99.0,
                              "VIMIN": -99.0, "TC": 1.0, "TB": 1.0, "KA": ex["ka"], "TA": 0.001,
@@ -62,9 +70,9 @@ def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1,
 
 
 def run(t_end_s: float = 5.0, h_s: float = 0.002, manual_excitation: bool = False, tf_s: float = 1.0,
-        tc_s: float = 1.1):
+        tc_s: float = 1.1, exciter: str = "exst1"):
     """Run ANDES: returns dict with t_s, delta_rad (time x 4), omega_pu, v7_pu, and the power-flow result."""
-    ss = build(manual_excitation, tf_s, tc_s)
+    ss = build(manual_excitation, tf_s, tc_s, exciter=exciter)
     ss.PFlow.run()
     ss.TDS.config.tf = t_end_s
     ss.TDS.config.tstep = h_s
@@ -77,6 +85,7 @@ def run(t_end_s: float = 5.0, h_s: float = 0.002, manual_excitation: bool = Fals
     d = np.asarray(ts.x[:, ss.GENROU.delta.a])
     w = np.asarray(ts.x[:, ss.GENROU.omega.a])
     v7 = np.asarray(ts.y[:, ss.Bus.v.a[list(ss.Bus.idx.v).index(7)]])
-    efd = np.asarray(ts.y[:, ss.EXST1.vout.a]) if not manual_excitation else np.zeros_like(d)
+    exm = ss.SEXS if exciter == "sexs" else ss.EXST1
+    efd = np.asarray(ts.y[:, exm.vout.a]) if not manual_excitation else np.zeros_like(d)
     return {"t_s": t, "delta_rad": d, "omega_pu": w, "v7_pu": v7, "efd_pu": efd, "names": list(ss.GENROU.gen.v),
             "pf_v": np.asarray(ss.Bus.v.v), "pf_a": np.asarray(ss.Bus.a.v)}

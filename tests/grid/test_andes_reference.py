@@ -20,12 +20,17 @@ from . import andes_kundur  # noqa: E402
 EVENTS = [{"t_s": 1.0, "type": "fault", "bus": 8, "x_pu": 1e-4}, {"t_s": 1.1, "type": "clear_fault", "bus": 8}]
 
 
-def _compare(manual: bool):
-    ref = andes_kundur.run(t_end_s=3.0, h_s=0.002, manual_excitation=manual)
+def _compare(manual: bool, exciter: str = "exst1"):
+    ref = andes_kundur.run(t_end_s=3.0, h_s=0.002, manual_excitation=manual, exciter=exciter)
     case = load_case("kundur", wind=False)
     for g in case.generators:
-        # ANDES 2.0 EXST1 did not hold its output limit VRMAX in our runs (vout reached 30 pu), so both run unlimited
-        g.exciter = dict(g.exciter, efd_max_pu=99.0, efd_min_pu=-99.0)
+        if exciter == "exst1":
+            # ANDES 2.0 EXST1 applies its output limiter to the rate-feedback signal (never binds with KF = 0):
+            # compare unlimited field voltage
+            g.exciter = dict(g.exciter, efd_max_pu=99.0, efd_min_pu=-99.0)
+        else:
+            # SEXS: gain then anti-windup 0.01 s lag limited to the ceiling; ours: ST1A with TR = 0, TA = 0.01 s
+            g.exciter = dict(g.exciter, tr_s=0.0, ta_s=g.exciter["tr_s"])
     sim = TransientSimulator.from_case(case, load_model="z", dt_s=0.002,
                                        excitation="manual" if manual else "case")
     tr = sim.simulate(3.0, EVENTS)
@@ -44,12 +49,20 @@ def _compare(manual: bool):
 
 
 @pytest.mark.reference
-@pytest.mark.parametrize("manual", [False, True], ids=["exciter_ka200", "manual_excitation"])
-def test_kundur_bus8_fault_against_andes(manual):
+@pytest.mark.parametrize("manual,exciter", [(False, "exst1"), (True, "exst1"), (False, "sexs")],
+                         ids=["exciter_ka200_unlimited", "manual_excitation", "exciter_ka200_ceiling_sexs"])
+def test_kundur_bus8_fault_against_andes(manual, exciter):
     """With manual excitation the common-mode angle grows to ~210 deg in 2 s (no governors) and the saturation-curve
-    difference shifts it by < 2 % of that excursion; that case is held to 2 % of the excursion instead of 1 deg."""
-    exc, rel, dw, dv, span = _compare(manual)
+    difference shifts it by < 2 % of that excursion; that case is held to 2 % of the excursion instead of 1 deg.
+    With the field voltage on its +7 pu ceiling (SEXS case) the terminal voltage during the fault is set by E'q alone
+    and differs by ~0.006 pu (saturation curve), which changes how long each exciter stays on the ceiling after
+    clearing; measured 6.6 deg of 139 deg excursion, 0.86 deg relative, 2.6e-4 pu speed, 0.015 pu V7. Held to
+    6 % of the excursion, 1.5 deg, 5e-4 pu and 0.03 pu."""
+    exc, rel, dw, dv, span = _compare(manual, exciter)
     print(f"max diff: excursion {exc:.3f} deg of {span:.1f}, relative {rel:.3f} deg, speed {dw:.2e} pu, V7 {dv:.4f} pu")
+    if exciter == "sexs":
+        assert exc < 0.06 * span and rel < 1.5 and dw < 5e-4 and dv < 0.03
+        return
     assert exc < (0.02 * span if manual else 1.0)
     assert rel < 0.5
     assert dw < 2e-4
