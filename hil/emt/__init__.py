@@ -1,1 +1,4 @@
-"""hil.emt (see docs/)."""
+"""hil.emt: EMT study area (Dommel nodal solver, numba kernel, DFIG, boundary interface); see docs/emt.md."""
+from .study_area import EXAMPLE_CONFIG, StudyArea
+
+__all__ = ["StudyArea", "EXAMPLE_CONFIG"]
