@@ -158,3 +158,22 @@ def test_simulate_entry_point_and_csv(tmp_path):
     tr.to_csv(str(p))
     head = p.read_text().splitlines()[0].split(",")
     assert head[0] == "t_s" and "bus16_vm_pu" in head and "G39_omega_pu" in head
+
+
+def test_kron_reduced_network_reproduces_full_system():
+    """The reduced-model path: with constant-impedance loads folded into Y and every bus except the generator buses
+    and the fault bus 8 eliminated (Kron reduction, computed here), the engine reproduces the full system's rotor
+    angles and bus 8 voltage for the bus 8 fault (1e-7: the reduction is exact for linear eliminated parts)."""
+    full = TransientSimulator.from_case("kundur", wind=False, load_model="z", dt_s=0.005)
+    Y = full.net.y_pu + np.diag(full.y_load)
+    ids = full.net.bus_ids
+    keep = [ids.index(b) for b in (1, 2, 3, 4, 8)]
+    elim = [i for i in range(len(ids)) if i not in keep]
+    Yr = Y[np.ix_(keep, keep)] - Y[np.ix_(keep, elim)] @ np.linalg.solve(Y[np.ix_(elim, elim)], Y[np.ix_(elim, keep)])
+    case, pf = full.case, full.pf
+    machines = [MachineSpec(g.name, g.bus, g.machine, g.exciter) for g in case.generators]
+    sgen = [complex(p, q) / 100 for p, q in zip(pf.gen_p_mw, pf.gen_q_mvar)]
+    red = TransientSimulator(Network(Yr, [1, 2, 3, 4, 8]), machines, [], pf.v[keep], sgen, dt_s=0.005)
+    ta, tb = full.simulate(2.0, FAULT8), red.simulate(2.0, FAULT8)
+    assert np.max(np.abs(ta.x[:, :, K.S_DELTA] - tb.x[:, :, K.S_DELTA])) < 1e-7
+    assert np.max(np.abs(ta.v_bus[:, ids.index(8)] - tb.v_bus[:, 4])) < 1e-7
