@@ -14,6 +14,10 @@ def _load(args):
         v = getattr(args, flag, None)
         if v is not None:
             overrides.append(f"{key}={json.dumps(v)}")
+    view = getattr(args, "view", None)
+    if view:
+        sink, path = ("save", view[5:]) if view.startswith("save:") else (view, "")
+        overrides.append(f'nodes.viewer={{kind="viewer", required=false, sink="{sink}", path="{path}"}}')
     ctrl = getattr(args, "controller", None)
     if ctrl == "external":
         overrides.append('nodes.controller={kind="external", hint="e.g. python nodes/controller_template.py"}')
@@ -102,6 +106,8 @@ def register(sub):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
     p.add_argument("--controller", choices=("str", "pi", "none", "external"),
                    help="pitch controller of the [nodes.controller] node; external: start your own")
+    p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
+                   help="live rerun view: a window (default), the web viewer (docker) or an .rrd file")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--verbose", "-v", action="store_true", help="echo every node's log lines")
     p.set_defaults(func=cmd_run)
@@ -141,6 +147,15 @@ def register(sub):
     p.add_argument("--out", default="recordings/regress", help="folder for the new recording and the figure")
     p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
     p.set_defaults(func=lambda a: __import__("hil.runtime.regress", fromlist=["x"]).cmd_regress(a))
+
+    p = sub.add_parser("view", help="rerun views: convert a recording to .rrd, or watch a run live")
+    p.add_argument("file", nargs="?", help="recording (MCAP) to convert")
+    p.add_argument("--live", action="store_true", help="subscribe to a running scenario (needs --config)")
+    p.add_argument("--config", "-c", help="scenario config of the live run")
+    p.add_argument("--run-id", help="run id of the live run (default: the config's)")
+    p.add_argument("--save", metavar="FILE.rrd", help="write an .rrd file instead of opening a viewer")
+    p.add_argument("--web", action="store_true", help="serve rerun's web viewer (port 9090) instead of a window")
+    p.set_defaults(func=lambda a: __import__("hil.runtime.viewer", fromlist=["x"]).cmd_view(a))
 
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)

@@ -110,6 +110,7 @@ class Stats:
         self.lateness_us = _Samples()
         self.deadline_misses = 0
         self.stale_inputs = 0
+        self.t_s = 0.0          # simulated time of the last step (clock) or of the last handled message
 
     def body(self, bus: busmod.Bus, final: bool) -> dict:
         last = None if final else self.WINDOW
@@ -263,6 +264,7 @@ class ClockNode(NodeBase):
             t1 = time.perf_counter_ns()
             rt.stats.compute_us.add((t1 - t0) / 1e3)
             rt.stats.steps += 1
+            rt.stats.t_s = k * dt
             if realtime and time.monotonic_ns() > pacer.deadline_ns(k + 1):
                 rt.stats.deadline_misses += 1
         rt.send_control("stop", reason)
@@ -305,6 +307,7 @@ class Responder(NodeBase):
             rt.publish(pubs, out, msg.k, msg.t_s)
             rt.stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)
             rt.stats.steps += 1
+            rt.stats.t_s = msg.t_s
 
 
 class Runtime:
@@ -334,15 +337,14 @@ class Runtime:
                 pubs[sig].send(body, k, t_s)
 
     def send_control(self, cmd: str, reason: str) -> None:
-        self._control_pub.send({"cmd": cmd, "reason": reason}, self.stats.steps, self.stats.steps * self.ctx.exchange_period_s)
+        self._control_pub.send({"cmd": cmd, "reason": reason}, self.stats.steps, self.stats.t_s)
 
     def declare_ready(self) -> None:
         self.stats.state = "ready"
         self.bus.declare_alive()
 
     def publish_stats(self, final: bool = False) -> None:
-        self._stats_pub.send(self.stats.body(self.bus, final), self.stats.steps,
-                             self.stats.steps * self.ctx.exchange_period_s)
+        self._stats_pub.send(self.stats.body(self.bus, final), self.stats.steps, self.stats.t_s)
 
 
 def run_node(name: str, cfg: dict) -> int:

@@ -67,6 +67,7 @@ class McapRecorder:
         self._channels: dict[tuple[str, str], int] = {}
         self.count: dict[str, int] = {}
         self.invalid = 0
+        self.last_t_s = 0.0
         self.closed = False
 
     def _channel(self, key: str, mtype: str | None) -> int:
@@ -89,6 +90,7 @@ class McapRecorder:
         try:
             msg = wire.decode(payload)
             mtype, pub_ns, seq = msg.type, msg.wall_ns, msg.seq
+            self.last_t_s = max(self.last_t_s, msg.t_s)
         except wire.WireError:
             mtype, pub_ns, seq = None, recv_ns, 0
             self.invalid += 1
@@ -147,6 +149,7 @@ class RecorderNode(NodeBase):
                 key, payload, recv_ns = q.get(timeout=0.02)
                 self.rec.write(key, payload, recv_ns)
                 rt.stats.steps += 1
+                rt.stats.t_s = self.rec.last_t_s
                 continue
             except queue.Empty:
                 pass

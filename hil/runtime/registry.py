@@ -14,6 +14,7 @@ NODE_KINDS: dict[str, str] = {
     "controller": "nodes.controller:ControllerNode",
     "external": "nodes.external:ExternalNode",
     "replay": "hil.runtime.replay:ReplayClockNode",
+    "viewer": "hil.runtime.viewer:ViewerNode",
 }
 
 
