@@ -11,7 +11,7 @@ Synthesis (Shinozuka/FFT): on the record of length T = N dt, component k (f_k = 
 sqrt(2 S(f_k) / T) and a uniformly random phase from ``numpy.random.default_rng(seed)``; the series is the inverse
 real FFT (periodic with period T). Deterministic amplitudes make the record's variance exactly sum S(f_k)/T; the
 finite record lacks the part of the spectrum below 1/T and above Nyquist, so its sigma is below sigma1 by the
-factor sqrt(sum S(f_k)/T / sigma1^2) (0.93 for 10 min at 15 m/s, 0.99 for 1 h). ``scale_to_sigma=True`` rescales the
+factor sqrt(sum S(f_k)/T / sigma1^2) (0.96 for 10 min at 15 m/s, 0.99 for 1 h). ``scale_to_sigma=True`` rescales the
 record so that its standard deviation equals sigma1 (the IEC definition of sigma1 as the 10-minute value).
 """
 from __future__ import annotations
