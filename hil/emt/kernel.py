@@ -460,33 +460,39 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
                            vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ihw, uw)
         t = (k + 1) * dt
         out_t[s] = t
-        # --- boundary ports: FDNE recursion, boundary current i_b (into the external network)
+        # --- boundary ports: FDNE recursion (N-port, common denominator per port), boundary current i_b
+        order = pt_a.shape[1]
         for pp in range(P):
-            order = pt_a.shape[1]
             for p in range(3):
                 v = x[pt_node[pp, p]]
-                ib = pt_b0[pp] * v + pt_h[pp, p]
-                ifd = ib
+                ifd = pt_h[pp, p]
+                for q2 in range(P):
+                    ifd += pt_b0[pp, q2] * x[pt_node[q2, p]]
+                ib = ifd
                 q = pt_inj[pp]
                 if q >= 0:
                     ib -= inj_val[q, p]
                 gq = pt_thev[pp]
                 if gq >= 0:
                     ib += g_j[gq, p]
-                # shift histories
                 for i in range(order - 1, 0, -1):
                     pt_vh[pp, p, i] = pt_vh[pp, p, i - 1]
                     pt_ih[pp, p, i] = pt_ih[pp, p, i - 1]
                 pt_vh[pp, p, 0] = v
                 pt_ih[pp, p, 0] = ifd
-                h = 0.0
-                for i in range(order):
-                    h += -pt_a[pp, i] * pt_ih[pp, p, i] + pt_b[pp, i] * pt_vh[pp, p, i]
-                pt_h[pp, p] = h
                 out_v[pp, s, p] = v
                 out_i[pp, s, p] = ib
                 sig[pp, p] = v
                 sig[P + pp, p] = ib
+        for pp in range(P):
+            for p in range(3):
+                h = 0.0
+                for i in range(order):
+                    h -= pt_a[pp, i] * pt_ih[pp, p, i]
+                for q2 in range(P):
+                    for i in range(order):
+                        h += pt_b[pp, q2, i] * pt_vh[q2, p, i]
+                pt_h[pp, p] = h
         for mm in range(NM):
             for p in range(3):
                 sig[2 * P + mm, p] = x[mt_node[mm, p]]

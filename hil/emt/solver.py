@@ -25,6 +25,8 @@ class Port:
         self.r_ohm, self.l_h, self.e_v = float(r_ohm), float(l_h), complex(e_v)
         self.fdne_a, self.fdne_b, self.fdne_b0 = list(fdne_a), list(fdne_b), float(fdne_b0)
         self.i_norton_a = complex(i_norton_a)
+        self.b_mutual: dict[int, list] = {}     # FDNE mutual terms {other port index: [b_1..b_n] (S)}
+        self.b0_mutual: dict[int, float] = {}
 
 
 def fdne_admittance(a, b, b0, w_rad_s, dt_s) -> complex:
@@ -74,14 +76,15 @@ class Simulator:
         self.pt_node = np.array([net.bus(p.bus) for p in self.ports], np.int64).reshape(P, 3)
         self.pt_inj = np.array(self.port_inj, np.int64)
         self.pt_thev = np.array(self.port_thev, np.int64)
-        self.pt_b0 = np.zeros(P)
+        self.pt_b0 = np.zeros((P, P))
         self.pt_a = np.zeros((P, self.maxo))
-        self.pt_b = np.zeros((P, self.maxo))
+        self.pt_b = np.zeros((P, P, self.maxo))
         self.pt_vh = np.zeros((P, 3, self.maxo))
         self.pt_ih = np.zeros((P, 3, self.maxo))
         self.pt_h = np.zeros((P, 3))
         for i, p in enumerate(self.ports):
-            self._set_fdne_arrays(i, p.fdne_a, p.fdne_b, p.fdne_b0 if p.mode == "fdne" else 0.0)
+            if p.mode == "fdne":
+                self._set_fdne_arrays(i, p.fdne_a, p.fdne_b, p.fdne_b0, p.b_mutual, p.b0_mutual)
         ninj = len(net.injections)
         self.inj_ph0 = np.zeros(ninj, complex)
         self.inj_ph1 = np.zeros(ninj, complex)
@@ -130,14 +133,34 @@ class Simulator:
         self._topology()
 
     # ----------------------------------------------------------- topology
-    def _set_fdne_arrays(self, i, a, b, b0):
-        if max(len(a), len(b)) > self.maxo:
-            raise ValueError(f"FDNE order {max(len(a), len(b))} exceeds fdne_max_order {self.maxo}")
+    def _set_fdne_arrays(self, i, a, b, b0, b_mutual=None, b0_mutual=None):
+        b_mutual, b0_mutual = b_mutual or {}, b0_mutual or {}
+        order = max([len(a), len(b)] + [len(v) for v in b_mutual.values()])
+        if order > self.maxo:
+            raise ValueError(f"FDNE order {order} exceeds fdne_max_order {self.maxo}")
         self.pt_a[i] = 0.0
         self.pt_b[i] = 0.0
+        self.pt_b0[i] = 0.0
         self.pt_a[i, :len(a)] = a
-        self.pt_b[i, :len(b)] = b
-        self.pt_b0[i] = b0
+        self.pt_b[i, i, :len(b)] = b
+        self.pt_b0[i, i] = b0
+        for q, bq in b_mutual.items():
+            if q == i:
+                raise ValueError("FDNE b_mutual must name another port")
+            self.pt_b[i, q, :len(bq)] = bq
+        for q, v in b0_mutual.items():
+            self.pt_b0[i, q] = v
+
+    def fdne_y(self, p: int, q: int) -> complex:
+        """60 Hz admittance Y_pq (S) of the FDNE recursion (row p, column q)."""
+        return fdne_admittance(self.pt_a[p], self.pt_b[p, q], self.pt_b0[p, q], self.w0, self.dt)
+
+    def _fdne_history(self, i: int) -> None:
+        for ph in range(3):
+            h = -self.pt_a[i] @ self.pt_ih[i, ph]
+            for q in range(len(self.ports)):
+                h += self.pt_b[i, q] @ self.pt_vh[q, ph]
+            self.pt_h[i, ph] = float(h)
 
     def _topology(self):
         key = (tuple(int(v) for v in self.sw_closed), self._fdne_version)
@@ -147,8 +170,9 @@ class Simulator:
         if key not in self._cache:
             extra = []
             for i in range(len(self.ports)):
-                if self.pt_b0[i] != 0.0:
-                    extra += [(nd, nd, self.pt_b0[i]) for nd in self.pt_node[i]]
+                for q in range(len(self.ports)):
+                    if self.pt_b0[i, q] != 0.0:
+                        extra += [(self.pt_node[i, ph], self.pt_node[q, ph], self.pt_b0[i, q]) for ph in range(3)]
             M = system_matrix(c, self.sw_closed, extra)
             self._cache[key] = np.ascontiguousarray(np.linalg.inv(M))
             self.n_refactor += 1
@@ -166,15 +190,14 @@ class Simulator:
                       self.frac, self.tb_p, self.tb_s, self.tb_in, self.tb_acc, self.tb_grp, self.tb_node,
                       self.tb_meter)
 
-    def set_fdne(self, port: int, a, b, b0: float = 0.0) -> None:
-        """Hot-swap FDNE coefficients (SI: b, b0 in S) of `port` between steps; histories are kept."""
-        self._set_fdne_arrays(port, a, b, b0)
+    def set_fdne(self, port: int, a, b, b0: float = 0.0, b_mutual=None, b0_mutual=None) -> None:
+        """Hot-swap FDNE coefficients (SI: b, b0 in S) of row `port` between steps; histories are kept.
+        b_mutual / b0_mutual: {other port index: coefficients} of the mutual terms (same denominator a)."""
+        self._set_fdne_arrays(port, a, b, b0, b_mutual, b0_mutual)
         self._fdne_version += 1
         self._cache = {k: v for k, v in self._cache.items() if k[1] == self._fdne_version}
         self._topology()
-        # recompute the history term with the new coefficients
-        for p in range(3):
-            self.pt_h[port, p] = float(-self.pt_a[port] @ self.pt_ih[port, p] + self.pt_b[port] @ self.pt_vh[port, p])
+        self._fdne_history(port)    # history term with the new coefficients
 
     def schedule_switch(self, t_s: float, switch: int, closed: bool) -> None:
         """Timed switch event at simulation time t_s (rounded to the step grid)."""
@@ -299,9 +322,10 @@ class Simulator:
         for i, p in enumerate(self.ports):
             nodes = self.pt_node[i]
             if p.mode == "fdne":
-                y = fdne_admittance(self.pt_a[i], self.pt_b[i], self.pt_b0[i], w, self.dt)
-                for nd in nodes:
-                    M[nd, nd] += y
+                for q in range(len(self.ports)):
+                    y = self.fdne_y(i, q)
+                    for ph in range(3):
+                        M[nodes[ph], self.pt_node[q, ph]] += y
             for ph, nd in enumerate(nodes):
                 rhs[nd] += self.inj_ph1[self.port_inj[i]] * a ** (-ph)
         for q, g in zip(self.ge_port, self.ge_group):
@@ -345,16 +369,22 @@ class Simulator:
             self.g_j[g, :m] = np.real(np.sqrt(2) * J * rot)
             self.g_e[g, :m] = np.real(np.sqrt(2) * E * rot)
         a = np.exp(2j * np.pi / 3)
+        P = len(self.ports)
+        Ifd_all = np.zeros((P, 3), complex)
         for i, p in enumerate(self.ports):
-            y = fdne_admittance(self.pt_a[i], self.pt_b[i], self.pt_b0[i], w, self.dt) if p.mode == "fdne" else 0.0
+            if p.mode == "fdne":
+                for q in range(P):
+                    Ifd_all[i] += self.fdne_y(i, q) * Xn[self.pt_node[q]]
+        for i, p in enumerate(self.ports):
             for ph, nd in enumerate(self.pt_node[i]):
                 V = Xn[nd]
-                Ifd = y * V
+                Ifd = Ifd_all[i, ph]
                 for h in range(self.maxo):
                     r_h = np.exp(1j * w * (t - h * self.dt))
                     self.pt_vh[i, ph, h] = np.real(np.sqrt(2) * V * r_h)
                     self.pt_ih[i, ph, h] = np.real(np.sqrt(2) * Ifd * r_h)
-                self.pt_h[i, ph] = float(-self.pt_a[i] @ self.pt_ih[i, ph] + self.pt_b[i] @ self.pt_vh[i, ph])
+        for i in range(P):
+            self._fdne_history(i)
         # DFT buffers at the steady-state phasors
         P = len(self.ports)
         sigs = []
@@ -363,8 +393,7 @@ class Simulator:
         for i, p in enumerate(self.ports):
             nodes = self.pt_node[i]
             V = Xn[nodes]
-            y = fdne_admittance(self.pt_a[i], self.pt_b[i], self.pt_b0[i], w, self.dt) if p.mode == "fdne" else 0.0
-            Ib = y * V - self.inj_ph1[self.port_inj[i]] * a ** (-np.arange(3))
+            Ib = Ifd_all[i] - self.inj_ph1[self.port_inj[i]] * a ** (-np.arange(3))
             g = self.port_thev[i]
             if g >= 0:
                 gd = net.groups[g]

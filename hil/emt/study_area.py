@@ -94,6 +94,9 @@ class StudyArea:
             ports.append(Port(name, mode, th["r_pu"] * zb, th["x_pu"] * zb / self.w0, e, fa, fb, fb0, iN))
             self.boundaries.append({"name": name, "kv": kv, "zb": zb, "ib": ib, "vb": vb, "mode": mode})
         self.boundary_index = {b["name"]: i for i, b in enumerate(self.boundaries)}
+        for i, b in enumerate(cfg.get("boundaries", [])):
+            if self.boundaries[i]["mode"] == "fdne":
+                ports[i].b_mutual, ports[i].b0_mutual = self._fdne_mutual_si(i, b.get("fdne", {}))
         # --- turbines
         self.turbines: list[DfigTurbine] = []
         self.turbine_info = []
@@ -205,6 +208,21 @@ class StudyArea:
         sc = 1.0 / zb if units == "pu" else 1.0
         return list(fd.get("a", [])), [x * sc for x in fd.get("b", [])], float(fd.get("b0", 0.0)) * sc
 
+    def _fdne_mutual_si(self, i: int, fd: dict):
+        """Mutual FDNE terms of row i: {'b_mutual': {port: [...]}, 'b0_mutual': {port: x}} -> SI by index.
+        pu scaling of a mutual term: I_base(row port) / V_base(column port)."""
+        sc_units = fd.get("units", "pu")
+        bm, b0m = {}, {}
+        for key, dst in (("b_mutual", bm), ("b0_mutual", b0m)):
+            for name, val in fd.get(key, {}).items():
+                if name not in self.boundary_index or self.boundaries[self.boundary_index[name]]["mode"] != "fdne":
+                    raise ValueError(f"fdne {key}: port {name!r}; allowed FDNE boundaries "
+                                     f"{sorted(b['name'] for b in self.boundaries if b['mode'] == 'fdne')}")
+                q = self.boundary_index[name]
+                sc = self.boundaries[i]["ib"] / self.boundaries[q]["vb"] if sc_units == "pu" else 1.0
+                dst[q] = [x * sc for x in val] if key == "b_mutual" else float(val) * sc
+        return bm, b0m
+
     def _initialise(self, warmup_s: float) -> None:
         """Phasor steady state with the turbines as PQ sources, EMT states set from it, then a short
         speed-locked warm-up over negative time so that t = 0 at its end."""
@@ -270,14 +288,16 @@ class StudyArea:
                                                          for s in self.faults[name]]
 
     def set_fdne(self, port: str | int, coeffs: dict) -> None:
-        """Hot-swap the FDNE of boundary `port` between steps. coeffs: {'a': [...], 'b': [...], 'b0': float,
-        'units': 'pu' | 'S'} (recursion I(k) = -sum a_i I(k-i) + b0 V(k) + sum b_i V(k-i), per phase)."""
+        """Hot-swap the FDNE row of boundary `port` between steps. coeffs: {'a': [...], 'b': [...], 'b0': float,
+        'units': 'pu' | 'S', optional 'b_mutual': {other: [...]}, 'b0_mutual': {other: float}} for the recursion
+        I_p(k) = -sum a_i I_p(k-i) + sum_q (b0_pq V_q(k) + sum_i b_pq,i V_q(k-i)), per phase."""
         i = self.boundary_index[port] if isinstance(port, str) else int(port)
         b = self.boundaries[i]
         if b["mode"] != "fdne":
             raise ValueError(f"boundary {b['name']}: equivalent is {b['mode']!r}; set_fdne needs 'fdne'")
         a, bb, b0 = self._fdne_si({"units": "pu", **coeffs}, b["zb"])
-        self.sim.set_fdne(i, a, bb, b0)
+        bm, b0m = self._fdne_mutual_si(i, {"units": "pu", **coeffs})
+        self.sim.set_fdne(i, a, bb, b0, bm, b0m)
 
     @property
     def t_s(self) -> float:

@@ -210,3 +210,52 @@ def test_norton_injection_is_ramped_within_the_exchange():
         t = (k0 + s + 1) * DT
         ex = -R * math.sqrt(2) * (I * np.exp(1j * W * t)).real
         assert abs(v[s] - ex) < 1e-7 * R * abs(I1) * 2   # node shunt 1e-9 S vs 0.1 S
+
+
+def _trap(r, x):
+    l = x / W
+    g = 1.0 / (r + 2 * l / DT)
+    return g, g * (2 * l / DT - r)     # direct gain, pole
+
+
+@pytest.mark.reference
+def test_two_port_fdne_with_mutual_terms():
+    """Two boundary buses coupled through the external network (source behind Z1 at B1, behind Z2 at B2,
+    Z12 between them; equal X/R so one denominator per row). FDNE rows with mutual terms + Norton currents
+    reproduce the two-port phasor solution with local loads at both buses. Source: phasor nodal solution of
+    (Y_ext(e^{jw dt}) + Y_load) V = -I_N. Tolerance 0.5 %. Dropping the mutual terms moves V by > 1 %."""
+    z1, z2, z12 = (0.005, 0.05), (0.004, 0.04), (0.01, 0.1)
+    g1, h1 = _trap(*z1)
+    g2, h2 = _trap(*z2)
+    g12, h12 = _trap(*z12)
+    alpha = h1                    # pole of each trapezoidal R-L admittance, equal for equal X/R
+    assert abs(h2 - alpha) < 1e-12 and abs(h12 - alpha) < 1e-12
+    E1, E2 = 1.02 * np.exp(0.1j), 1.0 * np.exp(-0.05j)
+    z = np.exp(-1j * W * DT)
+    yd = lambda g: g * (1 + z) / (1 - alpha * z)
+    Y = np.array([[yd(g1) + yd(g12), -yd(g12)], [-yd(g12), yd(g2) + yd(g12)]])
+    i_n = np.array([-yd(g1) * E1, -yd(g2) * E2])
+
+    def cfg(mutual=True):
+        rows = []
+        for p, (gs, other) in enumerate(((g1 + g12, "B2"), (g2 + g12, "B1"))):
+            fd = {"a": [-alpha], "b": [gs], "b0": gs}
+            if mutual:
+                fd.update({"b_mutual": {other: [-g12]}, "b0_mutual": {other: -g12}})
+            rows.append({"name": f"B{p + 1}", "kv": 345.0, "equivalent": "fdne", "fdne": fd,
+                         "i_norton_pu": [i_n[p].real, i_n[p].imag]})
+        return {"initialise": "flat", "s_base_mva": 100.0, "boundaries": rows,
+                "loads": [{"name": "L1", "bus": "B1", "p_mw": 300.0, "q_mvar": 100.0},
+                          {"name": "L2", "bus": "B2", "p_mw": 150.0, "q_mvar": 50.0}]}
+    yl = np.diag([3.0 - 1.0j, 1.5 - 0.5j])
+    V = np.linalg.solve(Y + yl, -i_n)
+    sa = StudyArea(cfg(True))
+    for _ in range(400):
+        m = sa.advance_exchange({})
+    for p in range(2):
+        v = m["boundaries"][f"B{p + 1}"]["v_pu"]
+        assert abs(v - V[p]) / abs(V[p]) < 5e-3
+    sa0 = StudyArea(cfg(False))
+    for _ in range(400):
+        m0 = sa0.advance_exchange({})
+    assert abs(m0["boundaries"]["B1"]["v_pu"] - V[0]) / abs(V[0]) > 1e-2
