@@ -102,6 +102,49 @@ class Case:
         return copy.deepcopy(self)
 
 
+ALLOWED = {
+    "top": {"name", "title", "source", "base_mva", "f_hz", "buses", "branches", "loads", "generators", "wind_farms",
+            "line_types", "machine_types", "exciter_types", "pss_types", "governor_types", "matpower", "extra_buses",
+            "extra_branches", "load_zip_p", "load_zip_q", "textbook_powerflow", "note"},
+    "bus": {"id", "type", "vm_pu", "va_deg", "base_kv", "gs_mw", "bs_mvar", "name", "wind", "note"},
+    "branch": {"from", "to", "r_pu", "x_pu", "b_pu", "base_mva", "ratio", "shift_deg", "in_service", "kind", "wind",
+               "line_type", "length_km", "circuit", "note"},
+    "load": {"bus", "p_mw", "q_mvar", "zip_p", "zip_q", "note"},
+    "wind_farm": {"bus", "p_mw", "q_mvar", "zip", "note"},
+    "generator": {"name", "bus", "p_mw", "q_mvar", "vset_pu", "qmax_mvar", "qmin_mvar", "machine", "exciter", "governor",
+                  "pss", "pss_in_service", "in_service", "h_s", "d_pu", "matpower_row", "note"},
+    "machine": {"model", "mbase_mva", "h_s", "d_pu", "ra_pu", "xd_pu", "xq_pu", "xl_pu", "xd1_pu", "xq1_pu", "xd2_pu",
+                "xq2_pu", "td01_s", "tq01_s", "td02_s", "tq02_s", "sat_a", "sat_b", "sat_psi_t1_pu", "note"},
+    "exciter": {"model", "ka", "ta_s", "tb_s", "tc_s", "tr_s", "efd_max_pu", "efd_min_pu", "vr_max_pu", "vr_min_pu", "ke",
+                "te_s", "kf", "tf_s", "se_a", "se_b", "in_service", "note"},
+    "pss": {"k", "tw_s", "t1_s", "t2_s", "t3_s", "t4_s", "vs_max_pu", "vs_min_pu", "in_service", "note"},
+    "governor": {"model", "r_pu", "t1_s", "t2_s", "t3_s", "v_max_pu", "v_min_pu", "dt_pu", "in_service", "note"},
+}
+
+
+def _check_keys(d: dict, kind: str, where: str):
+    bad = sorted(set(d) - ALLOWED[kind])
+    if bad:
+        raise CaseError(f"{where}: unknown key(s) {bad}; allowed for {kind}: {sorted(ALLOWED[kind])} "
+                        f"(fix the spelling or remove the key; format in docs/grid.md)")
+
+
+def _check_all(raw: dict, path: str):
+    _check_keys(raw, "top", path)
+    for lst, kind in (("buses", "bus"), ("extra_buses", "bus"), ("branches", "branch"), ("extra_branches", "branch"),
+                      ("loads", "load"), ("wind_farms", "wind_farm"), ("generators", "generator")):
+        for i, d in enumerate(raw.get(lst, [])):
+            _check_keys(d, kind, f"{path}: {lst}[{i}]")
+            if kind == "generator":
+                for sub in ("machine", "exciter", "pss", "governor"):
+                    if isinstance(d.get(sub), dict):
+                        _check_keys(d[sub], sub, f"{path}: {lst}[{i}].{sub}")
+    for table, kind in (("machine_types", "machine"), ("exciter_types", "exciter"), ("pss_types", "pss"),
+                        ("governor_types", "governor")):
+        for name, d in raw.get(table, {}).items():
+            _check_keys(d, kind, f"{path}: {table}.{name}")
+
+
 def resolve_case_path(name_or_path: str) -> str:
     if name_or_path in BUILTIN:
         return os.path.join(CASE_DIR, name_or_path + ".json")
@@ -132,6 +175,9 @@ def load_case(name_or_path: str, wind: bool = True) -> Case:
             raw = json.load(fh)
         except json.JSONDecodeError as e:
             raise CaseError(f"{path}: invalid JSON: {e}") from e
+    if not isinstance(raw, dict):
+        raise CaseError(f"{path}: top level must be a JSON object")
+    _check_all(raw, path)
     for key in ("base_mva",):
         if key not in raw:
             raise CaseError(f"{path}: missing key {key!r} (system MVA base, e.g. 100.0)")

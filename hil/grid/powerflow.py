@@ -72,7 +72,8 @@ def _power(Y, V):
 def solve_powerflow(case: Case, tol_pu: float = 1e-10, max_iter: int = 30, enforce_q_limits: bool = True,
                     flat_start: bool = False) -> PowerFlowResult:
     """Newton-Raphson with a sparse Jacobian (dS/dVa, dS/dVm in polar form); loads are taken at their P/Q values
-    (ZIP behaviour matters only in dynamics). PV buses whose generators exceed Q limits are switched to PQ at the limit."""
+    (ZIP behaviour matters only in dynamics). PV buses whose generators exceed Q limits are switched to PQ at the
+    limit, and switched back to PV if their voltage later crosses the set point in the direction the limit allows."""
     base = case.base_mva
     ids = case.bus_ids()
     idx = {b: i for i, b in enumerate(ids)}
@@ -105,6 +106,7 @@ def solve_powerflow(case: Case, tol_pu: float = 1e-10, max_iter: int = 30, enfor
     vm = vm.astype(float)
     q_fixed = np.zeros(n)
     switched = []
+    outer = 0
     total_it = 0
     while True:
         pv = np.where(kind == "pv")[0]
@@ -137,13 +139,24 @@ def solve_powerflow(case: Case, tol_pu: float = 1e-10, max_iter: int = 30, enfor
         if not (enforce_q_limits and converged):
             break
         viol = [i for i in np.where(kind == "pv")[0] if qg[i] > qmax[i] + 1e-9 or qg[i] < qmin[i] - 1e-9]
-        if not viol:
+        # switched buses whose voltage crossed back over the set point return to PV (at Qmax with V > Vset, or at
+        # Qmin with V < Vset); bounded number of outer passes against cycling
+        back = [i for i in np.where(kind == "pq")[0] if ids[i] in switched and outer < 10 and
+                ((q_fixed[i] >= qmax[i] - 1e-12 and vm[i] > vset[i] + 1e-9) or
+                 (q_fixed[i] <= qmin[i] + 1e-12 and vm[i] < vset[i] - 1e-9))]
+        if not viol and not back:
             break
+        outer += 1
         for i in viol:
-            q_fixed[i] = min(max(qg[i], qmin[i]), qmax[i]) - 0.0
-            # the fixed Q replaces the generator: s_bus = pg - sd + j q_fixed with q_fixed the generator Q
+            q_fixed[i] = min(max(qg[i], qmin[i]), qmax[i])   # generator Q held at the limit
             kind[i] = "pq"
-            switched.append(ids[i])
+            if ids[i] not in switched:
+                switched.append(ids[i])
+        for i in back:
+            kind[i] = "pv"
+            q_fixed[i] = 0.0
+            vm[i] = vset[i]
+            switched.remove(ids[i])
     s = _power(Y, V)
     p_inj, q_inj = s.real * base, s.imag * base
     # generator outputs: bus generation = injection + load; split among generators at a bus by rating of P

@@ -33,6 +33,9 @@ def test_bad_case_file_names_key(tmp_path):
     p.write_text(json.dumps({"base_mva": 100, "buses": [{"id": 1, "type": "swing"}]}))
     with pytest.raises(CaseError, match="type 'swing' not one of"):
         load_case(str(p))
+    p.write_text(json.dumps({"base_mva": 100, "buses": [{"id": 1, "type": "slack", "vm": 1.0}]}))
+    with pytest.raises(CaseError, match=r"buses\[0\]: unknown key\(s\) \['vm'\]"):
+        load_case(str(p))
     with pytest.raises(CaseError, match="not a built-in name"):
         load_case("no_such_case")
 

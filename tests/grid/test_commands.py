@@ -50,3 +50,39 @@ def test_simulate_csv(capsys, tmp_path):
 def test_bench_tsa_json(capsys):
     rc, d = _json(capsys, ["bench", "tsa", "--case", "kundur", "--duration", "1.0", "--dt", "0.01", "--json"])
     assert rc == 0 and d["kundur"]["speedup_x_realtime"] > 0 and d["kundur"]["failed_steps"] == 0
+
+
+USER_CASE = {
+    "name": "smib", "base_mva": 100.0, "f_hz": 50.0, "source": "test: machine - transformer - two lines - strong grid",
+    "buses": [{"id": 1, "type": "pv", "base_kv": 20.0}, {"id": 2, "type": "pq"}, {"id": 3, "type": "slack", "vm_pu": 1.0}],
+    "branches": [{"from": 1, "to": 2, "x_pu": 0.15, "base_mva": 500.0, "kind": "transformer"},
+                 {"from": 2, "to": 3, "r_pu": 0.002, "x_pu": 0.05, "b_pu": 0.02},
+                 {"from": 2, "to": 3, "r_pu": 0.002, "x_pu": 0.05, "b_pu": 0.02}],
+    "loads": [{"bus": 2, "p_mw": 50.0, "q_mvar": 10.0}],
+    "generators": [
+        {"name": "GEN", "bus": 1, "p_mw": 400.0, "vset_pu": 1.02,
+         "machine": {"model": "genrou", "mbase_mva": 500.0, "h_s": 4.0, "xd_pu": 1.8, "xq_pu": 1.7, "xl_pu": 0.2,
+                     "xd1_pu": 0.3, "xq1_pu": 0.55, "xd2_pu": 0.25, "xq2_pu": 0.25, "td01_s": 8.0, "tq01_s": 0.4,
+                     "td02_s": 0.03, "tq02_s": 0.05},
+         "exciter": {"model": "st1a", "ka": 100.0, "tr_s": 0.02}},
+        {"name": "GRID", "bus": 3, "p_mw": 0.0,
+         "machine": {"model": "classical", "mbase_mva": 100000.0, "h_s": 1000.0, "xd1_pu": 0.01}}],
+}
+
+
+def test_user_case_file(capsys, tmp_path):
+    """A user-written case (explicit lists, own base for the transformer, inline dynamic data) runs through
+    powerflow, modes and simulate: one local mode of the machine against the strong grid in 0.5..3 Hz."""
+    p = tmp_path / "smib.json"
+    p.write_text(json.dumps(USER_CASE))
+    rc, d = _json(capsys, ["powerflow", str(p), "--json"])
+    assert rc == 0 and d["converged"]
+    g = {x["name"]: x for x in d["generators"]}
+    assert g["GRID"]["p_mw"] < -340   # the grid absorbs 400 MW minus the 50 MW load and losses
+    rc, d = _json(capsys, ["modes", str(p), "--json"])
+    modes = d["electromechanical_modes"]
+    assert rc == 0 and any(0.5 < m["freq_hz"] < 3.0 and "GEN" in m["dominant_machines"] for m in modes)
+    ev = tmp_path / "ev.json"
+    ev.write_text(json.dumps([{"t_s": 0.1, "type": "fault", "bus": 2, "x_pu": 0.05, "clear_after_s": 0.08}]))
+    rc, d = _json(capsys, ["simulate", str(p), "--events", str(ev), "--duration", "2", "--dt", "0.005", "--json"])
+    assert rc == 0 and abs(d["final_omega_pu"]["GEN"] - 1.0) < 0.01
