@@ -21,6 +21,7 @@ from .solver import Port, Simulator
 
 TOP_KEYS = {"dt_s", "f0_hz", "exchange_steps", "s_base_mva", "warmup_s", "boundaries", "turbines", "loads",
             "faults", "lines", "transformers", "fdne_max_order", "name", "initialise", "meters"}
+INPUT_KEYS = {"i_norton_pu", "e_thevenin_pu", "pitch_cmd_deg", "wind_mps", "q_ref_mvar", "v_ref_pu"}
 XFMR_KEYS = {"name", "from", "to", "s_mva", "v1_kv", "v2_kv", "r_pu", "x_pu", "conn"}
 BOUNDARY_KEYS = {"name", "kv", "equivalent", "thevenin", "fdne", "i_norton_pu"}
 TURBINE_KEYS = {"name", "boundary", "pcc_bus", "pcc_kv", "connection", "transformers", "wind_mps", "pitch_deg",
@@ -46,6 +47,26 @@ EXAMPLE_CONFIG = {
     "loads": [],
     "faults": [{"name": "F_PCC1", "bus": "PCC1", "kind": "3ph", "r_ohm": 0.5, "t_on_s": None, "t_off_s": None}],
 }
+
+
+def _ieee39_example() -> dict:
+    """Two aggregated 200 MW DFIG farms at IEEE 39 buses 17 and 26 (345 kV), each its own boundary bus."""
+    c = copy.deepcopy(EXAMPLE_CONFIG)
+    b, t = c["boundaries"][0], c["turbines"][0]
+    c["name"] = "ieee39-wind-17-26"
+    c["boundaries"], c["turbines"], c["faults"] = [], [], []
+    for bus, wind in (("17", 10.0), ("26", 11.0)):
+        bb = copy.deepcopy(b)
+        bb.update({"name": f"B{bus}", "kv": 345.0})
+        tt = copy.deepcopy(t)
+        tt.update({"name": f"WTG{bus}", "boundary": f"B{bus}", "pcc_bus": f"PCC{bus}", "pcc_kv": 345.0,
+                   "wind_mps": wind})
+        tt["transformers"][1]["v2_kv"] = 345.0
+        c["boundaries"].append(bb)
+        c["turbines"].append(tt)
+        c["faults"].append({"name": f"F_PCC{bus}", "bus": f"PCC{bus}", "kind": "3ph", "r_ohm": 0.5,
+                            "t_on_s": None, "t_off_s": None})
+    return c
 
 
 def _check(d: dict, allowed: set, where: str) -> None:
@@ -94,6 +115,7 @@ class StudyArea:
             ports.append(Port(name, mode, th["r_pu"] * zb, th["x_pu"] * zb / self.w0, e, fa, fb, fb0, iN))
             self.boundaries.append({"name": name, "kv": kv, "zb": zb, "ib": ib, "vb": vb, "mode": mode})
         self.boundary_index = {b["name"]: i for i, b in enumerate(self.boundaries)}
+        self._thevenin_names = {b["name"] for b in self.boundaries if b["mode"] == "thevenin"}
         for i, b in enumerate(cfg.get("boundaries", [])):
             if self.boundaries[i]["mode"] == "fdne":
                 ports[i].b_mutual, ports[i].b0_mutual = self._fdne_mutual_si(i, b.get("fdne", {}))
@@ -310,6 +332,15 @@ class StudyArea:
         q_ref_mvar {t: Mvar}, v_ref_pu {t: pu}. Phasor inputs ramp linearly over the interval."""
         inputs = inputs or {}
         sim = self.sim
+        bad = set(inputs) - INPUT_KEYS
+        if bad:
+            raise ValueError(f"advance_exchange: unknown input keys {sorted(bad)}; allowed {sorted(INPUT_KEYS)}")
+        for key, index in (("i_norton_pu", self.boundary_index), ("e_thevenin_pu", self._thevenin_names),
+                           ("pitch_cmd_deg", self.turbine_index), ("wind_mps", self.turbine_index),
+                           ("q_ref_mvar", self.turbine_index), ("v_ref_pu", self.turbine_index)):
+            for name in inputs.get(key, ()):
+                if name not in index:
+                    raise ValueError(f"advance_exchange: {key}[{name!r}]; allowed {sorted(index)}")
         for name, v in inputs.get("i_norton_pu", {}).items():
             i = self.boundary_index[name]
             sim.inj_ph1[sim.port_inj[i]] = -_cplx(v) * self.boundaries[i]["ib"]
@@ -367,3 +398,6 @@ class StudyArea:
                 "p_ref_mw": s[K.S_PREF] * sm, "s_base_mva": sm,
             }
         return out
+
+
+EXAMPLE_CONFIGS = {"single-turbine": EXAMPLE_CONFIG, "ieee39-wind-17-26": _ieee39_example()}

@@ -196,3 +196,53 @@ def test_config_errors_name_key_and_allowed_values():
     c["faults"][0]["kind"] = "2ph"
     with pytest.raises(ValueError, match="allowed"):
         StudyArea(c)
+
+
+def test_example_configs_build_and_hold_steady():
+    """Every shipped example config builds and holds its initial steady state for 0.2 s (P within 1 %)."""
+    from hil.emt import EXAMPLE_CONFIGS
+    for name, c in EXAMPLE_CONFIGS.items():
+        sa = StudyArea(c)
+        ms = _run(sa, 200)
+        for t in ms[0]["turbines"]:
+            p0, p1 = ms[0]["turbines"][t]["p_e_mw"], ms[-1]["turbines"][t]["p_e_mw"]
+            assert abs(p1 - p0) / p0 < 0.01, (name, t)
+
+
+def test_bad_inputs_are_rejected_with_allowed_names():
+    sa = StudyArea(_cfg(10.0))
+    with pytest.raises(ValueError, match="allowed"):
+        sa.advance_exchange({"pitch_cmd_deg": {"WT9": 1.0}})
+    with pytest.raises(ValueError, match="unknown input keys"):
+        sa.advance_exchange({"pitch": {"WT1": 1.0}})
+
+
+def test_fault_ride_through_with_fdne_boundary():
+    """Same 6-cycle PCC fault with the boundary as FDNE (trapezoidal R-L of the Thevenin impedance) + Norton:
+    finite, recovers (P within 3 %), and tracks the Thevenin run (P within 2 % of it at the end)."""
+    from hil.emt.commands import bench_config
+    res = []
+    for eq in ("fdne", "thevenin"):
+        c = bench_config(eq)
+        c["turbines"][0]["wind_mps"] = 11.0
+        c["faults"][0].update({"t_on_s": 0.2, "t_off_s": 0.3})
+        sa = StudyArea(c)
+        ms = _run(sa, 1500)
+        p = np.array([m["turbines"]["WT1"]["p_e_mw"] for m in ms])
+        assert np.all(np.isfinite(p))
+        assert abs(np.mean(p[-100:]) - np.mean(p[100:190])) / np.mean(p[100:190]) < 0.03
+        res.append(p)
+    assert abs(np.mean(res[0][-100:]) - np.mean(res[1][-100:])) / np.mean(res[1][-100:]) < 0.02
+
+
+def test_paper_eq39_power_from_reported_phasors():
+    """Paper eq. 39 with the reported PCC and boundary phasors and X (connection R = 0):
+    V_pcc V_B sin(d_pcc - d_B) / X x S_base equals the turbine output minus transformer losses (1 %)."""
+    c = _cfg(10.0)
+    c["turbines"][0]["connection"] = {"r_pu": 0.0, "x_pu": 0.05}
+    sa = StudyArea(c)
+    m = _run(sa, 100)[-1]["turbines"]["WT1"]
+    vp, vb = m["v_pcc_phasor_pu"], m["v_boundary_phasor_pu"]
+    import cmath
+    p39 = abs(vp) * abs(vb) * math.sin(cmath.phase(vp) - cmath.phase(vb)) / m["x_pu"] * 100.0
+    assert abs(p39 - m["p_e_mw"]) / m["p_e_mw"] < 0.01
