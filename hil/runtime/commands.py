@@ -157,6 +157,11 @@ def register(sub):
     p.add_argument("--web", action="store_true", help="serve rerun's web viewer (port 9090) instead of a window")
     p.set_defaults(func=lambda a: __import__("hil.runtime.viewer", fromlist=["x"]).cmd_view(a))
 
+    p = sub.add_parser("metrics", help="the paper's comparison figures per turbine and the timing figures of a run")
+    p.add_argument("file", help="recording (MCAP)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=lambda a: __import__("hil.metrics", fromlist=["x"]).cmd_metrics(a))
+
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
 

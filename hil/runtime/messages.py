@@ -44,6 +44,7 @@ TURBINE = register(MessageType("turbine", {
     "rated_mw": Field("f64", "MW", "rated active power of the (aggregated) turbine", lo=0.0),
     "pitch_deg": Field("f64", "deg", "applied blade pitch angle (servo output)", lo=-10.0, hi=95.0),
     "t_mech_pu": Field("f64", "pu", "aerodynamic (mechanical) torque on the turbine base"),
+    "t_shaft_pu": Field("f64", "pu", "low-speed shaft torque of the two-mass drive train", optional=True),
     "v_pcc_pu": Field("f64", "pu", "PCC positive-sequence voltage magnitude", lo=0.0),
     "v_pcc_ang_rad": Field("f64", "rad", "PCC positive-sequence voltage angle"),
     "v_b_mag_pu": Field("f64", "pu", "boundary-bus positive-sequence voltage magnitude", lo=0.0),
