@@ -485,7 +485,8 @@ class STRController(PitchController):
         converged = self.rls.n_updates >= p["min_updates"] and rel <= p["conv_rel_std"]
         if self.adaptive and (rel > p["conv_exit_factor"] * p["conv_rel_std"]):
             self.adaptive = False
-            flags.add("estimate_lost")
+            self.rls.reset()  # covariance reset: re-learn quickly from the present estimate
+            flags.update({"estimate_lost", "rls_cov_reset"})
         if converged:
             self.adaptive = True
         rs = None

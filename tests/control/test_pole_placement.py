@@ -63,22 +63,23 @@ def test_zero_static_gain_is_refused():
 
 
 def test_r1_bound_backs_alpha_off():
-    # Find plants whose nominal design has |r1| >= r1_max; the safeguard must return |r1| < r1_max with the
-    # closed loop equal to the target at the alpha it used.
-    hits = 0
-    for a1, a2, b1, b2 in random_plants(400, seed=5):
+    # Plants whose nominal design has |r1| >= 1 (unstable R): with the default r1_max 0.95 the safeguard must
+    # return |r1| < 0.95 with the closed loop equal to the target at the alpha it used, or refuse the model.
+    hits = backed = 0
+    for a1, a2, b1, b2 in random_plants(600, seed=5):
         raw = design(a1, a2, b1, b2, 0.5, 0.5, r1_max=1e9)
-        if not raw.ok or abs(raw.r1) < 0.9:
+        if not raw.ok or abs(raw.r1) < 1.0:
             continue
-        d = design(a1, a2, b1, b2, 0.5, 0.5, r1_max=0.9)
+        d = design(a1, a2, b1, b2, 0.5, 0.5)
         if d.ok:
-            assert abs(d.r1) < 0.9 and "alpha_backed_off" in d.flags and d.alpha_used != 0.5
+            assert abs(d.r1) < 0.95 and "alpha_backed_off" in d.flags and d.alpha_used != 0.5
             cl = closed_loop_poly(a1, a2, b1, b2, d.r1, d.s0, d.s1, d.s2)
             np.testing.assert_allclose(cl, [1.0, *target_coeffs(a1, a2, d.alpha_used, 0.5), 0.0], atol=1e-9)
+            backed += 1
         else:
             assert "r1_unstable" in d.flags
         hits += 1
-    assert hits >= 10
+    assert hits >= 10 and backed >= 5
 
 
 def test_unstable_plant_alpha_capped_inside_unit_circle():
