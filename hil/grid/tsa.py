@@ -500,33 +500,40 @@ class TransientSimulator:
                 self.iext[0, i] = c.real
                 self.iext[1, i] = c.imag
 
-    def _steps(self, n: int, record: bool):
+    def _steps(self, n: int, record: bool, h: float | None = None):
+        h = self.dt_s if h is None else h
         if self._needs_reinit:
             self._reinit_algebraic()
-        if self._jac_h != self.dt_s:
+        if self._jac_h != h:
             self.jac_state[0] = 0
-            self._jac_h = self.dt_s
+            self._jac_h = h
         nb = self.nb
         oV = np.zeros((n, 2 * nb)) if record else np.zeros((1, 1))
         ox = np.zeros((n, self.x.size)) if record else np.zeros((1, 1))
-        it, fails = K.run_steps(n, self.dt_s, self.x, self.V, self.V_prev, self.f, self.act, self.P, self.mbus, self.ws, self.G,
+        it, fails = K.run_steps(n, h, self.x, self.V, self.V_prev, self.f, self.act, self.P, self.mbus, self.ws, self.G,
                                 self.B, self.lbus, self.L, self.vbrk, self.iext, self.J, self.piv, self.jac_state,
                                 self.jac_theta, self.dpos, self.tol, self.max_iter, oV, ox, record)
         self.newton_iterations += it
         self.failed_steps += fails
-        self.t_s += n * self.dt_s
+        self.t_s += n * h
         return oV, ox
 
     def advance(self, dt_s: float | None = None, t_to_s: float | None = None, injections: dict | None = None):
         """Advance one exchange interval (dt_s, or up to t_to_s) with external currents held constant; returns a
-        Snapshot (bus voltages, machine states). The interval is covered by whole steps of self.dt_s."""
+        Snapshot (bus voltages, machine states). The interval is covered by the fewest equal steps not longer than
+        self.dt_s (an interval shorter than dt_s is one step of that length)."""
         if injections is not None:
             self.set_injections(injections)
         if t_to_s is None:
             t_to_s = self.t_s + (self.dt_s if dt_s is None else dt_s)
-        n = int(round((t_to_s - self.t_s) / self.dt_s))
-        if n > 0:
-            self._steps(n, False)
+        interval = t_to_s - self.t_s
+        if interval > 1e-12:
+            n = max(1, int(math.ceil(interval / self.dt_s - 1e-6)))
+            h = interval / n
+            if abs(h - self.dt_s) <= 1e-9 * self.dt_s:
+                h = self.dt_s
+            self._steps(n, False, h)
+            self.t_s = t_to_s
         return self.snapshot()
 
     def bus_voltages(self) -> np.ndarray:

@@ -177,3 +177,16 @@ def test_kron_reduced_network_reproduces_full_system():
     ta, tb = full.simulate(2.0, FAULT8), red.simulate(2.0, FAULT8)
     assert np.max(np.abs(ta.x[:, :, K.S_DELTA] - tb.x[:, :, K.S_DELTA])) < 1e-7
     assert np.max(np.abs(ta.v_bus[:, ids.index(8)] - tb.v_bus[:, 4])) < 1e-7
+
+
+def test_advance_intervals_not_multiple_of_step():
+    """advance() covers any interval: 2.5 ms with a 1 ms step is three 0.833 ms steps, 0.5 ms is one short step;
+    the clock lands exactly on the requested times and the fault response matches a uniform 0.5 ms run (1e-3 rad)."""
+    a = TransientSimulator.from_case("kundur", wind=False, dt_s=0.001)
+    b = TransientSimulator.from_case("kundur", wind=False, dt_s=0.0005)
+    a.apply_fault(8); b.apply_fault(8)
+    for k in range(1, 41):
+        sa = a.advance(dt_s=0.0025 if k % 2 else 0.0005)
+    assert a.t_s == pytest.approx(0.06, abs=1e-12)
+    sb = b.advance(t_to_s=0.06)
+    assert np.max(np.abs(sa.x[:, K.S_DELTA] - sb.x[:, K.S_DELTA])) < 1e-3
