@@ -1,0 +1,130 @@
+"""Reduction config (TOML), validated once: unknown keys and bad values fail with file, key, allowed values and a fix.
+
+    case = "kundur"                  # built-in name or path to a JSON case
+    wind = true                      # include the case's wind farms (they are in the study area)
+    [study_area]
+    buses = [12]                     # study-area buses (EMT side); boundary buses follow from the topology
+    boundary_order = [10]            # optional: FDNE port order
+    [retained]
+    buses = [7, 8]                   # extra external buses kept in the TSA equivalent (faults, monitoring)
+    [coherency]
+    n_groups = "auto"                # integer, or "auto" (eigen-gap)
+    max_groups = 4                   # upper bound for "auto"
+    [fdne]
+    order = [12, 16, 20]             # denominator order, or a list: the first meeting the targets is kept
+    dt_s = 50e-6                     # EMT time step
+    f_lo_hz = 2.0; f_hi_hz = 3000.0; sweep_s = 2.0; amplitude_pu = 1.0
+    forgetting = 1.0                 # RLS forgetting factor gamma (eqs. 29-30), 0 < gamma <= 1
+    prefilter_hz = 5.0               # corner of the equation-error weighting prefilter (0 = none)
+    band_hz = [5.0, 2000.0]          # error band
+    target_60hz = 0.005; target_band_rms = 0.03
+    distributed_lines = true         # exact distributed-parameter lines (false: pi sections)
+    [tsa]
+    dt_s = 0.001; excitation = "case"; pss = "case"
+"""
+from __future__ import annotations
+
+import os
+import tomllib
+
+from .partition import ReductionError
+
+TOP = {"case", "wind", "study_area", "retained", "coherency", "fdne", "tsa", "name"}
+SECTIONS = {
+    "study_area": {"buses", "boundary_order"},
+    "retained": {"buses"},
+    "coherency": {"n_groups", "max_groups"},
+    "fdne": {"order", "dt_s", "f_lo_hz", "f_hi_hz", "sweep_s", "amplitude_pu", "forgetting", "p0", "prefilter_hz",
+             "band_hz", "target_60hz", "target_band_rms", "distributed_lines", "r_max", "passivity_margin"},
+    "tsa": {"dt_s", "excitation", "pss"},
+}
+
+
+class ReduceConfig:
+    def __init__(self, raw: dict, path: str = "<dict>"):
+        self.raw = raw
+        self.path = path
+        p = path
+
+        def err(key, msg):
+            raise ReductionError(f"{p}: {key}: {msg}")
+
+        for k in raw:
+            if k not in TOP:
+                err(k, f"unknown key; allowed {sorted(TOP)}")
+        for s, keys in SECTIONS.items():
+            sec = raw.get(s, {})
+            if not isinstance(sec, dict):
+                err(s, "must be a table")
+            for k in sec:
+                if k not in keys:
+                    err(f"{s}.{k}", f"unknown key; allowed {sorted(keys)}")
+        if "case" not in raw:
+            err("case", "missing; give a built-in case name (kundur, ieee39) or a path")
+        self.case = str(raw["case"])
+        if self.case not in ("kundur", "ieee39") and not os.path.isabs(self.case):
+            cand = os.path.join(os.path.dirname(os.path.abspath(path)), self.case)
+            if os.path.exists(cand):
+                self.case = cand
+        self.name = str(raw.get("name", os.path.splitext(os.path.basename(path))[0]))
+        self.wind = bool(raw.get("wind", True))
+        sa = raw.get("study_area", {})
+        if "buses" not in sa or not isinstance(sa["buses"], list) or not sa["buses"]:
+            err("study_area.buses", "need a non-empty list of bus ids, e.g. [12]")
+        self.study_buses = self._ints(sa["buses"], "study_area.buses")
+        self.boundary_order = self._ints(sa["boundary_order"], "study_area.boundary_order") if "boundary_order" in sa else None
+        self.retained_buses = self._ints(raw.get("retained", {}).get("buses", []), "retained.buses")
+        co = raw.get("coherency", {})
+        ng = co.get("n_groups", "auto")
+        if ng == "auto":
+            self.n_groups = None
+        elif isinstance(ng, int) and not isinstance(ng, bool) and ng >= 1:
+            self.n_groups = ng
+        else:
+            err("coherency.n_groups", f"{ng!r}: use \"auto\" or an integer >= 1")
+        mg = co.get("max_groups")
+        if mg is not None and (not isinstance(mg, int) or mg < 1):
+            err("coherency.max_groups", f"{mg!r}: use an integer >= 1")
+        self.max_groups = mg
+        fd = dict(raw.get("fdne", {}))
+        order = fd.pop("order", [8, 12, 16, 20, 24])
+        orders = order if isinstance(order, list) else [order]
+        if not orders or not all(isinstance(o, int) and not isinstance(o, bool) and 1 <= o <= 200 for o in orders):
+            err("fdne.order", f"{order!r}: an integer 1..200 or a non-empty list of them")
+        self.orders = orders
+        self.distributed_lines = bool(fd.pop("distributed_lines", True))
+        for k, v in fd.items():
+            if k == "band_hz":
+                if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] < v[1]):
+                    err("fdne.band_hz", f"{v!r}: need [low, high] with 0 < low < high")
+                fd[k] = tuple(float(x) for x in v)
+            elif not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
+                err(f"fdne.{k}", f"{v!r}: need a non-negative number")
+        if "forgetting" in fd and not (0 < fd["forgetting"] <= 1):
+            err("fdne.forgetting", f"{fd['forgetting']!r}: need 0 < gamma <= 1 (1 = no forgetting)")
+        if "dt_s" in fd and not (0 < fd["dt_s"] <= 1e-3):
+            err("fdne.dt_s", f"{fd['dt_s']!r}: the EMT step, 0 < dt_s <= 1e-3 s")
+        self.fdne_options = fd
+        ts = raw.get("tsa", {})
+        if ts.get("excitation", "case") not in ("case", "manual"):
+            err("tsa.excitation", f"{ts['excitation']!r}: allowed 'case', 'manual'")
+        if ts.get("pss", "case") not in ("case", "on", "off"):
+            err("tsa.pss", f"{ts['pss']!r}: allowed 'case', 'on', 'off'")
+        self.tsa_options = {"dt_s": float(ts.get("dt_s", 0.001)), "excitation": ts.get("excitation", "case"),
+                            "pss": ts.get("pss", "case")}
+
+    def _ints(self, v, key):
+        if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
+            raise ReductionError(f"{self.path}: {key}: {v!r}: need a list of integer bus ids")
+        return [int(x) for x in v]
+
+    @classmethod
+    def load(cls, path: str) -> "ReduceConfig":
+        try:
+            with open(path, "rb") as fh:
+                raw = tomllib.load(fh)
+        except OSError as e:
+            raise ReductionError(f"{path}: cannot read ({e})") from e
+        except tomllib.TOMLDecodeError as e:
+            raise ReductionError(f"{path}: invalid TOML ({e})") from e
+        return cls(raw, path)

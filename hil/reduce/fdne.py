@@ -1,0 +1,471 @@
+"""Frequency-dependent network equivalent (FDNE): identification by the paper's weighted RLS, checks, evaluation.
+
+Model (paper eq. 7, multi-port, with a direct term), per-unit phase quantities on the system MVA base:
+
+    I(k) = -sum_{i=1..n} a[i-1] I(k-i) + sum_{i=0..n} b[i] @ V(k-i)        a: (n,), b: (n+1, N, N)
+
+so Y(z) = (sum_i b[i] z^-i) / (1 + sum_i a[i-1] z^-i), z = exp(j w dt). Current is positive into the external
+network from the boundary bus. Identification (docs/reduction.md):
+1. the exact passive admittance Y(jw) of the external area (PassiveExternal) drives a simulated constant-amplitude
+   logarithmic frequency sweep at the EMT step: every port gets the sweep, shifted in time by 1/N of its period, the
+   boundary currents are the exact periodic steady-state response (FFT over one period);
+2. weighted RLS (paper eqs. 25-30, forgetting factor gamma) identifies a and b from the sampled V, I;
+3. frequency weighting: V and I are both passed through the same first-order low-pass (corner prefilter_hz) before
+   RLS; this leaves the V -> I relation unchanged but weights the equation error A I - B V by |L|^2 ~ 1/f^2 and
+   undoes its bias towards high frequencies (|A| is ~ f at low frequency: a pole sits near z = 1);
+4. stability: poles outside |z| < r_max are reflected, b is re-identified by RLS with a fixed (output error);
+5. passivity: if min eig Re Y(e^{jw dt}) < 0 on the unit circle, a passive term D H(z) is added (enforce_passivity).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+
+# ---------------------------------------------------------------------------------------------- kernel (EMT side)
+@njit(cache=True)
+def fdne_step(a, b, v_hist, i_hist, v_now):
+    """One step of the recursion. a (n,), b (n+1, N, N), v_hist/i_hist (n, N) with row 0 = sample k-1,
+    v_now (N,). Returns i_now (N,). Does not modify the histories (see fdne_push)."""
+    n = a.shape[0]
+    N = v_now.shape[0]
+    out = np.zeros(N)
+    for p in range(N):
+        s = 0.0
+        for q in range(N):
+            s += b[0, p, q] * v_now[q]
+        for i in range(n):
+            s -= a[i] * i_hist[i, p]
+            for q in range(N):
+                s += b[i + 1, p, q] * v_hist[i, q]
+        out[p] = s
+    return out
+
+
+@njit(cache=True)
+def fdne_history_current(a, b, v_hist, i_hist):
+    """History part h(k) = I(k) - b[0] V(k) (known before V(k)): for a Dommel companion, stamp b[0] as a
+    conductance matrix and inject -h(k)."""
+    n = a.shape[0]
+    N = b.shape[1]
+    out = np.zeros(N)
+    for p in range(N):
+        s = 0.0
+        for i in range(n):
+            s -= a[i] * i_hist[i, p]
+            for q in range(N):
+                s += b[i + 1, p, q] * v_hist[i, q]
+        out[p] = s
+    return out
+
+
+@njit(cache=True)
+def fdne_push(v_hist, i_hist, v_now, i_now):
+    """Shift the histories by one sample (row 0 becomes v_now / i_now), in place."""
+    n = v_hist.shape[0]
+    for i in range(n - 1, 0, -1):
+        for p in range(v_hist.shape[1]):
+            v_hist[i, p] = v_hist[i - 1, p]
+            i_hist[i, p] = i_hist[i - 1, p]
+    if n > 0:
+        for p in range(v_hist.shape[1]):
+            v_hist[0, p] = v_now[p]
+            i_hist[0, p] = i_now[p]
+
+
+@njit(cache=True)
+def _run(a, b, v, i0_hist, v0_hist):
+    """Run the recursion over v (K, N) from given histories; returns currents (K, N) and final histories."""
+    K = v.shape[0]
+    vh = v0_hist.copy()
+    ih = i0_hist.copy()
+    out = np.zeros((K, v.shape[1]))
+    for k in range(K):
+        i = fdne_step(a, b, vh, ih, v[k])
+        fdne_push(vh, ih, v[k], i)
+        out[k] = i
+    return out, vh, ih
+
+
+class FdneState:
+    """Holds the history of one FDNE (N ports, `phases` independent phase copies) and steps it.
+
+    Hot swap: `set_coeffs(a, b)` between steps. The voltage history is physical and is kept (a window of
+    `window` past samples is stored); the current history is made consistent with the new model by replaying the new
+    recursion over that voltage window, started from the physical (old-model) currents at the window's start. With
+    equal coefficients the swap is exact (no change). Orders may differ."""
+
+    def __init__(self, a, b, phases: int = 3, window: int = 2000):
+        self.phases = int(phases)
+        self.window = int(window)
+        self._set(a, b)
+        n, N = self.n, self.N
+        self.v_hist = np.zeros((self.phases, n, N))
+        self.i_hist = np.zeros((self.phases, n, N))
+        self.v_win = np.zeros((self.phases, self.window, N))   # oldest first
+        self.i_win = np.zeros((self.phases, self.window, N))
+        self.k = 0
+
+    def _set(self, a, b):
+        a = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
+        b = np.ascontiguousarray(np.asarray(b, dtype=float))
+        if b.ndim == 1:
+            b = b.reshape(-1, 1, 1)
+        if b.ndim != 3 or b.shape[0] != a.size + 1 or b.shape[1] != b.shape[2]:
+            raise ValueError(f"FDNE coefficients: a shape {a.shape}, b shape {b.shape}; need a (n,), b (n+1, N, N)")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError("FDNE coefficients are not finite")
+        if hasattr(self, "N") and b.shape[1] != self.N:
+            raise ValueError(f"hot swap cannot change the port count ({self.N} -> {b.shape[1]})")
+        self.a, self.b = a, b
+        self.n, self.N = a.size, b.shape[1]
+
+    def step(self, v_now) -> np.ndarray:
+        """v_now: (phases, N) or (N,) if phases == 1, pu. Returns the currents (same shape), pu, into the network."""
+        v = np.asarray(v_now, dtype=float).reshape(self.phases, self.N)
+        out = np.zeros_like(v)
+        for p in range(self.phases):
+            out[p] = fdne_step(self.a, self.b, self.v_hist[p], self.i_hist[p], v[p])
+            fdne_push(self.v_hist[p], self.i_hist[p], v[p], out[p])
+        self.v_win = np.roll(self.v_win, -1, axis=1); self.v_win[:, -1] = v
+        self.i_win = np.roll(self.i_win, -1, axis=1); self.i_win[:, -1] = out
+        self.k += 1
+        return out if self.phases > 1 else out[0]
+
+    def set_coeffs(self, a, b):
+        """Swap coefficients between steps keeping the history consistent (class docstring)."""
+        self._set(a, b)
+        n, N = self.n, self.N
+        m = min(self.window, self.k)
+        nv = np.zeros((self.phases, n, N)); ni = np.zeros((self.phases, n, N))
+        for p in range(self.phases):
+            if m == 0:
+                continue
+            start = self.window - m
+            # seed histories: physical samples just before the window start (zero if not stored)
+            vh0 = np.zeros((n, N)); ih0 = np.zeros((n, N))
+            for i in range(n):
+                j = start - 1 - i
+                if j >= 0:
+                    vh0[i] = self.v_win[p, j]; ih0[i] = self.i_win[p, j]
+            cur, vh, ih = _run(self.a, self.b, np.ascontiguousarray(self.v_win[p, start:]), ih0, vh0)
+            nv[p], ni[p] = vh, ih
+        self.v_hist, self.i_hist = nv, ni
+
+
+def fdne_response(a, b, f_hz, dt_s) -> np.ndarray:
+    """Y(e^{j 2 pi f dt}) of the recursion, shape (len(f), N, N)."""
+    f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+    b = np.asarray(b, dtype=float)
+    if b.ndim == 1:
+        b = b.reshape(-1, 1, 1)
+    zi = np.exp(-1j * 2 * np.pi * f * dt_s)
+    pw = zi[:, None] ** np.arange(b.shape[0])[None, :]          # (F, n+1)
+    num = np.einsum("fm,mij->fij", pw, b)
+    den = 1.0 + pw[:, 1:] @ np.asarray(a, dtype=float)
+    return num / den[:, None, None]
+
+
+# ---------------------------------------------------------------------------------------------- identification
+@njit(cache=True)
+def rls_identify(I, V, na, nb, gamma, p0):
+    """Weighted RLS (paper eqs. 26, 28-30) for the multi-port model with a common denominator.
+    I, V: (K, N) samples. Parameters theta = [a_1..a_na, b[m, p, q] for m in 0..nb, p, q]; output p at sample k has
+    regressor x = [-I_p(k-1..k-na), V_q(k-m) in slots (m, p, q)]. The N outputs of a sample are processed as N scalar
+    observations; forgetting (gamma) is applied once per sample. Returns (theta, P)."""
+    K, N = I.shape
+    npar = na + (nb + 1) * N * N
+    th = np.zeros(npar)
+    P = np.eye(npar) * p0
+    start = max(na, nb)
+    idx = np.zeros(na + (nb + 1) * N, dtype=np.int64)
+    xv = np.zeros(idx.size)
+    for m in range(na):
+        idx[m] = m
+    for k in range(start, K):
+        for p in range(N):
+            g = gamma if p == 0 else 1.0
+            c = na
+            for m in range(nb + 1):
+                for q in range(N):
+                    idx[c] = na + (m * N + p) * N + q
+                    xv[c] = V[k - m, q]
+                    c += 1
+            for m in range(na):
+                xv[m] = -I[k - 1 - m, p]
+            # Px = P x (x sparse)
+            Px = np.zeros(npar)
+            for r in range(npar):
+                s = 0.0
+                for c2 in range(idx.size):
+                    s += P[r, idx[c2]] * xv[c2]
+                Px[r] = s
+            xPx = 0.0
+            pred = 0.0
+            for c2 in range(idx.size):
+                xPx += xv[c2] * Px[idx[c2]]
+                pred += xv[c2] * th[idx[c2]]
+            den = g + xPx                       # eq. 29
+            err = I[k, p] - pred
+            for r in range(npar):
+                th[r] += Px[r] / den * err      # eq. 28
+            inv_g = 1.0 / g
+            for r in range(npar):               # eq. 30: P = (I - K x') P / gamma
+                kr = Px[r] / den
+                for c3 in range(npar):
+                    P[r, c3] = (P[r, c3] - kr * Px[c3]) * inv_g
+        if k % 4096 == 0:                       # keep P symmetric
+            for r in range(npar):
+                for c3 in range(r + 1, npar):
+                    s = 0.5 * (P[r, c3] + P[c3, r])
+                    P[r, c3] = s
+                    P[c3, r] = s
+    return th, P
+
+
+def log_sweep(f_lo_hz: float, f_hi_hz: float, duration_s: float, dt_s: float, amplitude_pu: float = 1.0) -> np.ndarray:
+    """Constant-amplitude exponential frequency sweep f(t) = f_lo (f_hi/f_lo)^(t/T), sampled at dt."""
+    t = np.arange(int(round(duration_s / dt_s))) * dt_s
+    tau = duration_s / math.log(f_hi_hz / f_lo_hz)
+    return amplitude_pu * np.sin(2 * np.pi * f_lo_hz * tau * (np.exp(t / tau) - 1.0))
+
+
+def periodic_response(admittance, v: np.ndarray, dt_s: float) -> np.ndarray:
+    """Exact periodic steady-state currents (K, N) of the multi-port admittance for periodic port voltages v (K, N):
+    I = IFFT(Y(f_k) FFT(V)) with Y evaluated at the FFT bins (Hermitian extension)."""
+    K, N = v.shape
+    f = np.fft.rfftfreq(K, dt_s)
+    Y = admittance(f)                                  # (F, N, N)
+    Vf = np.fft.rfft(v, axis=0)                        # (F, N)
+    If = np.einsum("fij,fj->fi", Y, Vf)
+    if K % 2 == 0:                                     # Nyquist bin must be real
+        If[-1] = If[-1].real
+    If[0] = If[0].real
+    return np.fft.irfft(If, n=K, axis=0)
+
+
+def _split(theta, na, nb, N):
+    a = theta[:na].copy()
+    b = theta[na:].reshape(nb + 1, N, N).copy()
+    return a, b
+
+
+def _stabilise(a, r_max):
+    """Reflect poles with |p| > r_max into the disc (|p| -> r_max^2/|p| for p beyond 1, else clip to r_max)."""
+    if a.size == 0:
+        return a, 0
+    poles = np.roots(np.r_[1.0, a])
+    moved = 0
+    for k, p in enumerate(poles):
+        r = abs(p)
+        if r > r_max:
+            poles[k] = p / r * min(1.0 / r, r_max)
+            moved += 1
+    return np.real(np.poly(poles))[1:], moved
+
+
+def min_passivity_eig(a, b, dt_s, n_points: int = 20000) -> tuple:
+    """Minimum eigenvalue of Re Y = (Y + Y^H)/2 on the unit circle (0 .. Nyquist) and its frequency."""
+    f = np.linspace(0.0, 0.5 / dt_s, n_points)
+    Y = fdne_response(a, b, f, dt_s)
+    H = 0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2)))
+    ev = np.linalg.eigvalsh(H)[:, 0]
+    k = int(np.argmin(ev))
+    return float(ev[k]), float(f[k])
+
+
+@dataclass
+class FitOptions:
+    order: int = 16                 # n (denominator order); numerator has n + 1 taps (b0 .. bn)
+    dt_s: float = 50e-6             # EMT time step
+    f_lo_hz: float = 2.0            # sweep start
+    f_hi_hz: float = 3000.0         # sweep end
+    sweep_s: float = 2.0            # sweep period, s
+    amplitude_pu: float = 1.0       # sweep voltage amplitude (constant)
+    forgetting: float = 1.0         # gamma of eqs. 29-30 (1 = ordinary RLS)
+    p0: float = 1e6                 # initial covariance P(0) = p0 I
+    prefilter_hz: float = 5.0       # equation-error weighting: V and I both through (1-r)/(1-r z^-1), 0 = none
+    sm_passes: int = 0              # optional Steiglitz-McBride passes (prefilter 1/A of the previous pass)
+    r_max: float = 0.99995          # pole radius bound (stability margin)
+    band_hz: tuple = (5.0, 2000.0)  # error band
+    passivity_margin: float = 1e-4  # added on top of the violation, pu
+    target_60hz: float = 0.005      # order selection targets (identify_auto)
+    target_band_rms: float = 0.03
+
+
+@dataclass
+class FdneFit:
+    a: np.ndarray
+    b: np.ndarray
+    dt_s: float
+    ports: list
+    order: int
+    err_60hz: float                 # |Y_fit - Y| / |Y| at f0 (matrix 2-norms)
+    err_band_rms: float             # RMS over 200 log-spaced band frequencies of the same relative error
+    band_hz: tuple
+    stable: bool
+    passive: bool
+    max_pole_radius: float
+    min_re_eig_pu: float            # min eigenvalue of Re Y on the unit circle after enforcement
+    passivity_added_pu: float       # conductance D of the passivity correction (0 if none)
+    poles_moved: int
+    raw_err_band_rms: float = float("nan")   # before stability/passivity enforcement
+    tried: list = field(default_factory=list)
+
+    def response(self, f_hz):
+        return fdne_response(self.a, self.b, f_hz, self.dt_s)
+
+
+def fit_errors(Yfit, Yex, f_hz=None):
+    """(relative error per frequency, RMS of it): matrix 2-norm of the difference over that of the exact Y."""
+    r = np.linalg.norm(Yfit - Yex, ord=2, axis=(1, 2)) / np.linalg.norm(Yex, ord=2, axis=(1, 2))
+    return r, float(np.sqrt(np.mean(r ** 2)))
+
+
+def _highpass(dt_s, fc_hz):
+    """Bilinear first-order high-pass s/(s + wc): (1 - z^-1) / ((1 + c) - (1 - c) z^-1), Re >= 0 on |z| = 1."""
+    c = 2 * np.pi * fc_hz * dt_s / 2.0
+    return np.array([1.0, -1.0]) / (1 + c), np.array([1.0, -(1 - c) / (1 + c)])
+
+
+def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
+    """Make min eig Re Y(e^{jw dt}) >= 0 on the unit circle by adding a passive term D H(z) I, H = 1 (constant
+    conductance) or a first-order high-pass with corner fc >= the band top (chosen to disturb the band least).
+    The order grows by one for a high-pass term. Returns (a, b, D, fc_hz or 0)."""
+    f = np.linspace(0.0, 0.5 / dt_s, n_points)
+    Y = fdne_response(a, b, f, dt_s)
+    ev = np.linalg.eigvalsh(0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2))))[:, 0]
+    if ev.min() >= 0:
+        return a, b, 0.0, 0.0
+    N = b.shape[1]
+    fb = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 100)
+    Yb = fdne_response(a, b, fb, dt_s)
+    best = None
+    for fc in [0.0] + list(band_hz[1] * np.array([1.0, 1.5, 2.0, 3.0, 4.0])):
+        if fc >= 0.45 / dt_s:
+            continue
+        if fc == 0.0:
+            reh = np.ones_like(f)
+        else:
+            nh, dh = _highpass(dt_s, fc)
+            zi = np.exp(-1j * 2 * np.pi * f * dt_s)
+            reh = ((nh[0] + nh[1] * zi) / (dh[0] + dh[1] * zi)).real
+        need = np.where(ev < 0, -ev, 0.0) / np.maximum(reh, 1e-12)
+        D = float(need.max()) + margin
+        if fc == 0.0:
+            dband = D * np.ones_like(fb)
+        else:
+            zb = np.exp(-1j * 2 * np.pi * fb * dt_s)
+            dband = D * np.abs((nh[0] + nh[1] * zb) / (dh[0] + dh[1] * zb))
+        cost = float(np.sqrt(np.mean((dband / np.linalg.norm(Yb, 2, axis=(1, 2))) ** 2)))
+        if best is None or cost < best[0]:
+            best = (cost, fc, D)
+    _, fc, D = best
+    n = a.size
+    if fc == 0.0:
+        b2 = b.copy()
+        ap = np.r_[1.0, a]
+        for m in range(n + 1):
+            b2[m] += D * ap[m] * np.eye(N)
+        return a, b2, D, 0.0
+    nh, dh = _highpass(dt_s, fc)
+    ap = np.r_[1.0, a]
+    a2 = np.convolve(ap, dh)[1:]
+    b2 = np.zeros((n + 2, N, N))
+    for m in range(n + 1):
+        b2[m] += b[m] * dh[0]
+        b2[m + 1] += b[m] * dh[1]
+    hp = np.convolve(ap, nh)
+    for m in range(n + 2):
+        b2[m] += D * hp[m] * np.eye(N)
+    return a2, b2, D, fc
+
+
+def _prefilter(x, rho):
+    from scipy.signal import lfilter
+    if rho <= 0:
+        return np.ascontiguousarray(x)
+    return np.ascontiguousarray(lfilter([1.0 - rho], [1.0, -rho], x, axis=0))
+
+
+def sweep_data(admittance, N, opts: FitOptions):
+    """The simulated sweep: port voltages V (K, N) and exact boundary currents I (K, N), one period."""
+    s = log_sweep(opts.f_lo_hz, opts.f_hi_hz, opts.sweep_s, opts.dt_s, opts.amplitude_pu)
+    K = s.size
+    V = np.stack([np.roll(s, (K * p) // N) for p in range(N)], axis=1)
+    return V, periodic_response(admittance, V, opts.dt_s)
+
+
+def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=None, data=None) -> FdneFit:
+    """Identify the FDNE of `admittance(f_hz) -> (F, N, N)` (exact response) from a simulated sweep (module doc)."""
+    dt = opts.dt_s
+    N = len(ports)
+    n = int(opts.order)
+    V, I = data if data is not None else sweep_data(admittance, N, opts)
+    K = V.shape[0]
+    # two periods: the identification runs over period 2 with period-1 history (exact periodic steady state)
+    V2 = np.vstack([V, V])
+    scale = float(np.max(np.abs(admittance(np.array([f0_hz])))))
+    I2s = np.vstack([I, I]) / scale
+    rho = 1.0 - 2 * np.pi * opts.prefilter_hz * dt if opts.prefilter_hz > 0 else 0.0
+    Vf, If = _prefilter(V2, rho), _prefilter(I2s, rho)
+    sl = slice(K - n, None)
+    if progress:
+        progress(f"FDNE: weighted RLS, order {n}, {N} port(s), {K} samples at {dt * 1e6:.0f} us")
+    th, _ = rls_identify(If[sl], Vf[sl], n, n, opts.forgetting, opts.p0)
+    a, b = _split(th, n, n, N)
+    from scipy.signal import lfilter
+    for it in range(opts.sm_passes):
+        a_st, _ = _stabilise(a, opts.r_max)
+        den = np.r_[1.0, a_st]
+        Vs = np.ascontiguousarray(lfilter([np.sum(den)], den, Vf, axis=0))
+        Is = np.ascontiguousarray(lfilter([np.sum(den)], den, If, axis=0))
+        th, _ = rls_identify(Is[sl], Vs[sl], n, n, opts.forgetting, opts.p0)
+        a, b = _split(th, n, n, N)
+    b = b * scale
+    fb = np.logspace(np.log10(opts.band_hz[0]), np.log10(opts.band_hz[1]), 200)
+    Yex = admittance(fb)
+    _, raw_rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
+    a, moved = _stabilise(a, opts.r_max)
+    if moved:
+        # numerator with the stable denominator fixed: output-error RLS on 1/A-filtered (weighted) voltages
+        Vo = np.ascontiguousarray(lfilter([1.0], np.r_[1.0, a], Vf, axis=0))
+        th, _ = rls_identify(np.ascontiguousarray(If[sl]), Vo[sl], 0, n, opts.forgetting, opts.p0)
+        b = th.reshape(n + 1, N, N) * scale
+    a, b, added, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
+    mn, _ = min_passivity_eig(a, b, dt)
+    _, rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
+    r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), admittance(np.array([f0_hz])))
+    rad = float(np.max(np.abs(np.roots(np.r_[1.0, a])))) if a.size else 0.0
+    return FdneFit(a=a, b=b, dt_s=dt, ports=list(ports), order=int(a.size), err_60hz=float(r60[0]),
+                   err_band_rms=rms, band_hz=tuple(opts.band_hz), stable=rad < 1.0, passive=mn >= -1e-9,
+                   max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=moved,
+                   raw_err_band_rms=raw_rms)
+
+
+def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60.0, progress=None) -> FdneFit:
+    """Try the orders in turn (one shared sweep); keep the first stable, passive fit meeting both targets, else the
+    one with the lowest band error. `tried` lists (order, err_60hz, err_band_rms) of every attempt."""
+    import dataclasses
+    data = sweep_data(admittance, len(ports), opts)
+    best, tried = None, []
+    for n in orders:
+        o = dataclasses.replace(opts, order=int(n))
+        ft = identify(admittance, ports, o, f0_hz, progress, data)
+        tried.append({"order": int(n), "err_60hz": ft.err_60hz, "err_band_rms": ft.err_band_rms,
+                      "stable": ft.stable, "passive": ft.passive})
+        if progress:
+            progress(f"FDNE: order {n}: 60 Hz error {ft.err_60hz:.2%}, band RMS {ft.err_band_rms:.2%}")
+        ok = ft.stable and ft.passive
+        if ok and (best is None or ft.err_band_rms < best.err_band_rms):
+            best = ft
+        if ok and ft.err_60hz <= opts.target_60hz and ft.err_band_rms <= opts.target_band_rms:
+            best = ft
+            break
+    if best is None:
+        best = ft
+    best.tried = tried
+    return best
