@@ -65,3 +65,14 @@ def test_participation_factors_sum_to_one_and_linearisation_matches_time_domain(
     lin = sl.expm(A * 0.5) @ dx
     nonlin = sim.x[sim.act] - x0[sim.act]
     assert np.max(np.abs(lin - nonlin)) < 0.02 * np.max(np.abs(lin))
+
+
+def test_ieee39_has_nine_electromechanical_modes():
+    """Ten machines give N - 1 = 9 oscillatory rotor modes (the tenth rotor mode is the zero/real common mode); with
+    constant field voltage and two-axis machines all are in 0.5..2 Hz and damped; the slowest is G39 (the large
+    equivalent, H 500 s) swinging against the rest."""
+    sim = TransientSimulator.from_case("ieee39", wind=False, excitation="manual")
+    lam, modes = analyse(sim)
+    assert len(modes) == 9
+    assert all(0.5 < m.freq_hz < 2.0 and m.damping_ratio > 0 for m in modes)
+    assert modes[0].dominant_machines[0] == "G39"

@@ -11,11 +11,11 @@ FAULT8 = [{"t_s": 0.5, "type": "fault", "bus": 8}, {"t_s": 0.6, "type": "clear_f
 
 
 @pytest.mark.reference
-@pytest.mark.parametrize("case", ["kundur", "ieee39"])
-def test_flat_run_drift(case):
-    """Conservation: with no event the full system (exciters on) stays at the power-flow point; issue 3 asks for
-    drift below 1e-6 pu over 20 s at 1 ms."""
-    sim = TransientSimulator.from_case(case, dt_s=0.001)
+@pytest.mark.parametrize("case,pss", [("kundur", "case"), ("kundur", "on"), ("ieee39", "case")])
+def test_flat_run_drift(case, pss):
+    """Conservation: with no event the full system (exciters on, wind farms, PSS as given or on) stays at the
+    power-flow point; issue 3 asks for drift below 1e-6 pu over 20 s at 1 ms."""
+    sim = TransientSimulator.from_case(case, dt_s=0.001, pss=pss)
     v0, x0 = sim.bus_voltages().copy(), sim.x.copy()
     sim.advance(t_to_s=20.0)
     assert sim.t_s == pytest.approx(20.0)
