@@ -234,9 +234,8 @@ class PIController(PitchController):
                   kip_deg_per_pu_s=Param(25.0, "speed-loop integral gain [deg/(pu s)]", lo=0.0),
                   kpc_deg_per_pu=Param(3.0, "pitch-compensation proportional gain on P_ord - 1 [deg/pu]", lo=0.0),
                   kic_deg_per_pu_s=Param(30.0, "pitch-compensation integral gain [deg/(pu s)]", lo=0.0),
-                  omega_ref="ge")
-    PARAMS["omega_ref"] = Param("ge", "speed reference: 'ge' curve of P, or a fixed value [pu]",
-                                kind="float_or_choice", lo=0.5, hi=1.5, choices=("ge",))
+                  omega_ref=Param("ge", "speed reference: 'ge' curve of P, or a fixed value [pu]",
+                                  kind="float_or_choice", lo=0.5, hi=1.5, choices=("ge",)))
     REQUIRED = ("omega_r_pu", "p_e_mw", "rated_mw")
 
     def reset(self):
