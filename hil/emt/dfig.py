@@ -33,6 +33,7 @@ DEFAULTS = {
     "rsc_kp": 0.3, "rsc_ki": 22.0, "ir_max_pu": 1.2, "vr_max_per_vdc": 0.6,
     "q_mode": "q", "q_ref_mvar": 0.0, "v_ref_pu": 1.0, "q_ki": 5.0, "v_kp": 2.0, "v_ki": 20.0,
     "xf_pu": 0.15, "rf_pu": 0.0015, "gsc_kp": 0.32, "gsc_ki": 32.0, "ig_max_pu": 0.5, "eg_max_per_vdc": 1.3,
+    "gsc_iq_ref_pu": 0.0, "gsc_frt_k": 2.0,     # GSC reactive current: set point; FRT k (0.9 - V) below 0.9 pu
     "dc_kp": 1.58, "dc_ki": 106.0, "tau_dc_s": 0.012,
     "crowbar_i_on_pu": 2.0, "crowbar_r_pu": 0.1, "crowbar_min_s": 0.06, "crowbar_v_release_pu": 0.85,
     "chopper_v_on_pu": 1.15, "chopper_k_pu": 2.0,
@@ -117,6 +118,7 @@ class DfigTurbine:
         p[K.P_CHVON], p[K.P_CHK] = c["chopper_v_on_pu"], c["chopper_k_pu"]
         p[K.P_C1:K.P_C6 + 1] = CP_C
         p[K.P_VPINV] = 0.0
+        p[K.P_IGQREF], p[K.P_FRTK] = c["gsc_iq_ref_pu"], c["gsc_frt_k"]
         return p
 
     # --------------------------------------------------------------- aero, MPPT
@@ -162,8 +164,10 @@ class DfigTurbine:
             psis, ir = mach(isv)
             te_g = -lm * (ir.conjugate() * isv).imag
             qs = -(vs * isv.conjugate()).imag
-            return [te_g - te, qs - q_ref_pu]
+            return [te_g - te, qs - (q_ref_pu - q_gsc)]
 
+        iq_g = c["gsc_iq_ref_pu"]
+        q_gsc = abs(vs) * iq_g                 # GSC reactive power delivered at its current set point
         guess = -(te * wr / vs).conjugate()
         z, _, ier, msg = fsolve(eqs, [guess.real, guess.imag], xtol=1e-12, full_output=True)
         if max(abs(r) for r in eqs(z)) > 1e-8:
@@ -175,9 +179,10 @@ class DfigTurbine:
         p_rotor = (vr * ir.conjugate()).real
         vm = abs(vs)
         rf, xf = c["rf_pu"], c["xf_pu"]
-        alpha = (vm - math.sqrt(max(vm * vm - 4 * rf * p_rotor, 0.0))) / (2 * rf) if rf > 0 else p_rotor / vm
+        pr = p_rotor + rf * iq_g ** 2
+        alpha = (vm - math.sqrt(max(vm * vm - 4 * rf * pr, 0.0))) / (2 * rf) if rf > 0 else p_rotor / vm
         u = vs / vm
-        jg = alpha * u
+        jg = (alpha + 1j * iq_g) * u           # current into the GSC (delivered q current = iq_g, capacitive)
         eg = vs - (rf + 1j * xf) * jg
         em = (lm / lr) * (vr - rr / lr * psir + 1j * wr * psir)
         s = np.zeros(K.N_TS)

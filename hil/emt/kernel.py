@@ -21,8 +21,8 @@ A_RE, A_IM = -0.5, SQ3 / 2.0  # a = exp(j 2 pi / 3)
  P_LOPT, P_CPMAX, P_VRATED, P_PRATED, P_TAUP, P_RATEP, P_BMIN, P_BMAX, P_PLLKP, P_PLLKI, P_KPR, P_KIR,
  P_IRMAX, P_VRMAX, P_QMODE, P_KIQ, P_KPV, P_KIV, P_XF, P_RF, P_KPG, P_KIG, P_IGMAX, P_EGMAX, P_KPDC,
  P_KIDC, P_TAUDC, P_VDCREF, P_CBION, P_CBR, P_CBTMIN, P_CBVREL, P_CHVON, P_CHK, P_C1, P_C2, P_C3, P_C4,
- P_C5, P_C6, P_WTRATED, P_VPINV) = range(56)
-N_TP = 56
+ P_C5, P_C6, P_WTRATED, P_VPINV, P_IGQREF, P_FRTK) = range(58)
+N_TP = 58
 # ---- turbine state indices (tb_s) ----------------------------------------------------------------
 (S_PSIRD, S_PSIRQ, S_WR, S_WT, S_TW, S_BETA, S_THPLL, S_WPLL, S_XPLL, S_XRD, S_XRQ, S_XQ, S_XV, S_VDC,
  S_XDC, S_XGD, S_XGQ, S_CB, S_CBT, S_CH, S_PSIS, S_VRD, S_VRQ, S_EGD, S_EGQ, S_TE, S_TM, S_TSH, S_PE,
@@ -233,11 +233,21 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
         ts[S_XDC] = -tp[P_IGMAX]
     vpc = vpd if vpd > 0.2 else 0.2
     igd = tp[P_KPDC] * edc + ts[S_XDC] - p_rotor / vpc
-    igq = 0.0
-    if igd > tp[P_IGMAX]:
-        igd = tp[P_IGMAX]
-    elif igd < -tp[P_IGMAX]:
-        igd = -tp[P_IGMAX]
+    # reactive current (delivered, capacitive > 0): set point + FRT support k (0.9 - V) below 0.9 pu
+    iq_cap = tp[P_IGQREF]
+    if vmag < 0.9:
+        iq_cap += tp[P_FRTK] * (0.9 - vmag)
+    igmax = tp[P_IGMAX]
+    if iq_cap > igmax:
+        iq_cap = igmax
+    elif iq_cap < -igmax:
+        iq_cap = -igmax
+    igq = -iq_cap                        # Q = -|v| i_q in the voltage-oriented frame
+    idmax = math.sqrt(igmax * igmax - iq_cap * iq_cap)   # reactive current has priority
+    if igd > idmax:
+        igd = idmax
+    elif igd < -idmax:
+        igd = -idmax
     jd_ref, jq_ref = -igd, -igq
     ed_ = jd_ref - jgpr
     eq_ = jq_ref - jgpi

@@ -137,7 +137,7 @@ class Simulator:
         b_mutual, b0_mutual = b_mutual or {}, b0_mutual or {}
         order = max([len(a), len(b)] + [len(v) for v in b_mutual.values()])
         if order > self.maxo:
-            raise ValueError(f"FDNE order {order} exceeds fdne_max_order {self.maxo}")
+            self._grow_fdne(order)
         self.pt_a[i] = 0.0
         self.pt_b[i] = 0.0
         self.pt_b0[i] = 0.0
@@ -150,6 +150,19 @@ class Simulator:
             self.pt_b[i, q, :len(bq)] = bq
         for q, v in b0_mutual.items():
             self.pt_b0[i, q] = v
+
+    def _grow_fdne(self, order: int) -> None:
+        """Enlarge the FDNE coefficient/history arrays (histories kept; older samples start at zero)."""
+        P, old = len(self.ports), self.maxo
+        self.maxo = int(order)
+        for name, shape in (("pt_a", (P, order)), ("pt_b", (P, P, order)), ("pt_vh", (P, 3, order)),
+                            ("pt_ih", (P, 3, order))):
+            arr = np.zeros(shape)
+            arr[..., :old] = getattr(self, name)
+            setattr(self, name, arr)
+        if hasattr(self, "_args"):
+            self._cache.clear()
+            self._topology()
 
     def fdne_y(self, p: int, q: int) -> complex:
         """60 Hz admittance Y_pq (S) of the FDNE recursion (row p, column q)."""

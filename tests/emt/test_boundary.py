@@ -259,3 +259,24 @@ def test_two_port_fdne_with_mutual_terms():
     for _ in range(400):
         m0 = sa0.advance_exchange({})
     assert abs(m0["boundaries"]["B1"]["v_pu"] - V[0]) / abs(V[0]) > 1e-2
+
+
+def test_fdne_hot_swap_to_higher_order_than_allocated():
+    """A hot swap to an order above fdne_max_order enlarges the arrays: zero-padded coefficients of the same
+    model (order 12 > 8) continue bit-identically."""
+    fd = fdne_rl_trapezoidal(0.005, 0.04)
+    y_pu = fdne_admittance(fd["a"], fd["b"], fd["b0"], W, DT)
+    i_n = -y_pu * 1.02 * np.exp(1j * math.radians(5))
+    cfg = _passive_cfg("fdne", fd, (i_n.real, i_n.imag))
+    big = {"a": fd["a"] + [0.0] * 11, "b": fd["b"] + [0.0] * 11, "b0": fd["b0"]}
+    outs = []
+    for swap in (None, big):
+        sa = StudyArea(cfg)
+        rec = []
+        for k in range(200):
+            if k == 100 and swap:
+                sa.set_fdne("B1", swap)
+            rec.append(sa.advance_exchange({})["boundaries"]["B1"]["v_samples_kv"].copy())
+        outs.append(np.array(rec))
+    assert sa.sim.maxo == 12
+    assert np.array_equal(outs[0], outs[1])

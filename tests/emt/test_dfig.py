@@ -246,3 +246,13 @@ def test_paper_eq39_power_from_reported_phasors():
     import cmath
     p39 = abs(vp) * abs(vb) * math.sin(cmath.phase(vp) - cmath.phase(vb)) / m["x_pu"] * 100.0
     assert abs(p39 - m["p_e_mw"]) / m["p_e_mw"] < 0.01
+
+
+def test_gsc_reactive_current_set_point():
+    """GSC reactive-current control: a 0.1 pu capacitive set point at 10 m/s starts in steady state
+    (P within 1 % over 0.3 s, total Q still at q_ref = 0 through the RSC loop within 2 Mvar)."""
+    sa = StudyArea(_cfg(10.0, gsc_iq_ref_pu=0.1))
+    ms = _run(sa, 300)
+    p = [m["turbines"]["WT1"]["p_e_mw"] for m in ms]
+    assert abs(p[-1] - p[0]) / p[0] < 0.01
+    assert abs(np.mean([m["turbines"]["WT1"]["q_mvar"] for m in ms[-50:]])) < 2.0
