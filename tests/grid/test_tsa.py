@@ -18,6 +18,7 @@ def test_flat_run_drift(case, pss):
     sim = TransientSimulator.from_case(case, dt_s=0.001, pss=pss)
     v0, x0 = sim.bus_voltages().copy(), sim.x.copy()
     sim.advance(t_to_s=20.0)
+    assert sim.init_max_derivative < 1e-8
     assert sim.t_s == pytest.approx(20.0)
     assert np.max(np.abs(sim.bus_voltages() - v0)) < 1e-6
     assert np.max(np.abs(sim.x - x0)) < 1e-6
