@@ -2,7 +2,7 @@
 
 ``meas`` keys (units in the names): ``t_s``, ``omega_r_pu``, ``p_e_mw``, ``rated_mw``, ``pitch_deg`` (applied, i.e.
 the servo's measured angle), ``v_pcc_pu``, ``t_mech_pu``, ``v_pcc_mag_pu``, ``v_pcc_ang_rad``, ``v_b_mag_pu``,
-``v_b_ang_rad``, ``x_pu``. Each controller needs a subset (``required_keys()``); extra keys are ignored.
+``v_b_ang_rad``, ``x_pu``, optionally ``x_base_mva`` (MVA base of x_pu; default: the turbine rating). Each controller needs a subset (``required_keys()``); extra keys are ignored.
 No wind-speed input exists anywhere.
 
 Output: ``pitch_cmd_deg`` plus telemetry (always the same keys, always finite; see ``TELEMETRY_KEYS``).
@@ -36,6 +36,7 @@ MEAS_RANGES = {
     "v_b_mag_pu": (0.0, 3.0),
     "v_b_ang_rad": (-1e3, 1e3),
     "x_pu": (1e-6, 100.0),
+    "x_base_mva": (1e-6, 1e6),
 }
 PHASOR_KEYS = ("v_pcc_mag_pu", "v_pcc_ang_rad", "v_b_mag_pu", "v_b_ang_rad", "x_pu")
 
@@ -368,7 +369,8 @@ class STRController(PitchController):
                 return ["no_power_measurement"]
         if self.params["pe_source"] == "measured" and m.get("rated_mw") is None and self.params["rated_mw"] <= 0:
             return ["missing_rated_mw"]
-        if self.params["x_base_mva"] > 0 and m.get("rated_mw") is None and self.params["rated_mw"] <= 0:
+        if (self.params["x_base_mva"] > 0 or m.get("x_base_mva")) and m.get("rated_mw") is None \
+                and self.params["rated_mw"] <= 0:
             return ["missing_rated_mw"]
         return []
 
@@ -402,10 +404,11 @@ class STRController(PitchController):
         if src in ("phasor", "auto") and all(m.get(k) is not None for k in PHASOR_KEYS):
             pe = pe_from_phasors(m["v_pcc_mag_pu"], m["v_pcc_ang_rad"], m["v_b_mag_pu"], m["v_b_ang_rad"],
                                  m["x_pu"])
-            if p["x_base_mva"] > 0:
+            base = m.get("x_base_mva") or p["x_base_mva"]  # meas field overrides the parameter
+            if base > 0:
                 if rated is None:
                     raise ValueError("x_base_mva set but no rated_mw")
-                pe *= p["x_base_mva"] / rated
+                pe *= base / rated
             return pe
         if src == "phasor":
             raise ValueError("phasors missing")

@@ -143,3 +143,7 @@ def test_pe_source_phasor_requires_phasors_and_auto_falls_back():
     m2.update({"v_pcc_mag_pu": 1.0, "v_pcc_ang_rad": 0.001, "v_b_mag_pu": 1.0, "v_b_ang_rad": 0.0, "x_pu": 0.05})
     out2 = build_controller("str", {"pe_source": "phasor", "x_base_mva": 100.0}).step(m2)
     assert out2["p_e_pu"] == pytest.approx(math.sin(0.001) / 0.05 * 100.0 / 2.0, rel=1e-12)
+    # the MVA base may also come with the measurement (e.g. the EMT node's turbine MVA base), overriding the param
+    m2["x_base_mva"] = 2.2
+    out3 = build_controller("str", {"pe_source": "phasor", "x_base_mva": 100.0}).step(m2)
+    assert out3["p_e_pu"] == pytest.approx(math.sin(0.001) / 0.05 * 2.2 / 2.0, rel=1e-12)
