@@ -287,7 +287,7 @@ class TransientSimulator:
             row[K.P_TM0] = te
             row[K.P_EFD0] = efd
             # exciter
-            ex = ms.exciter if excitation == "case" else None
+            ex = ms.exciter if (excitation == "case" and order > 2) else None   # classical: E' is constant
             vm = abs(vt)
             if ex and ex.get("in_service", True):
                 kind = ex.get("model", "st1a")

@@ -142,9 +142,9 @@ def test_lower_order_machines(model):
     case = load_case("kundur", wind=False)
     for g in case.generators:
         g.machine = dict(g.machine, model=model)
-        if model == "classical":
-            g.exciter = None
     sim = TransientSimulator.from_case(case, dt_s=0.005)
+    n_per_machine = {"classical": 2, "two_axis": 5}[model]   # classical ignores the exciter; two-axis keeps TR state
+    assert sim.act.size == 4 * n_per_machine
     assert sim.init_max_derivative < 1e-9
     tr = sim.simulate(3.0, FAULT8)
     assert np.max(np.abs(_rel_angles(tr))) < 150
