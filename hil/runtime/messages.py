@@ -55,3 +55,59 @@ TURBINE = register(MessageType("turbine", {
 PITCH_CMD = register(MessageType("pitch_cmd", {
     "pitch_cmd_deg": Field("f64", "deg", "pitch angle command; the turbine servo clamps to its limits and 10 deg/s"),
 }, "pitch command, one per turbine, on hil/<run>/controller/pitch/<wtg>"))
+
+# --- co-simulation exchange (EMT <-> TSA, EMT <-> FDNE); N = number of boundary buses, in the scenario's order
+BOUNDARY = register(MessageType("boundary", {
+    "v_pu": Field("f64[]", "pu", "positive-sequence boundary voltage phasors, rows [re, im] (RMS, phase a, "
+                  "synchronous frame), one row per boundary bus", shape=(None, 2)),
+    "i_pu": Field("f64[]", "pu", "positive-sequence current from the study area into the external network, rows "
+                  "[re, im]", shape=(None, 2)),
+}, "boundary phasors every exchange, on hil/<run>/emt/boundary (request to the TSA node)"))
+
+NORTON = register(MessageType("norton", {
+    "i_norton_pu": Field("f64[]", "pu", "Norton source current phasors I_N of the external equivalent, rows [re, im]; "
+                         "i_b = Y_fdne V_b + I_N", shape=(None, 2)),
+}, "reply of the TSA node to each boundary message, on hil/<run>/tsa/norton"))
+
+VI_BLOCK = register(MessageType("vi_block", {
+    "v_pu": Field("f64[]", "pu", "instantaneous phase-to-ground boundary voltages of the exchange, shape "
+                  "(steps, N, 3) (pu of the phase base voltage kV/sqrt3)", shape=(None, None, 3)),
+    "i_pu": Field("f64[]", "pu", "instantaneous boundary currents into the external network, (steps, N, 3)",
+                  shape=(None, None, 3)),
+    "dt_s": Field("f64", "s", "EMT time step", lo=1e-7, hi=1e-2),
+}, "per-step boundary samples every exchange, on hil/<run>/emt/vi (request to the FDNE node)"))
+
+FDNE_STATUS = register(MessageType("fdne_status", {
+    "err_rms_pu": Field("f64", "pu", "RMS of (measured - FDNE-predicted) boundary current over the block"),
+    "i_rms_pu": Field("f64", "pu", "RMS of the measured boundary current over the block"),
+    "model": Field("str", "", "name of the FDNE model in use"),
+    "updated": Field("bool", "", "true: a new model follows in a and b; apply it from step k + delay"),
+    "a": Field("f64[]", "", "denominator a_1..a_n (common to all ports)", shape=(None,), optional=True),
+    "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N); I(k) = -sum a_i I(k-i) + sum b_i V(k-i)",
+               shape=(None, None, None), optional=True),
+}, "reply of the FDNE node to each vi_block, on hil/<run>/fdne/status"))
+
+FDNE_MODEL = register(MessageType("fdne_model", {
+    "model": Field("str", "", "model name"),
+    "dt_s": Field("f64", "s", "time step the coefficients are for", lo=1e-7, hi=1e-2),
+    "ports": Field("str", "", "comma-separated boundary bus names, the order of the port index"),
+    "a": Field("f64[]", "", "denominator a_1..a_n", shape=(None,)),
+    "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N)", shape=(None, None, None)),
+}, "the FDNE model, answered by the FDNE node's queryable hil/<run>/fdne/model"))
+
+TSA_MACHINES = register(MessageType("tsa_machines", {
+    "names": Field("str", "", "comma-separated machine names (aggregates of coherent groups)"),
+    "speed_pu": Field("f64[]", "pu", "rotor speeds", shape=(None,)),
+    "delta_rad": Field("f64[]", "rad", "rotor angles", shape=(None,)),
+    "p_e_pu": Field("f64[]", "pu", "electrical power on the system base", shape=(None,)),
+}, "TSA machine states at the controller rate, on hil/<run>/tsa/machines"))
+
+TSA_BUSES = register(MessageType("tsa_buses", {
+    "names": Field("str", "", "comma-separated retained bus names"),
+    "v_mag_pu": Field("f64[]", "pu", "bus voltage magnitudes", shape=(None,)),
+    "v_ang_rad": Field("f64[]", "rad", "bus voltage angles", shape=(None,)),
+}, "retained-bus voltages of the TSA equivalent at the controller rate, on hil/<run>/tsa/buses"))
+
+WIND = register(MessageType("wind", {
+    "wind_mps": Field("f64", "m/s", "hub-height wind speed applied to the turbine", lo=0.0, hi=100.0),
+}, "wind input at the controller rate, on hil/<run>/emt/wind/<wtg> (never sent to controllers)"))

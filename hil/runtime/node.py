@@ -146,6 +146,9 @@ class NodeBase:
         """Signals this node publishes: {signal: Output}."""
         return {}
 
+    def setup(self, rt: "Runtime") -> None:
+        """Called before the node declares itself ready: declare queryables, extra publishers (rt.bus)."""
+
     def close(self) -> None:
         """Release resources at stop (files, threads)."""
 
@@ -200,6 +203,9 @@ class ClockNode(NodeBase):
     def inputs(self) -> list[Input]:
         return []
 
+    def start(self, rt: "Runtime") -> None:
+        """Called once every required node is alive, before step 0 (fetch models from other nodes here)."""
+
     def step(self, k: int, t_s: float, inputs: dict) -> dict:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -212,6 +218,7 @@ class ClockNode(NodeBase):
             rt.bus.subscribe(f"hil/{ctx.run_id}/{inp.key}", lambda key, msg, recv_ns, b=boxes[inp.key]: (
                 rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3), b.put(msg)), expect_type=inp.mtype)
         pubs = rt.publishers(self.outputs())
+        self.setup(rt)
         rt.declare_ready()
         others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
         missing = rt.bus.wait_alive(others, ctx.cfg["run"]["start_timeout_s"])
@@ -221,6 +228,7 @@ class ClockNode(NodeBase):
                 f"to be alive on run '{ctx.run_id}' (alive: {', '.join(sorted(others - missing)) or 'none'}); fix: start "
                 f"them (`hil node NAME --config ...`) or check the bus endpoint ({busmod.ENV_CONNECT})")
         time.sleep(0.2)  # let the others' subscriptions settle on every link
+        self.start(rt)
         rt.stats.state = "run"
         realtime = ctx.mode == "realtime"
         pacer = clock.Pacer(ctx.exchange_period_s)
@@ -286,6 +294,7 @@ class Responder(NodeBase):
         for rel, mtype in self.subscriptions().items():
             rt.bus.subscribe(prefix + rel, lambda key, msg, recv_ns: q.put((key, msg, recv_ns)), expect_type=mtype)
         pubs = rt.publishers(self.outputs())
+        self.setup(rt)
         rt.declare_ready()
         rt.stats.state = "run"
         while True:
