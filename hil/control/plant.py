@@ -12,6 +12,7 @@ Per-unit conventions (all on the turbine's rated power and the generator's synch
   ``p_base_wind_pu`` is the paper's k_p (maximum power at base wind speed, eq. 4-5).
 * torque law (converter, not the pitch controller): ``P_e = min(p_rated_pu, k_p * (omega_r / r_gear)**3)``,
   i.e. MPPT cubic below rated speed, constant rated power above it.
+* ``p_e_scale`` (attribute, default 1) scales P_e: a crude grid fault (voltage dip limits the export).
 * swing equation: ``2 H d(omega_r)/dt = (P_m - P_e) / omega_r`` (torques in pu), H in s.
 * pitch servo: ``d(beta)/dt = clip((beta_cmd - beta) / tau_servo_s, -rate, +rate)``, beta clipped to [min, max].
 """
@@ -68,6 +69,7 @@ class TurbinePlant:
         self.pitch_deg = float(pitch_deg)
         self.substep_s = float(substep_s)
         self.t_s = 0.0
+        self.p_e_scale = 1.0  # grid-side limitation of the delivered power (e.g. 0.2 during a voltage dip)
 
     # --- static relations -------------------------------------------------------------------------------------
     def p_mech_pu(self, omega_r_pu, pitch_deg, wind_mps):
@@ -78,7 +80,7 @@ class TurbinePlant:
 
     def p_elec_pu(self, omega_r_pu):
         p = self.p
-        return min(p.p_rated_pu, p.p_base_wind_pu * (max(omega_r_pu, 0.0) / p.omega_rated_pu) ** 3)
+        return self.p_e_scale * min(p.p_rated_pu, p.p_base_wind_pu * (max(omega_r_pu, 0.0) / p.omega_rated_pu) ** 3)
 
     def derivatives(self, omega_r_pu, pitch_deg, pitch_cmd_deg, wind_mps):
         p = self.p

@@ -6,7 +6,7 @@ import numpy as np
 from .plant import TurbinePlant, arx_from_ss, discretize
 
 
-def run_nonlinear(ctrl, plant: TurbinePlant, wind_mps, t_end_s: float, meas_hook=None) -> dict:
+def run_nonlinear(ctrl, plant: TurbinePlant, wind_mps, t_end_s: float, meas_hook=None, p_e_scale=None) -> dict:
     """Run ``ctrl`` on the nonlinear ``plant``; wind_mps(t_s) -> m/s (the controller never sees it).
 
     Returns arrays t_s, omega_r_pu, pitch_deg, pitch_cmd_deg, omega_ref_pu, p_e_pu, wind_mps and the list of
@@ -32,6 +32,8 @@ def run_nonlinear(ctrl, plant: TurbinePlant, wind_mps, t_end_s: float, meas_hook
         rec["p_e_pu"][k] = plant.p_elec_pu(plant.omega_r_pu)
         rec["wind_mps"][k] = v
         v = float(wind_mps(plant.t_s))
+        if p_e_scale is not None:
+            plant.p_e_scale = float(p_e_scale(plant.t_s))
         meas = plant.step(out["pitch_cmd_deg"], v, ts)
     rec["out"] = outs
     return rec

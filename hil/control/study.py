@@ -50,7 +50,8 @@ def format_rows(rows) -> str:
     return "\n".join(lines)
 
 
-def nonlinear_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float, substep_s: float = 0.0025) -> dict:
+def nonlinear_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float, substep_s: float = 0.0025,
+                  p_e_scale=None) -> dict:
     """Nonlinear one-mass plant driven by a hil.wind source (the controller never sees the wind)."""
     from collections import Counter
 
@@ -67,7 +68,7 @@ def nonlinear_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float
     else:
         plant.omega_r_pu = 1.2 * v0 / 12.0  # on the MPPT curve (lambda = 8.1)
     ctrl = build_controller(name, params)
-    r = run_nonlinear(ctrl, plant, wind.speed_mps, t_end_s)
+    r = run_nonlinear(ctrl, plant, wind.speed_mps, t_end_s, p_e_scale=p_e_scale)
     u = r["pitch_cmd_deg"]
     du = np.diff(u)
     modes = Counter(o["mode"] for o in r["out"])

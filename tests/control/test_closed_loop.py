@@ -108,3 +108,19 @@ def test_turbulence_str_stays_safe():
     assert np.all(np.isfinite(s["rec"]["pitch_cmd_deg"]))
     assert s["omega_max_pu"] <= p["omega_max_pu"] + 0.01
     assert s["rms_overspeed_pu"] <= 1.1 * p["rms_overspeed_pu"]
+
+
+def test_grid_fault_pitches_up_through_the_sensorless_reference():
+    # Below rated (11 m/s, pitch 0), a 150 ms dip of the delivered power to 20 % (seen by the controller only
+    # through the PCC/boundary phasors, eq. 39) drops omega_ref to its floor: the STR pitches up at the rate
+    # limit (1.5 deg in 150 ms) and releases back to 0 afterwards.
+    from hil.control.study import nonlinear_run
+
+    r = nonlinear_run("str", {"pe_source": "phasor"}, {"mean_mps": 11.0}, 18.0,
+                      p_e_scale=lambda t: 0.2 if 10.0 <= t < 10.15 else 1.0)
+    rec = r["rec"]
+    before = rec["pitch_cmd_deg"][rec["t_s"] < 10.0]
+    during = rec["pitch_cmd_deg"][(rec["t_s"] >= 10.0) & (rec["t_s"] < 10.3)]
+    assert before.max() == 0.0
+    assert during.max() == pytest.approx(1.5, abs=0.11)
+    assert r["pitch_end_deg"] == 0.0 and r["omega_end_pu"] == pytest.approx(1.1, abs=0.002)
