@@ -118,3 +118,44 @@ def test_pv_to_pq_switching_holds_limit():
             assert g.qmin_mvar - 1e-6 <= q <= g.qmax_mvar + 1e-6, g.name
     i37 = pf.bus_ids.index(37)
     assert abs(pf.vm_pu[i37] - 1.0275) > 1e-4
+
+
+def _pandapower_kundur(wind: bool):
+    """Kundur Example 12.6 entered in pandapower in physical units (ohm/km, nF/km, transformer short-circuit
+    voltage) independently of our per-unit conversion: 230 kV base impedance 529 ohm, so r 0.0529 ohm/km,
+    x 0.529 ohm/km, b 0.00175 pu/km = 3.308e-6 S/km (8.775 nF/km at 60 Hz); transformers 900 MVA, uk 15 %."""
+    import pandapower as pp
+    net = pp.create_empty_network(f_hz=60.0, sn_mva=100.0)
+    b = {i: pp.create_bus(net, vn_kv=20.0 if i <= 4 or i == 12 else 230.0, name=str(i)) for i in range(1, 13 if wind else 12)}
+    zb = 230.0 ** 2 / 100.0
+    c_nf = 0.00175 / zb / (2 * np.pi * 60) * 1e9
+    for f, t, km in ((5, 6, 25), (6, 7, 10), (7, 8, 110), (7, 8, 110), (8, 9, 110), (8, 9, 110), (9, 10, 10), (10, 11, 25)):
+        pp.create_line_from_parameters(net, b[f], b[t], km, r_ohm_per_km=0.0001 * zb, x_ohm_per_km=0.001 * zb,
+                                       c_nf_per_km=c_nf, max_i_ka=10.0)
+    for lv, hv, sn in ((1, 5, 900), (2, 6, 900), (3, 11, 900), (4, 10, 900)) + (((12, 10, 200),) if wind else ()):
+        pp.create_transformer_from_parameters(net, b[hv], b[lv], sn_mva=sn, vn_hv_kv=230, vn_lv_kv=20,
+                                              vk_percent=15.0, vkr_percent=0.0, pfe_kw=0.0, i0_percent=0.0)
+    for bus, v in ((1, 1.03), (2, 1.01), (4, 1.01)):
+        pp.create_gen(net, b[bus], p_mw=700.0, vm_pu=v)
+    pp.create_ext_grid(net, b[3], vm_pu=1.03, va_degree=-6.8)
+    pp.create_load(net, b[7], p_mw=967.0, q_mvar=100.0)
+    pp.create_load(net, b[9], p_mw=1767.0, q_mvar=100.0)
+    pp.create_shunt(net, b[7], q_mvar=-200.0, p_mw=0.0)
+    pp.create_shunt(net, b[9], q_mvar=-350.0, p_mw=0.0)
+    if wind:
+        pp.create_sgen(net, b[12], p_mw=200.0, q_mvar=0.0)
+    pp.runpp(net, tolerance_mva=1e-9, trafo_model="pi")
+    return net
+
+
+@pytest.mark.reference
+@pytest.mark.parametrize("wind", [False, True])
+def test_kundur_powerflow_matches_pandapower(wind):
+    """Kundur (with and without the wind farm) against pandapower built from physical units: every bus within
+    1e-6 pu and 1e-4 deg, slack P within 0.01 MW (checks the per-km and transformer-base conversions)."""
+    pytest.importorskip("pandapower")
+    net = _pandapower_kundur(wind)
+    pf = solve_powerflow(load_case("kundur", wind=wind))
+    assert np.max(np.abs(pf.vm_pu - net.res_bus.vm_pu.values)) < 1e-6
+    assert np.max(np.abs(pf.va_deg - net.res_bus.va_degree.values)) < 1e-4
+    assert abs(dict(zip(pf.gen_names, pf.gen_p_mw))["G3"] - float(net.res_ext_grid.p_mw.iloc[0])) < 0.01
