@@ -30,7 +30,7 @@ DEFAULTS = {
     "v_rated_mps": 12.0, "v_cut_in_mps": 6.0, "v_cut_out_mps": 25.0, "w_rated_pu": 1.2,
     "pitch_rate_deg_s": 10.0, "pitch_tau_s": 0.3, "pitch_min_deg": 0.0, "pitch_max_deg": 45.0,
     "pll_kp": 0.353, "pll_ki": 23.6,
-    "rsc_kp": 0.3, "rsc_ki": 22.0, "ir_max_pu": 1.2, "vr_max_per_vdc": 0.6,
+    "rsc_kp": 0.3, "rsc_ki": 22.0, "ir_max_pu": 1.2, "vr_max_per_vdc": 0.6, "torque_ki": 10.0,
     "q_mode": "q", "q_ref_mvar": 0.0, "v_ref_pu": 1.0, "q_ki": 5.0, "v_kp": 2.0, "v_ki": 20.0,
     "xf_pu": 0.15, "rf_pu": 0.0015, "gsc_kp": 0.32, "gsc_ki": 32.0, "ig_max_pu": 0.5, "eg_max_per_vdc": 1.3,
     "gsc_iq_ref_pu": 0.0, "gsc_frt_k": 2.0,     # GSC reactive current: set point; FRT k (0.9 - V) below 0.9 pu
@@ -119,6 +119,7 @@ class DfigTurbine:
         p[K.P_C1:K.P_C6 + 1] = CP_C
         p[K.P_VPINV] = 0.0
         p[K.P_IGQREF], p[K.P_FRTK] = c["gsc_iq_ref_pu"], c["gsc_frt_k"]
+        p[K.P_KIT], p[K.P_RS] = c["torque_ki"], self.rs
         return p
 
     # --------------------------------------------------------------- aero, MPPT
@@ -203,6 +204,7 @@ class DfigTurbine:
         s[K.S_XRD] = vr_s.real - ffd
         s[K.S_XRQ] = vr_s.imag - ffq
         s[K.S_XQ] = ir_s.real - (psis_m / lm + ls * q_ref_pu / (lm * max(vm, 0.2)))
+        s[K.S_XT] = ir_s.imag - te * ls / (lm * psis_m)
         s[K.S_VDC] = 1.0
         jgp = jg * rotp
         s[K.S_XDC] = -jgp.real + p_rotor / max(vm, 0.2)

@@ -21,13 +21,13 @@ A_RE, A_IM = -0.5, SQ3 / 2.0  # a = exp(j 2 pi / 3)
  P_LOPT, P_CPMAX, P_VRATED, P_PRATED, P_TAUP, P_RATEP, P_BMIN, P_BMAX, P_PLLKP, P_PLLKI, P_KPR, P_KIR,
  P_IRMAX, P_VRMAX, P_QMODE, P_KIQ, P_KPV, P_KIV, P_XF, P_RF, P_KPG, P_KIG, P_IGMAX, P_EGMAX, P_KPDC,
  P_KIDC, P_TAUDC, P_VDCREF, P_CBION, P_CBR, P_CBTMIN, P_CBVREL, P_CHVON, P_CHK, P_C1, P_C2, P_C3, P_C4,
- P_C5, P_C6, P_WTRATED, P_VPINV, P_IGQREF, P_FRTK) = range(58)
-N_TP = 58
+ P_C5, P_C6, P_WTRATED, P_VPINV, P_IGQREF, P_FRTK, P_KIT, P_RS) = range(60)
+N_TP = 60
 # ---- turbine state indices (tb_s) ----------------------------------------------------------------
 (S_PSIRD, S_PSIRQ, S_WR, S_WT, S_TW, S_BETA, S_THPLL, S_WPLL, S_XPLL, S_XRD, S_XRQ, S_XQ, S_XV, S_VDC,
  S_XDC, S_XGD, S_XGQ, S_CB, S_CBT, S_CH, S_PSIS, S_VRD, S_VRQ, S_EGD, S_EGQ, S_TE, S_TM, S_TSH, S_PE,
- S_QE, S_LOCK, S_VS, S_QREF, S_PREF, S_CBN) = range(35)
-N_TS = 35
+ S_QE, S_LOCK, S_VS, S_QREF, S_PREF, S_CBN, S_XT) = range(36)
+N_TS = 36
 # ---- turbine inputs (tb_in) ----------------------------------------------------------------------
 I_WIND, I_PITCH, I_QREF, I_VREF = range(4)
 N_TI = 4
@@ -154,7 +154,18 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
     ts[S_PREF] = pref
     wrc = wr if wr > 0.3 else 0.3
     te_ref = pref / wrc
-    irq_ref = te_ref * ls / (lm * psis)
+    # torque estimate from measured stator quantities: psi_s ~ (v_s - Rs i_s)/j (nominal frame, steady state);
+    # a slow integral trims the flux-magnitude / orientation approximations of the feed-forward
+    pser = vsi - tp[P_RS] * isi
+    psei = -(vsr - tp[P_RS] * isr)
+    te_est = -(pser * isi - psei * isr)
+    if ts[S_CB] < 0.5 and vmag > 0.5:
+        ts[S_XT] += tp[P_KIT] * (te_ref - te_est) * dt
+        if ts[S_XT] > 0.2:
+            ts[S_XT] = 0.2
+        elif ts[S_XT] < -0.2:
+            ts[S_XT] = -0.2
+    irq_ref = te_ref * ls / (lm * psis) + ts[S_XT]
     # reactive power reference (pu, delivered), Q or V mode
     if tp[P_QMODE] > 0.5:
         ev = tin[I_VREF] - v_pcc
@@ -316,13 +327,20 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
         ts[S_TW] += dt * wb * (wt_new - wr_new)
         ts[S_WT] = wt_new
         ts[S_WR] = wr_new
-    # --- rotor flux (nominal frame, w_frame = 1 pu): exact rotation + Euler forcing
-    ang = -(1.0 - wr) * wb * dt
-    ca, sa = math.cos(ang), math.sin(ang)
-    fr = vrr - rr * irr
-    fi = vri - rr * iri
-    npsr = psr * ca - psi_ * sa + wb * dt * fr
-    npsi = psr * sa + psi_ * ca + wb * dt * fi
+    # --- rotor flux (nominal frame, w_frame = 1 pu): exponential integrator, exact for forcing held over the
+    # step: psi+ = e^{-jx} psi + wb f (1 - e^{-jx}) / (j sigma), x = sigma dt, sigma = (1 - w_r) wb
+    xx = (1.0 - wr) * wb * dt
+    ca, sa = math.cos(xx), -math.sin(xx)
+    if abs(xx) > 1e-8:
+        phr = math.sin(xx) / xx * dt
+        phi = -(1.0 - math.cos(xx)) / xx * dt
+    else:
+        phr = dt
+        phi = -0.5 * xx * dt
+    fr = wb * (vrr - rr * irr)
+    fi = wb * (vri - rr * iri)
+    npsr = psr * ca - psi_ * sa + fr * phr - fi * phi
+    npsi = psr * sa + psi_ * ca + fr * phi + fi * phr
     ts[S_PSIRD] = npsr
     ts[S_PSIRQ] = npsi
     # --- machine EMF e''' = (Lm/Lr)(vr - (Rr/Lr) psi_r + j wr psi_r), predicted for t + dt

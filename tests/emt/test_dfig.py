@@ -256,3 +256,35 @@ def test_gsc_reactive_current_set_point():
     p = [m["turbines"]["WT1"]["p_e_mw"] for m in ms]
     assert abs(p[-1] - p[0]) / p[0] < 0.01
     assert abs(np.mean([m["turbines"]["WT1"]["q_mvar"] for m in ms[-50:]])) < 2.0
+
+
+@pytest.mark.reference
+@pytest.mark.parametrize("wind", [6.0, 10.0, 12.0])
+def test_machine_power_balance_and_analytic_steady_state(wind):
+    """Energy consistency of the machine as interfaced to the network (voltage behind reactance, rotor flux
+    exponential integrator): terminal P = T_e w_r - (Rs |i_s|^2 + Rr |i_r|^2 + Rf |i_g|^2) from the EMT
+    currents, and the EMT steady state equals the analytic dq steady state (T_e = T_m, P_e).
+    Source: power balance of the dq induction machine. Tolerance 1e-4 relative (slip 0.4, 0, -0.2)."""
+    from hil.emt import kernel as K
+    sa = StudyArea(_cfg(wind))
+    t, sim = sa.turbines[0], sa.sim
+    X = sa.init_phasors
+    vs0 = sim.pos_seq(X[list(sa.net.bus(t.bus_lv))]) / t.vb_rms
+    s_an, is_an, jg_an, _, _ = t.steady_state(vs0, wind, 0.0, 0.0)
+    pe_an = -(vs0 * np.conj(is_an + jg_an)).real
+    _run(sa, 300)
+    s = sim.tb_s[0]
+    th0 = sim.w0 * sim.k * sim.dt
+
+    def sv(x):
+        return complex((2 / 3) * (x[0] - 0.5 * x[1] - 0.5 * x[2]), (x[1] - x[2]) / math.sqrt(3)) * np.exp(-1j * th0)
+    ib, vb = math.sqrt(2) * t.ib_rms, math.sqrt(2) * t.vb_rms
+    isv, jg = sv(sim.g_j[t.g_machine]) / ib, sv(sim.g_j[t.g_gsc]) / ib
+    vs = sv(sim.x[list(sa.net.bus(t.bus_lv))]) / vb
+    ir = (complex(s[K.S_PSIRD], s[K.S_PSIRQ]) - t.lm * isv) / t.lr
+    te = -t.lm * (np.conj(ir) * isv).imag
+    loss = t.rs * abs(isv) ** 2 + t.rr * abs(ir) ** 2 + t.cfg["rf_pu"] * abs(jg) ** 2
+    pe = -(vs * np.conj(isv + jg)).real
+    assert abs(te * s[K.S_WR] - loss - pe) / pe < 1e-4
+    assert abs(te - s[K.S_TM]) / s[K.S_TM] < 1e-4
+    assert abs(pe - pe_an) / pe_an < 1e-4
