@@ -14,6 +14,9 @@ Per-unit conventions (all on the turbine's rated power and the generator's synch
   i.e. MPPT cubic below rated speed, constant rated power above it.
 * ``p_e_scale`` (attribute, default 1) scales P_e: a crude grid fault (voltage dip limits the export).
 * swing equation: ``2 H d(omega_r)/dt = (P_m - P_e) / omega_r`` (torques in pu), H in s.
+* optional two-mass drive train (``two_mass=True``): ``2 H_t dw_t/dt = T_m - T_sh``, ``2 H_g dw_g/dt = T_sh - T_e``,
+  ``T_sh = K theta + D (w_t - w_g)``, ``d(theta)/dt = 2 pi f_base (w_t - w_g)``; speeds in generator pu, Cp uses w_t,
+  the measured ``omega_r_pu`` is w_g.
 * pitch servo: ``d(beta)/dt = clip((beta_cmd - beta) / tau_servo_s, -rate, +rate)``, beta clipped to [min, max].
 """
 from __future__ import annotations
@@ -52,6 +55,12 @@ class TurbineParams:
     pitch_max_deg: float = 27.0
     pitch_rate_max_deg_s: float = 10.0
     rated_mw: float = 2.0            # rated turbine power [MW] (paper Table 1), for p_e_mw in measurements
+    two_mass: bool = False           # two-mass drive train instead of the one-mass rotor
+    h_t_s: float = 1.295             # turbine inertia [s] (two-mass; MATLAB DFIG split 4.32/0.685 scaled to 1.5 s)
+    h_g_s: float = 0.205             # generator inertia [s] (two-mass)
+    k_shaft_pu_per_rad: float = 1.11  # shaft stiffness [pu torque / electrical rad] (two-mass)
+    d_shaft_pu: float = 1.5          # shaft damping [pu torque / pu speed] (two-mass)
+    f_base_hz: float = 60.0          # electrical base frequency for the shaft twist angle
     cp_coeffs: tuple = field(default=CP_COEFFS)
 
     @property
@@ -70,6 +79,8 @@ class TurbinePlant:
         self.substep_s = float(substep_s)
         self.t_s = 0.0
         self.p_e_scale = 1.0  # grid-side limitation of the delivered power (e.g. 0.2 during a voltage dip)
+        self.omega_t_pu = float(omega_r_pu)  # turbine-side speed (two-mass)
+        self.twist_rad = self._twist_eq(self.omega_r_pu) if self.p.two_mass else 0.0
 
     # --- static relations -------------------------------------------------------------------------------------
     def p_mech_pu(self, omega_r_pu, pitch_deg, wind_mps):
@@ -90,6 +101,20 @@ class TurbinePlant:
         d_beta = min(max(d_beta, -p.pitch_rate_max_deg_s), p.pitch_rate_max_deg_s)
         return d_omega, d_beta
 
+    def _twist_eq(self, omega_pu):
+        """Shaft twist [el rad] carrying the electrical torque in steady state."""
+        return self.p_elec_pu(omega_pu) / max(omega_pu, 0.05) / self.p.k_shaft_pu_per_rad
+
+    def _derivs2(self, wt, wg, th, b, cmd, v):
+        p = self.p
+        wt_, wg_ = max(wt, 0.05), max(wg, 0.05)
+        t_sh = p.k_shaft_pu_per_rad * th + p.d_shaft_pu * (wt - wg)
+        d_wt = (self.p_mech_pu(wt_, b, v) / wt_ - t_sh) / (2.0 * p.h_t_s)
+        d_wg = (t_sh - self.p_elec_pu(wg_) / wg_) / (2.0 * p.h_g_s)
+        d_th = 2.0 * math.pi * p.f_base_hz * (wt - wg)
+        d_b = min(max((cmd - b) / p.tau_servo_s, -p.pitch_rate_max_deg_s), p.pitch_rate_max_deg_s)
+        return d_wt, d_wg, d_th, d_b
+
     # --- dynamics -----------------------------------------------------------------------------------------------
     def step(self, pitch_cmd_deg: float, wind_mps: float, dt_s: float) -> dict:
         """Advance by dt_s holding pitch_cmd_deg and wind_mps (zero-order hold); return the measurements."""
@@ -97,6 +122,18 @@ class TurbinePlant:
         n = max(1, int(round(dt_s / self.substep_s)))
         h = dt_s / n
         cmd = min(max(float(pitch_cmd_deg), p.pitch_min_deg), p.pitch_max_deg)
+        if p.two_mass:
+            clip = lambda b: min(max(b, p.pitch_min_deg), p.pitch_max_deg)  # noqa: E731
+            for _ in range(n):  # Heun
+                x0 = (self.omega_t_pu, self.omega_r_pu, self.twist_rad, self.pitch_deg)
+                k1 = self._derivs2(*x0, cmd, wind_mps)
+                x1 = [a + h * d for a, d in zip(x0, k1)]
+                x1[3] = clip(x1[3])
+                k2 = self._derivs2(*x1, cmd, wind_mps)
+                wt, wg, th, b = (a + 0.5 * h * (d1 + d2) for a, d1, d2 in zip(x0, k1, k2))
+                self.omega_t_pu, self.omega_r_pu, self.twist_rad, self.pitch_deg = wt, wg, th, clip(b)
+            self.t_s += dt_s
+            return self.measurements(wind_mps)
         for _ in range(n):  # Heun (explicit trapezoid)
             w0, b0 = self.omega_r_pu, self.pitch_deg
             dw1, db1 = self.derivatives(w0, b0, cmd, wind_mps)
@@ -113,11 +150,12 @@ class TurbinePlant:
         v_pcc = 1.0
         s = max(-1.0, min(1.0, pe * x_pu / (v_pcc * v_b_mag_pu)))
         delta = math.asin(s)
-        pm = self.p_mech_pu(self.omega_r_pu, self.pitch_deg, wind_mps)
+        w_aero = self.omega_t_pu if self.p.two_mass else self.omega_r_pu
+        pm = self.p_mech_pu(w_aero, self.pitch_deg, wind_mps)
         return {
             "t_s": self.t_s, "omega_r_pu": self.omega_r_pu, "pitch_deg": self.pitch_deg,
             "p_e_mw": pe * self.p.rated_mw, "rated_mw": self.p.rated_mw,
-            "t_mech_pu": pm / max(self.omega_r_pu, 0.05), "v_pcc_pu": v_pcc,
+            "t_mech_pu": pm / max(w_aero, 0.05), "v_pcc_pu": v_pcc,
             "v_pcc_mag_pu": v_pcc, "v_pcc_ang_rad": delta, "v_b_mag_pu": v_b_mag_pu, "v_b_ang_rad": 0.0,
             "x_pu": x_pu,
         }

@@ -51,22 +51,21 @@ def format_rows(rows) -> str:
 
 
 def nonlinear_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float, substep_s: float = 0.0025,
-                  p_e_scale=None) -> dict:
+                  p_e_scale=None, two_mass: bool = False) -> dict:
     """Nonlinear one-mass plant driven by a hil.wind source (the controller never sees the wind)."""
     from collections import Counter
 
     from hil.wind import WindSource
 
-    from .plant import TurbinePlant
+    from .plant import TurbineParams, TurbinePlant
     from .sim import run_nonlinear
 
     wind = WindSource.from_config(wind_cfg)
-    plant = TurbinePlant(substep_s=substep_s)
     v0 = wind.speed_mps(0.0)
+    w0 = 1.2 if v0 > 12.0 else 1.2 * v0 / 12.0  # rated, or on the MPPT curve (lambda = 8.1)
+    plant = TurbinePlant(TurbineParams(two_mass=two_mass), omega_r_pu=w0, substep_s=substep_s)
     if v0 > 12.0:
         plant.pitch_deg = plant.trim_pitch_deg(min(v0, 21.0))
-    else:
-        plant.omega_r_pu = 1.2 * v0 / 12.0  # on the MPPT curve (lambda = 8.1)
     ctrl = build_controller(name, params)
     r = run_nonlinear(ctrl, plant, wind.speed_mps, t_end_s, p_e_scale=p_e_scale)
     u = r["pitch_cmd_deg"]

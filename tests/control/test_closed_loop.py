@@ -124,3 +124,14 @@ def test_grid_fault_pitches_up_through_the_sensorless_reference():
     assert before.max() == 0.0
     assert during.max() == pytest.approx(1.5, abs=0.11)
     assert r["pitch_end_deg"] == 0.0 and r["omega_end_pu"] == pytest.approx(1.1, abs=0.002)
+
+
+@pytest.mark.parametrize("name", ["pi", "str"])
+def test_two_mass_drive_train_ramp_safe(name):
+    # Optional two-mass plant (torsional mode ~5.5 Hz): the 2nd-order ARX cannot represent it, so the STR mostly
+    # stays on its fallback; both controllers must still keep to the limits and release below rated.
+    from hil.control.study import nonlinear_run
+
+    r = nonlinear_run(name, {}, RAMP, 55.0, two_mass=True)
+    assert r["max_rate_deg_s"] <= 10.0 + 1e-9 and 0.0 <= r["pitch_min_deg"] and r["pitch_max_deg"] <= 27.0
+    assert r["pitch_end_deg"] == 0.0 and r["omega_max_pu"] < 1.25
