@@ -11,7 +11,7 @@ interval and returns bus voltage phasors and machine states.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import fsolve

@@ -10,7 +10,6 @@ import math
 import numpy as np
 
 from hil.grid.case import load_case
-from hil.grid.powerflow import solve_powerflow
 
 
 def sat_points(a, b, t1):
@@ -35,8 +34,6 @@ def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1,
         vn = {b.id: b.base_kv for b in case.buses}
         ss.add("Line", {"idx": f"L{i}", "bus1": br.from_bus, "bus2": br.to_bus, "r": br.r_pu, "x": br.x_pu,
                         "b": br.b_pu, "trans": trans, "tap": br.ratio, "Vn1": vn[br.from_bus], "Vn2": vn[br.to_bus]})
-        if br.kind == "transformer":
-            pass
     for b in case.buses:
         if b.bs_mvar:
             ss.add("Shunt", {"idx": f"SH{b.id}", "bus": b.id, "b": b.bs_mvar / 100.0, "Vn": b.base_kv})

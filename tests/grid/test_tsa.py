@@ -4,7 +4,7 @@ import pytest
 
 from hil.grid import kernels as K
 from hil.grid.case import load_case
-from hil.grid.powerflow import build_ybus, solve_powerflow
+from hil.grid.powerflow import build_ybus
 from hil.grid.tsa import LoadSpec, MachineSpec, Network, TransientSimulator, simulate
 
 FAULT8 = [{"t_s": 0.5, "type": "fault", "bus": 8}, {"t_s": 0.6, "type": "clear_fault", "bus": 8}]
