@@ -554,6 +554,21 @@ class TransientSimulator:
             out[nm] = d
         return out
 
+    def machine_norton(self) -> dict:
+        """Per machine: (bus, y_pu, i_norton_pu) on the system base at the present state, with the machine seen as its
+        sub-transient EMF behind ra + jX'' (X'' = (X''d + X''q)/2; exact when X''d = X''q). The machine current into
+        the network is i_norton_pu - y_pu * V_bus (saliency adds a term if X''d != X''q)."""
+        out = {}
+        for k, nm in enumerate(self.names):
+            row = self.P[k]
+            _, _, _, eqpp, edpp, _, _ = K.machine_outputs(self.x, self.V[:self.nb], self.V[self.nb:], self.P, self.mbus, k)
+            delta = self.x[k * K.NS + K.S_DELTA]
+            e = (edpp + 1j * eqpp) * np.exp(1j * (delta - np.pi / 2))
+            z = complex(row[K.P_RA], 0.5 * (row[K.P_XD2] + row[K.P_XQ2]))
+            y = row[K.P_MSCALE] / z
+            out[nm] = (self.net.bus_ids[self.mbus[k]], complex(y), complex(y * e))
+        return out
+
     def snapshot(self) -> Snapshot:
         return Snapshot(self.t_s, self.net.bus_ids, self.bus_voltages(), self.names, self.x.reshape(-1, K.NS).copy())
 

@@ -191,3 +191,19 @@ def test_advance_intervals_not_multiple_of_step():
     assert a.t_s == pytest.approx(0.06, abs=1e-12)
     sb = b.advance(t_to_s=0.06)
     assert np.max(np.abs(sa.x[:, K.S_DELTA] - sb.x[:, K.S_DELTA])) < 1e-3
+
+
+def test_machine_norton_reproduces_machine_current():
+    """Kundur machines have X''d = X''q, so I_N - y'' V equals the machine current (P + jQ = V conj(I)) at the
+    power-flow point and during a fault (1e-9 pu)."""
+    sim = TransientSimulator.from_case("kundur", wind=False, dt_s=0.005)
+    for t_to in (0.0, 0.05):
+        if t_to:
+            sim.apply_fault(8)
+            sim.advance(t_to_s=t_to)
+        V = sim.bus_voltages()
+        ms = sim.machine_states()
+        for name, (bus, y, i_n) in sim.machine_norton().items():
+            v = V[sim.net.index[bus]]
+            s = v * np.conj(i_n - y * v)
+            assert abs(s - complex(ms[name]["pe_pu"], ms[name]["qe_pu"])) < 1e-9
