@@ -319,6 +319,8 @@ def _str_params():
         "error_mode": Param("two_sided", "regulated error y: 'paper' = w - w_ref; 'two_sided' = max(w - w_ref, 0) + "
                                          "min(w - w_rated, 0) (see docs/control.md)", kind="choice",
                             choices=("two_sided", "paper")),
+        "speed_filter_s": Param(0.0, "first-order low-pass on omega_r before the error (0: off) [s]", lo=0.0,
+                                hi=10.0),
         "pe_source": Param("auto", "P_e: 'phasor' (eq. 39), 'measured' (p_e_mw/rated_mw), 'auto' (phasor, "
                                    "else measured)", kind="choice", choices=("phasor", "measured", "auto")),
         "x_base_mva": Param(0.0, "MVA base of x_pu (0: turbine rating)", lo=0.0),
@@ -391,6 +393,7 @@ class STRController(PitchController):
         self.rng = np.random.default_rng(p["dither_seed"])
         self.dither = 0.0
         self._last_clamped = False
+        self.w_filt = None
 
     def _on_invalid(self):
         self.y_hist.clear()
@@ -468,6 +471,11 @@ class STRController(PitchController):
         pe = self.p_e_pu(m, flags)
         w_ref = self.omega_ref(pe)
         w = m["omega_r_pu"]
+        if p["speed_filter_s"] > 0.0:  # first-order low-pass (drive-train mode), exact discretisation
+            if self.w_filt is None or not self.initialised:
+                self.w_filt = w
+            self.w_filt += (1.0 - math.exp(-ts / p["speed_filter_s"])) * (w - self.w_filt)
+            w = self.w_filt
         if p["error_mode"] == "paper":
             y = w - w_ref
         else:  # two-sided: overspeed w.r.t. the sensorless reference, underspeed w.r.t. rated speed
