@@ -17,6 +17,7 @@ def register_bench(sub):
     p.add_argument("--equivalent", choices=("fdne", "thevenin"), default="fdne",
                    help="boundary equivalent (default fdne, order padded to fdne_max_order)")
     p.add_argument("--turbines", type=int, default=1, help="turbines (each with its own boundary bus)")
+    p.add_argument("--blocks", type=int, default=5, help="timed blocks (median and best reported)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=bench_emt)
 
@@ -48,46 +49,54 @@ def bench_config(equivalent: str = "fdne", turbines: int = 1) -> dict:
     return cfg
 
 
-def run_bench(seconds: float = 2.0, equivalent: str = "fdne", turbines: int = 1) -> dict:
-    """Time advance_exchange (and the bare kernel) on one core; the JIT compile (cached) is timed apart."""
+def run_bench(seconds: float = 2.0, equivalent: str = "fdne", turbines: int = 1, blocks: int = 5) -> dict:
+    """Time advance_exchange (and the bare kernel) on one core in `blocks` blocks (median and best reported:
+    the machine is shared); the JIT compile (cached) is timed apart."""
+    import os
+    import statistics
     t_c0 = time.perf_counter()
     from .study_area import StudyArea
     sa = StudyArea(bench_config(equivalent, turbines))
     t_build = time.perf_counter() - t_c0
     sa.advance_exchange({})
-    n_x = max(int(round(seconds / (sa.dt_s * sa.exchange_steps))), 10)
+    n_x = max(int(round(seconds / blocks / (sa.dt_s * sa.exchange_steps))), 10)
     inputs = {"pitch_cmd_deg": {t.name: 0.0 for t in sa.turbines}, "wind_mps": {t.name: 10.0 for t in sa.turbines}}
-    t0 = time.perf_counter()
-    for _ in range(n_x):
-        m = sa.advance_exchange(inputs)
-    t_full = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(n_x):
-        sa.sim.run(sa.exchange_steps)
-    t_kern = time.perf_counter() - t0
+    full, kern = [], []
     steps = n_x * sa.exchange_steps
-    us = t_full / steps * 1e6
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for _ in range(n_x):
+            m = sa.advance_exchange(inputs)
+        full.append((time.perf_counter() - t0) / steps * 1e6)
+        t0 = time.perf_counter()
+        for _ in range(n_x):
+            sa.sim.run(sa.exchange_steps)
+        kern.append((time.perf_counter() - t0) / steps * 1e6)
+    us = statistics.median(full)
     return {
         "equivalent": equivalent, "turbines": turbines, "dt_us": sa.dt_s * 1e6,
-        "exchange_steps": sa.exchange_steps, "steps": steps, "network_unknowns": int(sa.sim.n),
-        "us_per_step": us, "kernel_us_per_step": t_kern / steps * 1e6,
-        "us_per_exchange": t_full / n_x * 1e6,
-        "speedup_x_realtime": sa.dt_s * 1e6 / us, "target_us_per_step": 2.5,
-        "meets_target": bool(us <= 2.5), "build_and_compile_s": t_build,
-        "p_e_mw_check": m["turbines"]["WT1"]["p_e_mw"],
+        "exchange_steps": sa.exchange_steps, "steps_per_block": steps, "blocks": blocks,
+        "network_unknowns": int(sa.sim.n),
+        "us_per_step": us, "us_per_step_min": min(full), "kernel_us_per_step": statistics.median(kern),
+        "kernel_us_per_step_min": min(kern), "us_per_exchange": us * sa.exchange_steps,
+        "speedup_x_realtime": sa.dt_s * 1e6 / us, "speedup_x_realtime_best": sa.dt_s * 1e6 / min(full),
+        "target_us_per_step": 2.5, "meets_target": bool(us <= 2.5), "build_and_compile_s": t_build,
+        "loadavg_1min": os.getloadavg()[0], "p_e_mw_check": m["turbines"]["WT1"]["p_e_mw"],
     }
 
 
 def bench_emt(args) -> int:
-    r = run_bench(args.seconds, args.equivalent, args.turbines)
+    r = run_bench(args.seconds, args.equivalent, args.turbines, args.blocks)
     if args.json:
         print(json.dumps(r))
     else:
         print(f"hil bench emt: {r['turbines']} turbine(s), {r['equivalent']} boundary, dt {r['dt_us']:.0f} us, "
               f"{r['network_unknowns']} MNA unknowns")
-        print(f"  advance_exchange : {r['us_per_step']:.3f} us/step  ({r['speedup_x_realtime']:.1f}x real time, "
-              f"{r['us_per_exchange']:.1f} us per {r['exchange_steps']}-step exchange)")
-        print(f"  kernel only      : {r['kernel_us_per_step']:.3f} us/step")
+        print(f"  advance_exchange : {r['us_per_step']:.3f} us/step median, {r['us_per_step_min']:.3f} best  "
+              f"({r['speedup_x_realtime']:.1f}x real time, {r['us_per_exchange']:.1f} us per "
+              f"{r['exchange_steps']}-step exchange)")
+        print(f"  kernel only      : {r['kernel_us_per_step']:.3f} us/step median, "
+              f"{r['kernel_us_per_step_min']:.3f} best")
         print(f"  target <= 2.5 us/step: {'met' if r['meets_target'] else 'NOT met'}; "
-              f"build+compile {r['build_and_compile_s']:.2f} s")
+              f"build+compile {r['build_and_compile_s']:.2f} s; load average {r['loadavg_1min']:.2f}")
     return 0

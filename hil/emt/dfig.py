@@ -193,6 +193,7 @@ class DfigTurbine:
         s[K.S_BETA] = pitch_deg
         thp = math.atan2(vs.imag, vs.real)
         s[K.S_THPLL], s[K.S_WPLL], s[K.S_XPLL] = thp, 1.0, 0.0
+        s[K.S_CTHP], s[K.S_STHP] = math.cos(thp), math.sin(thp)
         rotp = np.exp(-1j * thp)
         ir_s = 1j * ir * rotp
         vr_s = 1j * vr * rotp

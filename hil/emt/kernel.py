@@ -26,8 +26,8 @@ N_TP = 60
 # ---- turbine state indices (tb_s) ----------------------------------------------------------------
 (S_PSIRD, S_PSIRQ, S_WR, S_WT, S_TW, S_BETA, S_THPLL, S_WPLL, S_XPLL, S_XRD, S_XRQ, S_XQ, S_XV, S_VDC,
  S_XDC, S_XGD, S_XGQ, S_CB, S_CBT, S_CH, S_PSIS, S_VRD, S_VRQ, S_EGD, S_EGQ, S_TE, S_TM, S_TSH, S_PE,
- S_QE, S_LOCK, S_VS, S_QREF, S_PREF, S_CBN, S_XT) = range(36)
-N_TS = 36
+ S_QE, S_LOCK, S_VS, S_QREF, S_PREF, S_CBN, S_XT, S_CTHP, S_STHP) = range(38)
+N_TS = 38
 # ---- turbine inputs (tb_in) ----------------------------------------------------------------------
 I_WIND, I_PITCH, I_QREF, I_VREF = range(4)
 N_TI = 4
@@ -74,12 +74,13 @@ def dft_push(dft_buf, dft_sum, z, pos, xa, xb, xc, cw, sw, nwin, frac):
 
 
 @njit(cache=True)
-def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, th0, w0, dt, v_pcc, e_m, e_g):
+def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0, c1, s1, w0, dt, v_pcc,
+                  e_m, e_g):
     """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
-    the GSC (A); th0 = w0 t (rad). Writes the machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt."""
+    the GSC (A); c0, s0 = cos/sin(w0 t), c1, s1 = cos/sin(w0 (t + dt)). Writes the machine EMF (e_m, V) and
+    GSC EMF (e_g, V) for t + dt."""
     wb = tp[P_WB]
     vbpk, ibpk = tp[P_VBPK], tp[P_IBPK]
-    c0, s0 = math.cos(th0), math.sin(th0)
     # --- measurements in the nominal frame (pu)
     ar, ai = _space_vector(va, vb, vc)
     vsr = (ar * c0 + ai * s0) / vbpk
@@ -98,7 +99,7 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
     ts[S_VS] = vmag
     # --- PLL (SRF, normalised error), angle relative to the nominal frame
     thp = ts[S_THPLL]   # theta_pll - th0
-    cp_, sp_ = math.cos(thp), math.sin(thp)
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]   # cos/sin of thp, kept with the state
     vpd = vsr * cp_ + vsi * sp_
     vpq = vsi * cp_ - vsr * sp_
     if vmag > 0.1:
@@ -330,10 +331,11 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
     # --- rotor flux (nominal frame, w_frame = 1 pu): exponential integrator, exact for forcing held over the
     # step: psi+ = e^{-jx} psi + wb f (1 - e^{-jx}) / (j sigma), x = sigma dt, sigma = (1 - w_r) wb
     xx = (1.0 - wr) * wb * dt
-    ca, sa = math.cos(xx), -math.sin(xx)
+    cx, sx = math.cos(xx), math.sin(xx)
+    ca, sa = cx, -sx
     if abs(xx) > 1e-8:
-        phr = math.sin(xx) / xx * dt
-        phi = -(1.0 - math.cos(xx)) / xx * dt
+        phr = sx / xx * dt
+        phi = -(1.0 - cx) / xx * dt
     else:
         phr = dt
         phi = -0.5 * xx * dt
@@ -348,8 +350,6 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
     k = lm / lr
     emr = k * (vrr - rr / lr * npsr - wr * npsi)
     emi = k * (vri - rr / lr * npsi + wr * npsr)
-    th1 = th0 + w0 * dt
-    c1, s1 = math.cos(th1), math.sin(th1)
     er = (emr * c1 - emi * s1) * vbpk
     ei = (emi * c1 + emr * s1) * vbpk
     e_m[0] = er
@@ -361,8 +361,10 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, t
         ts[S_THPLL] -= 2.0 * math.pi
     elif ts[S_THPLL] < -math.pi:
         ts[S_THPLL] += 2.0 * math.pi
-    thg = th1 + ts[S_THPLL]
-    cg, sg = math.cos(thg), math.sin(thg)
+    cn, sn = math.cos(ts[S_THPLL]), math.sin(ts[S_THPLL])
+    ts[S_CTHP] = cn
+    ts[S_STHP] = sn
+    cg, sg = c1 * cn - s1 * sn, s1 * cn + c1 * sn      # angle w0 (t + dt) + thp
     gr = (egd * cg - egq * sg) * vbpk
     gi = (egq * cg + egd * sg) * vbpk
     e_g[0] = gr
@@ -458,6 +460,10 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
     e_g = np.zeros(3)
     ihw = np.zeros(3)
     uw = np.zeros(3)
+    cd, sd = math.cos(w0 * dt), math.sin(w0 * dt)
+    C120, S120 = -0.5, SQ3 / 2.0
+    cph = np.array([1.0, C120, C120])       # cos(2 pi p / 3)
+    sph = np.array([0.0, S120, -S120])      # sin(2 pi p / 3)
     for s in range(n_steps):
         k = k0 + s
         nsub = 2 if (cda_first and s == 0) else 1
@@ -472,18 +478,21 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
             if fr > 1.0:
                 fr = 1.0
             wt = w0 * t
+            cwt, swt = math.cos(wt), math.sin(wt)
             for q in range(inj_node.shape[0]):
                 Ire = inj_ph0[q].real + fr * (inj_ph1[q].real - inj_ph0[q].real)
                 Iim = inj_ph0[q].imag + fr * (inj_ph1[q].imag - inj_ph0[q].imag)
                 for p in range(3):
-                    ang = wt - 2.0 * math.pi * p / 3.0
-                    inj_val[q, p] = SQ2 * (Ire * math.cos(ang) - Iim * math.sin(ang))
+                    ca_ = cwt * cph[p] + swt * sph[p]        # cos(wt - 2 pi p/3)
+                    sa_ = swt * cph[p] - cwt * sph[p]        # sin(wt - 2 pi p/3)
+                    inj_val[q, p] = SQ2 * (Ire * ca_ - Iim * sa_)
             for q in range(ge_group.shape[0]):
                 Ere = ge_ph0[q].real + fr * (ge_ph1[q].real - ge_ph0[q].real)
                 Eim = ge_ph0[q].imag + fr * (ge_ph1[q].imag - ge_ph0[q].imag)
                 for p in range(3):
-                    ang = wt - 2.0 * math.pi * p / 3.0
-                    g_e[ge_group[q], p] = SQ2 * (Ere * math.cos(ang) - Eim * math.sin(ang))
+                    ca_ = cwt * cph[p] + swt * sph[p]
+                    sa_ = swt * cph[p] - cwt * sph[p]
+                    g_e[ge_group[q], p] = SQ2 * (Ere * ca_ - Eim * sa_)
             _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
                            vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ihw, uw)
         t = (k + 1) * dt
@@ -525,8 +534,7 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
             for p in range(3):
                 sig[2 * P + mm, p] = x[mt_node[mm, p]]
         # --- one-cycle DFT (trapezoid over exactly one nominal period, fractional end interpolated)
-        wt = w0 * t
-        cw, sw = math.cos(wt), math.sin(wt)
+        cw, sw = cwt, swt            # the last (half) step ended at t = (k + 1) dt
         pos = (dft_pos[0] + 1) % B
         dft_pos[0] = pos
         for z in range(NSIG):
@@ -554,7 +562,7 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
             vp = abs(dft_ph[2 * P + mi]) * tb_p[tt, P_VPINV] if mi >= 0 else 1.0
             _turbine_step(tb_p[tt], tb_s[tt], tb_in[tt], tb_acc[tt], x[nd[0]], x[nd[1]], x[nd[2]],
                           g_j[gm, 0], g_j[gm, 1], g_j[gm, 2], g_j[gg, 0], g_j[gg, 1], g_j[gg, 2],
-                          w0 * t, w0, dt, vp, e_m, e_g)
+                          cw, sw, cw * cd - sw * sd, sw * cd + cw * sd, w0, dt, vp, e_m, e_g)
             for p in range(3):
                 g_e[gm, p] = e_m[p]
                 g_e[gg, p] = e_g[p]

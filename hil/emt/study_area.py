@@ -108,6 +108,10 @@ class StudyArea:
             vb = kv * 1e3 / math.sqrt(3)
             mode = b.get("equivalent", "thevenin")
             th = {"e_pu": 1.0, "e_deg": 0.0, "r_pu": 0.0, "x_pu": 0.05, **b.get("thevenin", {})}
+            if set(th) - {"e_pu", "e_deg", "r_pu", "x_pu"} or not th["x_pu"] > 0 or th["r_pu"] < 0:
+                raise ValueError(f"boundary {name}: thevenin={th}; allowed keys e_pu, e_deg, r_pu >= 0, x_pu > 0")
+            if mode not in ("thevenin", "fdne"):
+                raise ValueError(f"boundary {name}: equivalent={mode!r}; allowed 'thevenin', 'fdne'")
             fd = {"a": [], "b": [], "b0": 0.0, "units": "pu", **b.get("fdne", {})}
             fa, fb, fb0 = self._fdne_si(fd, zb)
             e = th["e_pu"] * np.exp(1j * math.radians(th["e_deg"])) * vb
@@ -146,6 +150,8 @@ class StudyArea:
             if not xfs:
                 raise ValueError(f"turbine {name}: at least one transformer (0.69 kV -> PCC) is required")
             con = {"r_pu": 0.0, "x_pu": 0.05, **t.get("connection", {})}
+            if set(con) - {"r_pu", "x_pu"} or not con["x_pu"] > 0 or con["r_pu"] < 0:
+                raise ValueError(f"turbine {name}: connection={con}; allowed keys r_pu >= 0, x_pu > 0")
             zb_pcc = (pcc_kv * 1e3) ** 2 / self.s_base_va
             net.add_rl3(pcc, bnd, con["r_pu"] * zb_pcc, con["x_pu"] * zb_pcc / self.w0, name=f"{name}.conn")
             wt = DfigTurbine(name, dcfg, lv, pcc, pcc_kv, self.f0_hz)
