@@ -303,6 +303,8 @@ def _str_params():
                              kind="choice", choices=("needed", "always")),
         "dither_max_error_pu": Param(0.01, "dither only while |speed error| is below this (loop quiet) [pu]",
                                      lo=0.0),
+        "dither_hold_samples": Param(1, "PRBS clock divider: each sign is held this many samples", kind="int",
+                                     lo=1, hi=1000),
         "dither_seed": Param(0, "PRBS seed", kind="int", lo=0),
         "rls_input": Param("command", "RLS input: 'command' (limited command sent, plant includes the servo) "
                                       "or 'measured' (meas pitch_deg)", kind="choice",
@@ -392,6 +394,8 @@ class STRController(PitchController):
         self.bad_design_count = 0
         self.rng = np.random.default_rng(p["dither_seed"])
         self.dither = 0.0
+        self._dither_count = 0
+        self._dither_sign = 1.0
         self._last_clamped = False
         self.w_filt = None
 
@@ -531,7 +535,10 @@ class STRController(PitchController):
         quiet = abs(y) <= p["dither_max_error_pu"] and not self._last_clamped
         if needed and quiet and p["dither_deg"] > 0.0 and p["pitch_min_deg"] + 2 * p["dither_deg"] < u_ctrl < \
                 p["pitch_max_deg"] - 2 * p["dither_deg"]:
-            self.dither = p["dither_deg"] * (1.0 if self.rng.random() < 0.5 else -1.0)
+            if self._dither_count % p["dither_hold_samples"] == 0:
+                self._dither_sign = 1.0 if self.rng.random() < 0.5 else -1.0
+            self._dither_count += 1
+            self.dither = p["dither_deg"] * self._dither_sign
             flags.add("dither")
         self._u_ctrl = u_ctrl
         kp_e, ki_e, kd_e = rs_to_pid(r1, s0, s1, s2, ts)
