@@ -376,8 +376,8 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
 
 
 @njit(cache=True)
-def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
-                   vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ih, u):
+def _network_solve(x, rhs, Minv, sp_ptr, sp_col, sp_val, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u,
+                   g_j, g_e, vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ih, u):
     """One (half) step of the nodal solution: builds rhs, solves, updates group states.
     half = 0: trapezoidal; 1: backward-Euler half step (critical damping adjustment)."""
     for i in range(n):
@@ -412,11 +412,19 @@ def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_
             rhs[pt_node[pp, p]] -= pt_h[pp, p]
     for r in range(vs_a.shape[0]):
         rhs[N + r] = vs_amp[r] * math.cos(w0 * t + vs_phase[r])
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += Minv[i, j] * rhs[j]
-        x[i] = s
+    if sp_ptr.shape[0] > 0:
+        # sparse inverse (decoupled sub-networks, e.g. one turbine per boundary bus)
+        for i in range(n):
+            s = 0.0
+            for q in range(sp_ptr[i], sp_ptr[i + 1]):
+                s += sp_val[q] * rhs[sp_col[q]]
+            x[i] = s
+    else:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += Minv[i, j] * rhs[j]
+            x[i] = s
     for g in range(G):
         m = g_m[g]
         for r in range(m):
@@ -438,7 +446,8 @@ def _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_
 
 
 @njit(cache=True)
-def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0, N, Minv, x, rhs,
+def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0, N, Minv, sp_ptr, sp_col,
+            sp_val, x, rhs,
             g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
             sw_kind, sw_a, sw_b, sw_g, sw_row, sw_closed, sw_pending, sw_iprev,
             vs_a, vs_amp, vs_phase,
@@ -493,7 +502,8 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
                     ca_ = cwt * cph[p] + swt * sph[p]
                     sa_ = swt * cph[p] - cwt * sph[p]
                     g_e[ge_group[q], p] = SQ2 * (Ere * ca_ - Eim * sa_)
-            _network_solve(x, rhs, Minv, n, N, half, t, w0, g_m, g_node, g_coef, g_K, g_u, g_j, g_e,
+            _network_solve(x, rhs, Minv, sp_ptr, sp_col, sp_val, n, N, half, t, w0, g_m, g_node, g_coef, g_K,
+                           g_u, g_j, g_e,
                            vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ihw, uw)
         t = (k + 1) * dt
         out_t[s] = t

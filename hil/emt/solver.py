@@ -190,8 +190,16 @@ class Simulator:
             self._cache[key] = np.ascontiguousarray(np.linalg.inv(M))
             self.n_refactor += 1
         self.Minv = self._cache[key]
+        nz = self.Minv != 0.0
+        if nz.mean() < 0.6:      # CSR of the exact non-zeros (block structure of decoupled sub-networks)
+            ptr = np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64)
+            col = np.nonzero(nz)[1].astype(np.int64)
+            val = self.Minv[nz].copy()
+        else:
+            ptr, col, val = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        self.sparse_fill = float(nz.mean())
         c = self.c
-        self._args = (self.dt, self.w0, self.N, self.Minv, self.x, self.rhs,
+        self._args = (self.dt, self.w0, self.N, self.Minv, ptr, col, val, self.x, self.rhs,
                       c["g_m"], c["g_node"], c["g_coef"], c["g_K"], self.g_u, self.g_j, self.g_e,
                       c["sw_kind"], c["sw_a"], c["sw_b"], self.sw_g, c["sw_row"], self.sw_closed,
                       self.sw_pending, self.sw_iprev, c["vs_a"], c["vs_amp"], c["vs_phase"],
