@@ -1,7 +1,6 @@
 """Controller registry, parameter validation, and robustness to bad measurements (unit tests)."""
 import math
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st

@@ -1,11 +1,10 @@
 """Wind model: IEC 61400-1 NTM with Kaimal spectrum, events, CSV input."""
-import math
 
 import numpy as np
 import pytest
 from scipy.signal import welch
 
-from hil.wind import WindSource, eog_gust_mps, eog_speed_mps, integral_scale_m, kaimal_psd, sigma1_mps
+from hil.wind import WindSource, eog_gust_mps, integral_scale_m, kaimal_psd, sigma1_mps
 
 
 def turb(seed=1, v=15.0, cat="A", dur=3600.0, dt=0.1, scale=False):
