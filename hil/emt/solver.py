@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from . import kernel as K
-from .network import SW_IDEAL, Network, system_matrix
+from .network import Network, system_matrix
 
 
 class Port:
@@ -219,6 +219,13 @@ class Simulator:
         self._cache = {k: v for k, v in self._cache.items() if k[1] == self._fdne_version}
         self._topology()
         self._fdne_history(port)    # history term with the new coefficients
+
+    def set_vsource(self, rows, amp_v, phase_rad) -> None:
+        """Controlled voltage sources: set the peak amplitude (V) and phase (rad) of MNA source rows (as returned
+        by Network.add_vsource3) between steps: v(t) = amp cos(w0 t + phase)."""
+        for r, a, p in zip(rows, np.broadcast_to(amp_v, len(rows)), np.broadcast_to(phase_rad, len(rows))):
+            self.c["vs_amp"][r] = a
+            self.c["vs_phase"][r] = p
 
     def schedule_switch(self, t_s: float, switch: int, closed: bool) -> None:
         """Timed switch event at simulation time t_s (rounded to the step grid)."""

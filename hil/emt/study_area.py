@@ -407,3 +407,18 @@ class StudyArea:
 
 
 EXAMPLE_CONFIGS = {"single-turbine": EXAMPLE_CONFIG, "ieee39-wind-17-26": _ieee39_example()}
+
+
+def plain(obj):
+    """Measurements as plain JSON-able values: complex -> [re, im], numpy arrays -> nested lists (for adapters)."""
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, complex):
+        return [obj.real, obj.imag]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return plain(obj.item())
+    return obj

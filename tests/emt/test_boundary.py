@@ -1,5 +1,4 @@
 """Boundary interface: DFT phasors, Thevenin / FDNE equivalents, Norton injection, hot swap."""
-import copy
 import math
 
 import numpy as np

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.emt.dfig import DfigTurbine, cp, cp_optimum
+from hil.emt.dfig import cp, cp_optimum
 from hil.emt.study_area import EXAMPLE_CONFIG, StudyArea
 
 
@@ -288,3 +288,12 @@ def test_machine_power_balance_and_analytic_steady_state(wind):
     assert abs(te * s[K.S_WR] - loss - pe) / pe < 1e-4
     assert abs(te - s[K.S_TM]) / s[K.S_TM] < 1e-4
     assert abs(pe - pe_an) / pe_an < 1e-4
+
+
+def test_measurements_plain_is_json():
+    import json
+    from hil.emt.study_area import plain
+    sa = StudyArea(_cfg(10.0))
+    m = plain(sa.advance_exchange({}))
+    s = json.dumps(m)
+    assert len(m["boundaries"]["B1"]["v_samples_kv"]) == 20 and "omega_r_pu" in s

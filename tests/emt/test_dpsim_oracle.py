@@ -1,5 +1,4 @@
 """Cross-check against DPsim (independent EMT simulator, used only as a test oracle)."""
-import math
 
 import numpy as np
 import pytest

@@ -201,3 +201,17 @@ def test_current_zero_opening():
     nz = np.nonzero(np.abs(i) < 1e-6)[0]
     assert len(nz) > 0 and nz[0] < int(1 / 120 / DT) + 2
     assert np.all(np.abs(i[nz[0]:]) < 1e-6)
+
+
+def test_controlled_voltage_source_set_between_steps():
+    """A controlled source changed between steps drives the new waveform from the next step (resistive load:
+    v = amp cos(w t + phase) exactly)."""
+    net = Network(DT, 60.0)
+    rows = net.add_vsource3("S", 10e3, 0.0)
+    net.add_rl3("S", None, 100.0, 0.0)
+    sim = Simulator(net)
+    sim.run(10)
+    sim.set_vsource(rows, 5000.0, [0.3, 0.3 - 2 * math.pi / 3, 0.3 + 2 * math.pi / 3])
+    sim.run(1)
+    t = sim.t_s
+    assert abs(sim.v_bus("S")[0] - 5000.0 * math.cos(W * t + 0.3)) < 1e-6
