@@ -14,7 +14,8 @@ network from the boundary bus. Identification (docs/reduction.md):
    RLS; this leaves the V -> I relation unchanged but weights the equation error A I - B V by |L|^2 ~ 1/f^2 and
    undoes its bias towards high frequencies (|A| is ~ f at low frequency: a pole sits near z = 1);
 4. stability: poles outside |z| < r_max are reflected, b is re-identified by RLS with a fixed (output error);
-5. passivity: if min eig Re Y(e^{jw dt}) < 0 on the unit circle, a passive term D H(z) is added (enforce_passivity).
+5. passivity: if min eig Re Y(e^{jw dt}) < 0 on the unit circle, the numerator is perturbed (poles fixed) by
+   constrained least squares (enforce_passivity_ls); fallback: a passive term D H(z) is added (enforce_passivity).
 """
 from __future__ import annotations
 
@@ -292,6 +293,7 @@ class FitOptions:
     r_max: float = 0.99995          # pole radius bound (stability margin)
     band_hz: tuple = (5.0, 2000.0)  # error band
     passivity_margin: float = 1e-4  # added on top of the violation, pu
+    match_f0: bool = True           # numerator correction so that Y_fdne(f0) equals the exact Y(f0)
     target_60hz: float = 0.005      # order selection targets (identify_auto)
     target_band_rms: float = 0.03
 
@@ -310,7 +312,8 @@ class FdneFit:
     passive: bool
     max_pole_radius: float
     min_re_eig_pu: float            # min eigenvalue of Re Y on the unit circle after enforcement
-    passivity_added_pu: float       # conductance D of the passivity correction (0 if none)
+    passivity_added_pu: float       # size of the passivity correction: max |db| (numerator perturbation) or the
+                                    # conductance D of the fallback D H(z) term; 0 if none was needed
     poles_moved: int
     raw_err_band_rms: float = float("nan")   # before stability/passivity enforcement
     tried: list = field(default_factory=list)
@@ -384,6 +387,99 @@ def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
     return a2, b2, D, fc
 
 
+def _violations(a, b, dt_s, n_points):
+    f = np.linspace(0.0, 0.5 / dt_s, n_points)
+    Y = fdne_response(a, b, f, dt_s)
+    ev, U = np.linalg.eigh(0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2))))
+    lam = ev[:, 0]
+    bad = np.where(lam < 0)[0]
+    if bad.size == 0:
+        return f, lam, []
+    # local minima of the smallest eigenvalue inside each violating stretch, plus its edges
+    picks = set()
+    for k in bad:
+        lo, hi = max(k - 1, 0), min(k + 1, f.size - 1)
+        if lam[k] <= lam[lo] and lam[k] <= lam[hi]:
+            picks.add(k)
+    picks |= {int(bad[0]), int(bad[-1])}
+    return f, lam, [(float(f[k]), float(lam[k]), U[k][:, 0]) for k in sorted(picks)]
+
+
+def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_iter=30, y_target=None):
+    """Passivity by numerator perturbation (fixed poles; cf. Gustavsen's residue perturbation): minimise the
+    in-band relative change sum_f ||dY(f)||^2 / ||Y(f)||^2 subject to u^H Re dY(f_v) u >= -lambda_v + margin at the
+    violating local minima f_v (u: eigenvector of the smallest eigenvalue lambda_v of Re Y). Constraints accumulate
+    over iterations (solved as heavily weighted equalities). The perturbation keeps b[m] symmetric.
+    y_target = (f0_hz, Y0): also make Y(f0) equal Y0 exactly (fundamental-frequency match). Returns (b, passive)."""
+    N = b.shape[1]
+    n1 = b.shape[0]
+    pairs = [(p, q) for p in range(N) for q in range(p, N)]
+    fb = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 200)
+
+    def basis(f):
+        zi = np.exp(-1j * 2 * np.pi * np.asarray(f) * dt_s)
+        pw = zi[:, None] ** np.arange(n1)[None, :]
+        den = 1.0 + pw[:, 1:a.size + 1] @ a
+        return pw / den[:, None]                        # (F, n1): z^-m / A
+
+    # cost frequencies: the band (weight 1) and the whole unit circle (weight 0.1, keeps out-of-band changes small)
+    fo = np.linspace(0.0, 0.5 / dt_s, 400)
+    wb = np.r_[np.ones(fb.size), 0.1 * np.ones(fo.size)]
+    fb = np.r_[fb, fo]
+    phb = basis(fb)
+    w = wb / np.linalg.norm(fdne_response(a, b, fb, dt_s), 2, axis=(1, 2))
+    # cost rows: for each band frequency and pair (p, q) the complex dY_pq, weighted
+    npar = n1 * len(pairs)
+    rows = []
+    for k, (p, q) in enumerate(pairs):
+        R = np.zeros((fb.size, npar), dtype=complex)
+        R[:, k * n1:(k + 1) * n1] = phb * w[:, None] * (1.0 if p == q else np.sqrt(2.0))
+        rows.append(R)
+    Mc = np.vstack(rows)
+    M = np.vstack([Mc.real, Mc.imag])
+    cons_C, cons_d = [], []
+    eq_C, eq_d = [], []
+    if y_target is not None:
+        f0, Y0 = y_target
+        ph0 = basis([f0])[0]
+        dY0 = np.asarray(Y0) - fdne_response(a, b, [f0], dt_s)[0]
+        for k, (p, q) in enumerate(pairs):
+            for part in (np.real, np.imag):
+                row = np.zeros(npar)
+                row[k * n1:(k + 1) * n1] = part(ph0)
+                eq_C.append(row)
+                eq_d.append(float(part(dY0[p, q])))
+    bb = b.copy()
+    first = True
+    for _ in range(max_iter):
+        _, _, viol = _violations(a, bb, dt_s, n_points)
+        if not viol and not (first and eq_C):
+            return bb, True
+        first = False
+        for fv, lam, u in viol:
+            ph = basis([fv])[0]
+            row = np.zeros(npar)
+            for k, (p, q) in enumerate(pairs):
+                coef = np.conj(u[p]) * u[q] + (np.conj(u[q]) * u[p] if p != q else 0.0)
+                row[k * n1:(k + 1) * n1] = np.real(coef * ph)
+            cons_C.append(row)
+            # required total change from the original b at this point: current margin deficit + earlier changes
+            x_now = np.concatenate([(bb - b)[:, p, q] for p, q in pairs])
+            cons_d.append(float(row @ x_now) - lam + margin)
+        C = np.array(cons_C + eq_C).reshape(-1, npar); d = np.array(cons_d + eq_d)
+        scale = 1e3 * np.sqrt(np.mean(np.sum(M ** 2, axis=1))) / max(np.sqrt(np.mean(np.sum(C ** 2, axis=1))), 1e-300)
+        A_ls = np.vstack([M, scale * C])
+        rhs = np.r_[np.zeros(M.shape[0]), scale * d]
+        x = np.linalg.lstsq(A_ls, rhs, rcond=None)[0]
+        bb = b.copy()
+        for k, (p, q) in enumerate(pairs):
+            bb[:, p, q] += x[k * n1:(k + 1) * n1]
+            if p != q:
+                bb[:, q, p] += x[k * n1:(k + 1) * n1]
+    _, _, viol = _violations(a, bb, dt_s, n_points)
+    return bb, not viol
+
+
 def _prefilter(x, rho):
     from scipy.signal import lfilter
     if rho <= 0:
@@ -435,7 +531,16 @@ def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=
         Vo = np.ascontiguousarray(lfilter([1.0], np.r_[1.0, a], Vf, axis=0))
         th, _ = rls_identify(np.ascontiguousarray(If[sl]), Vo[sl], 0, n, opts.forgetting, opts.p0)
         b = th.reshape(n + 1, N, N) * scale
-    a, b, added, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
+    added = 0.0
+    y0 = admittance(np.array([f0_hz]))[0]
+    if opts.match_f0 or min_passivity_eig(a, b, dt)[0] < 0:
+        b_ls, ok = enforce_passivity_ls(a, b, dt, opts.band_hz, opts.passivity_margin,
+                                        y_target=(f0_hz, y0) if opts.match_f0 else None)
+        if ok:
+            added = float(np.max(np.abs(b_ls - b)))
+            b = b_ls
+        else:
+            a, b, added, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
     mn, _ = min_passivity_eig(a, b, dt)
     _, rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
     r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), admittance(np.array([f0_hz])))

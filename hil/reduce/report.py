@@ -49,7 +49,7 @@ def write_report(eq, extras, out_dir: str, progress=None) -> dict:
         if plt is not None:
             N = len(fd.ports)
             pairs = [(i, j) for i in range(N) for j in range(i, N)]
-            fig, ax = plt.subplots(2, len(pairs), figsize=(5 * len(pairs), 6.5), squeeze=False, sharex=True)
+            fig, ax = plt.subplots(2, len(pairs), figsize=(max(7.5, 5 * len(pairs)), 6.5), squeeze=False, sharex=True)
             for c, (i, j) in enumerate(pairs):
                 ax[0, c].loglog(f, np.abs(Yex[:, i, j]), "k-", lw=1.2, label="exact (distributed lines)")
                 ax[0, c].loglog(f, np.abs(Yf[:, i, j]), "r--", lw=1.0, label=f"FDNE (RLS, n = {fd.a.size})")
@@ -63,7 +63,7 @@ def write_report(eq, extras, out_dir: str, progress=None) -> dict:
                     a_.axvspan(band[0], band[1], color="0.92", zorder=0)
                     a_.grid(True, which="both", lw=0.3)
             ax[0, 0].legend(fontsize=8)
-            fig.suptitle(f"{eq.meta['case']}: external admittance at boundary {fd.ports}, exact vs FDNE "
+            fig.suptitle(f"{eq.meta['case']}: external admittance at boundary {fd.ports}, exact vs FDNE\n"
                          f"(60 Hz error {fd.info.get('err_60hz', float('nan')):.2%}, band RMS "
                          f"{fd.info.get('err_band_rms', float('nan')):.2%})", fontsize=10)
             fig.tight_layout()
