@@ -8,6 +8,64 @@ import time
 
 def register(sub):
     """Add this package's top-level commands to the argparse subparsers `sub`."""
+    p = sub.add_parser("emt-figures", help="EMT/DFIG validation figures of docs/emt.md (P vs wind, overspeed, FRT)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=figures_emt)
+
+
+def figures(winds=(6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0)) -> dict:
+    """Steady-state P vs wind against the Cp model, overspeed at 15 m/s, 6-cycle PCC fault at 11 m/s."""
+    import numpy as np
+
+    from .study_area import EXAMPLE_CONFIG, StudyArea
+
+    def cfg(w):
+        c = copy.deepcopy(EXAMPLE_CONFIG)
+        c["turbines"][0]["wind_mps"] = w
+        return c
+    rows = []
+    for v in winds:
+        sa = StudyArea(cfg(v))
+        ms = [sa.advance_exchange({}) for _ in range(600)]
+        t = sa.turbines[0]
+        pe = float(np.mean([m["turbines"]["WT1"]["p_e_mw"] for m in ms[-100:]]))
+        wt = ms[-1]["turbines"]["WT1"]["omega_t_pu"]
+        pcp = t.p_aero_pu(wt, v, 0.0) * t.s_va * 1e-6
+        rows.append({"wind_mps": v, "omega_r_pu": ms[-1]["turbines"]["WT1"]["omega_r_pu"], "p_e_mw": pe,
+                     "p_cp_mw": pcp, "error_pct": 100 * (pe - pcp) / pcp})
+    sa = StudyArea(cfg(15.0))
+    ms = [sa.advance_exchange({}) for _ in range(1500)]
+    w = [m["turbines"]["WT1"]["omega_r_pu"] for m in ms]
+    over = {"wind_mps": 15.0, "omega_r_start_pu": w[0], "omega_r_after_1p5s_pu": w[-1],
+            "domega_dt_pu_per_s": (w[-1] - w[0]) / 1.5,
+            "p_e_mw": float(np.mean([m["turbines"]["WT1"]["p_e_mw"] for m in ms[-100:]]))}
+    c = cfg(11.0)
+    c["faults"][0].update({"t_on_s": 0.2, "t_off_s": 0.3})
+    sa = StudyArea(c)
+    ms = [sa.advance_exchange({}) for _ in range(1600)]
+    get = lambda k: np.array([m["turbines"]["WT1"][k] for m in ms])
+    p, v, w, vdc = get("p_e_mw"), get("v_pcc_pu"), get("omega_r_pu"), get("v_dc_pu")
+    fault = {"p_prefault_mw": float(p[100:190].mean()), "v_pcc_min_pu": float(v[200:300].min()),
+             "omega_r_max_dev_pu": float(np.abs(w - w[0]).max()), "v_dc_max_pu": float(vdc.max()),
+             "crowbar_count": ms[-1]["turbines"]["WT1"]["crowbar_count"],
+             "p_1p3s_after_clearing_mw": float(p[-100:].mean()),
+             "p_recovery_error_pct": float(100 * (p[-100:].mean() - p[100:190].mean()) / p[100:190].mean()),
+             "finite": bool(np.all(np.isfinite(p)))}
+    return {"p_vs_wind": rows, "overspeed": over, "fault_3ph_pcc_6_cycles": fault}
+
+
+def figures_emt(args) -> int:
+    r = figures()
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print("wind m/s | w_r pu | P_e MW | P_cp MW | error %")
+    for x in r["p_vs_wind"]:
+        print(f"{x['wind_mps']:8.1f} | {x['omega_r_pu']:6.3f} | {x['p_e_mw']:6.2f} | {x['p_cp_mw']:7.2f} | "
+              f"{x['error_pct']:6.2f}")
+    print("overspeed:", json.dumps(r["overspeed"]))
+    print("3-phase PCC fault, 6 cycles:", json.dumps(r["fault_3ph_pcc_6_cycles"]))
+    return 0
 
 
 def register_bench(sub):
