@@ -160,31 +160,37 @@ class Bus:
 
     # --- queries (models served once, e.g. the FDNE model the EMT node fetches at start)
     def serve(self, signal: str, mtype: str, make_body) -> None:
-        """Answer gets on hil/<run>/<node>/<signal> with a message whose body is make_body()."""
+        """Answer gets on hil/<run>/<node>/<signal> with a message whose body is make_body() (or one message per
+        body when it returns a list)."""
         k = key(self.run, self.node, signal)
 
         def _on_query(query):
             try:
-                msg = wire.Message(type=mtype, body=make_body(), run=self.run, src=self.node, wall_ns=time.time_ns())
-                query.reply(k, wire.encode(msg))
+                bodies = make_body()
+                for body in bodies if isinstance(bodies, list) else [bodies]:
+                    msg = wire.Message(type=mtype, body=body, run=self.run, src=self.node, wall_ns=time.time_ns())
+                    query.reply(k, wire.encode(msg))
             except Exception as e:  # a failing model must not kill zenoh's thread; the caller times out
                 self.rejects.reject(wire.WireError("handler", f"serving {signal}: {type(e).__name__}: {e}"), k)
 
         self._subs.append(self.session.declare_queryable(k, _on_query))
 
-    def query(self, node: str, signal: str, expect_type: str, timeout_s: float = 10.0):
-        """Get one message from another node's queryable (retrying until timeout_s); None if nobody answered."""
+    def query(self, node: str, signal: str, expect_type: str, timeout_s: float = 10.0) -> list:
+        """Get the messages another node's queryable answers (retrying until timeout_s); [] if nobody answered."""
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
+            got = []
             for reply in self.session.get(key(self.run, node, signal), timeout=min(2.0, timeout_s)):
                 try:
-                    return wire.decode(reply.ok.payload.to_bytes(), expect_type=expect_type, run=self.run)
+                    got.append(wire.decode(reply.ok.payload.to_bytes(), expect_type=expect_type, run=self.run))
                 except wire.WireError as e:
                     self.rejects.reject(e, key(self.run, node, signal))
                 except Exception:
                     continue
+            if got:
+                return got
             time.sleep(0.1)
-        return None
+        return []
 
     # --- liveliness
     def declare_alive(self) -> None:

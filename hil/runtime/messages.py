@@ -49,7 +49,9 @@ TURBINE = register(MessageType("turbine", {
     "v_pcc_ang_rad": Field("f64", "rad", "PCC positive-sequence voltage angle"),
     "v_b_mag_pu": Field("f64", "pu", "boundary-bus positive-sequence voltage magnitude", lo=0.0),
     "v_b_ang_rad": Field("f64", "rad", "boundary-bus positive-sequence voltage angle"),
-    "x_pu": Field("f64", "pu", "reactance between PCC and boundary bus on the turbine's MVA base", lo=0.0),
+    "x_pu": Field("f64", "pu", "reactance between PCC and boundary bus, on x_base_mva", lo=0.0),
+    "x_base_mva": Field("f64", "MVA", "MVA base of x_pu (the EMT study area's system base)", lo=0.0,
+                        optional=True),
 }, "turbine measurements at the controller rate, on hil/<run>/emt/turbine/<wtg>"))
 
 PITCH_CMD = register(MessageType("pitch_cmd", {
@@ -81,7 +83,8 @@ FDNE_STATUS = register(MessageType("fdne_status", {
     "err_rms_pu": Field("f64", "pu", "RMS of (measured - FDNE-predicted) boundary current over the block"),
     "i_rms_pu": Field("f64", "pu", "RMS of the measured boundary current over the block"),
     "model": Field("str", "", "name of the FDNE model in use"),
-    "updated": Field("bool", "", "true: a new model follows in a and b; apply it from step k + delay"),
+    "updated": Field("bool", "", "true: a new model follows in a and b (FDNE `index`); apply it from step k + delay"),
+    "index": Field("i64", "", "FDNE index the update is for", lo=0, optional=True),
     "a": Field("f64[]", "", "denominator a_1..a_n (common to all ports)", shape=(None,), optional=True),
     "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N); I(k) = -sum a_i I(k-i) + sum b_i V(k-i)",
                shape=(None, None, None), optional=True),
@@ -89,11 +92,13 @@ FDNE_STATUS = register(MessageType("fdne_status", {
 
 FDNE_MODEL = register(MessageType("fdne_model", {
     "model": Field("str", "", "model name"),
+    "index": Field("i64", "", "index of this FDNE among the equivalent's FDNEs (one per group of coupled ports)", lo=0),
+    "count": Field("i64", "", "number of FDNEs of the equivalent", lo=1),
     "dt_s": Field("f64", "s", "time step the coefficients are for", lo=1e-7, hi=1e-2),
     "ports": Field("str", "", "comma-separated boundary bus names, the order of the port index"),
     "a": Field("f64[]", "", "denominator a_1..a_n", shape=(None,)),
     "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N)", shape=(None, None, None)),
-}, "the FDNE model, answered by the FDNE node's queryable hil/<run>/fdne/model"))
+}, "the FDNE model, one reply per FDNE, answered by the FDNE node's queryable hil/<run>/fdne/model"))
 
 TSA_MACHINES = register(MessageType("tsa_machines", {
     "names": Field("str", "", "comma-separated machine names (aggregates of coherent groups)"),
@@ -111,3 +116,9 @@ TSA_BUSES = register(MessageType("tsa_buses", {
 WIND = register(MessageType("wind", {
     "wind_mps": Field("f64", "m/s", "hub-height wind speed applied to the turbine", lo=0.0, hi=100.0),
 }, "wind input at the controller rate, on hil/<run>/emt/wind/<wtg> (never sent to controllers)"))
+
+NORTON_INITIAL = register(MessageType("norton_initial", {
+    "i_norton_pu": Field("f64[]", "pu", "Norton currents at the power-flow point, rows [re, im]", shape=(None, 2)),
+    "v_pu": Field("f64[]", "pu", "boundary voltages at the power-flow point, rows [re, im]", shape=(None, 2)),
+    "ports": Field("str", "", "comma-separated boundary bus names (the row order)"),
+}, "the TSA equivalent's initial operating point, answered by the queryable hil/<run>/tsa/initial"))

@@ -10,6 +10,9 @@ import sys
 
 # kind -> "module:Class" (imported lazily, so listing kinds imports no physics)
 NODE_KINDS: dict[str, str] = {
+    "emt": "nodes.emt:EmtNode",
+    "tsa": "nodes.tsa:TsaNode",
+    "fdne": "nodes.fdne:FdneNode",
     "recorder": "hil.runtime.recorder:RecorderNode",
     "controller": "nodes.controller:ControllerNode",
     "external": "nodes.external:ExternalNode",

@@ -1,0 +1,232 @@
+"""EMT node: the study area with the DFIG wind turbines (hil.emt.StudyArea), the clock of the run (as the RTDS is).
+
+Per exchange k: applies the inputs due (Norton currents from the TSA node, FDNE updates, pitch commands through the
+turbine servo), advances one exchange, publishes
+  hil/<run>/emt/boundary        boundary phasors (request to the TSA node, loop QoS)
+  hil/<run>/emt/vi              boundary v/i sample blocks (request to the FDNE node)
+  hil/<run>/emt/turbine/<wtg>   turbine measurements every `controller_period_steps` (request to the controller)
+  hil/<run>/emt/wind/<wtg>      the wind applied (recorded, never given to a controller)
+At start it fetches the FDNE model (hil/<run>/fdne/model) and the TSA's initial Norton currents (hil/<run>/tsa/initial)
+so that the study area starts in the power-flow steady state.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from hil.runtime.config import ConfigError, Spec
+from hil.runtime.node import ClockNode, Input, NodeError, Output
+
+log = logging.getLogger("hil.emt")
+
+TURBINE_FIELDS = ("omega_r_pu", "p_e_mw", "q_mvar", "pitch_deg", "t_mech_pu", "t_shaft_pu", "v_pcc_pu", "x_pu")
+
+
+def _rows(z) -> np.ndarray:
+    z = np.asarray(z, dtype=complex).reshape(-1)
+    return np.stack([z.real, z.imag], axis=1)
+
+
+def _cplx(r) -> np.ndarray:
+    r = np.asarray(r, dtype=float)
+    return r[:, 0] + 1j * r[:, 1]
+
+
+def load_study_area(params: dict) -> dict:
+    """The StudyArea config: the inline table, or the file named by study_area_file (JSON or TOML)."""
+    if params["study_area_file"]:
+        p = Path(params["study_area_file"])
+        text = p.read_text()
+        return json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    return copy.deepcopy(params["study_area"])
+
+
+class EmtNode(ClockNode):
+    KIND = "emt"
+    PARAMS = {
+        "study_area": Spec(dict, {}, "hil.emt.StudyArea config (docs/emt.md): boundaries, turbines, faults, ..."),
+        "study_area_file": Spec(str, "", "or: a JSON/TOML file with the StudyArea config"),
+        "boundary_model": Spec(str, "fdne", "fdne: FDNE (from the FDNE node) + Norton currents (from the TSA node); "
+                               "thevenin: the study area's Thevenin stand-in, no TSA/FDNE nodes",
+                               choices=("fdne", "thevenin")),
+        "ports": Spec(dict, {}, "study-area boundary name -> external bus id of the equivalent, e.g. {B10 = 10}"),
+        "tsa": Spec(str, "tsa", "TSA node name"),
+        "fdne": Spec(str, "fdne", "FDNE node name"),
+        "controller": Spec(str, "controller", "controller node name ('' = no controller: pitch held)"),
+        "controller_period_steps": Spec(int, 10, "controller period [exchange steps] (10 = 100 Hz at 1 kHz)",
+                                        lo=1, hi=100000),
+        "wind": Spec(dict, {}, "wind per turbine name (hil.wind config: mean_mps, turbulence, events, csv); key "
+                     "'default' for all; turbulence seeds default to the run seed"),
+        "events": Spec(list, [], "study-area faults: {fault = <study-area fault name>, t_s, duration_s}", item=dict),
+    }
+
+    @classmethod
+    def check_params(cls, params, source, section):
+        try:
+            sa = load_study_area(params)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{source}: [{section}] study_area_file: {e}") from None
+        if not sa.get("turbines"):
+            raise ConfigError(f"{source}: [{section}] study_area has no turbines; see docs/emt.md")
+        bnames = [b["name"] for b in sa.get("boundaries", [])]
+        if params["boundary_model"] == "fdne" and sorted(params["ports"]) != sorted(bnames):
+            raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: name every boundary {bnames} with "
+                              "its external bus id, e.g. ports = {B10 = 10}")
+        faults = {f["name"] for f in sa.get("faults", [])}
+        for i, ev in enumerate(params["events"]):
+            if ev.get("fault") not in faults or "t_s" not in ev:
+                raise ConfigError(f"{source}: [{section}] events[{i}] = {ev}: needs t_s and fault = one of {sorted(faults)}")
+        from hil.wind import WindSource
+
+        for w, wc in params["wind"].items():
+            try:
+                WindSource.from_config(wc, where=f"{section}.wind.{w}")
+            except ValueError as e:
+                raise ConfigError(f"{source}: {e}") from None
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        from hil.wind import WindSource
+
+        self.sa_cfg = load_study_area(params)
+        self.wtgs = [t["name"] for t in self.sa_cfg["turbines"]]
+        self.bnames = [b["name"] for b in self.sa_cfg["boundaries"]]
+        steps = int(round(ctx.exchange_period_s / self.sa_cfg.get("dt_s", 50e-6)))
+        self.sa_cfg["exchange_steps"] = steps
+        self.wind = {}
+        for i, w in enumerate(self.wtgs):
+            wc = copy.deepcopy(params["wind"].get(w, params["wind"].get("default", {"mean_mps": 11.0})))
+            if "turbulence" in wc and "seed" not in wc["turbulence"]:
+                wc["turbulence"]["seed"] = ctx.seed * 1000 + i
+            self.wind[w] = WindSource.from_config(wc, where=f"wind.{w}")
+        self.fdne_on = params["boundary_model"] == "fdne"
+        self.period = params["controller_period_steps"]
+        self.pitch_cmd = {t["name"]: float(t.get("pitch_deg", 0.0)) for t in self.sa_cfg["turbines"]}
+        self.sa = None
+
+    # --- bus wiring
+    def inputs(self):
+        ins = []
+        if self.fdne_on:
+            ins += [Input(f"{self.params['tsa']}/norton", "norton"), Input(f"{self.params['fdne']}/status", "fdne_status")]
+        if self.params["controller"]:
+            ins += [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period) for w in self.wtgs]
+        return ins
+
+    def outputs(self):
+        out = {"boundary": Output("boundary", "loop"), "event": Output("event")}
+        if self.fdne_on:
+            out["vi"] = Output("vi_block", "loop")
+        for w in self.wtgs:
+            out[f"turbine/{w}"] = Output("turbine", "loop")
+            out[f"wind/{w}"] = Output("wind")
+        return out
+
+    def start(self, rt):
+        """Fetch the FDNE model and the initial Norton currents, then build the study area (JIT cached)."""
+        from hil.emt import StudyArea
+
+        cfg = self.sa_cfg
+        if self.fdne_on:
+            models = rt.bus.query(self.params["fdne"], "model", "fdne_model", timeout_s=30.0)
+            init = rt.bus.query(self.params["tsa"], "initial", "norton_initial", timeout_s=30.0)
+            if not models or not init:
+                raise NodeError(f"no answer from the {'FDNE' if not models else 'TSA'} node's queryable within 30 s; "
+                                "is it running with the same run id?")
+            self._apply_models(cfg, [m.body for m in models])
+            ports = init[0].body["ports"].split(",")
+            i_n = _cplx(init[0].body["i_norton_pu"])
+            bus_of = {str(v): b for b, v in self.params["ports"].items()}
+            for p, val in zip(ports, i_n):
+                b = next(bb for bb in cfg["boundaries"] if bb["name"] == bus_of[p])
+                b["i_norton_pu"] = [val.real, val.imag]
+            self.port_order = [bus_of[p] for p in ports]
+        else:
+            self.port_order = list(self.bnames)
+        try:
+            self.sa = StudyArea(cfg)
+        except ValueError as e:
+            raise NodeError(f"study area: {e}") from None
+        for ev in self.params["events"]:
+            self.sa.schedule_fault(ev["fault"], ev["t_s"], ev["t_s"] + ev["duration_s"] if "duration_s" in ev else None)
+        self._events = sorted([(ev["t_s"], "fault_applied", ev["fault"]) for ev in self.params["events"]] +
+                              [(ev["t_s"] + ev["duration_s"], "fault_cleared", ev["fault"])
+                               for ev in self.params["events"] if "duration_s" in ev])
+        log.info("study area ready: %d turbine(s), boundaries %s (%s)", len(self.wtgs), self.bnames,
+                 self.params["boundary_model"])
+
+    def _fdne_rows(self, body) -> dict:
+        """Per-boundary coefficient dicts of hil.emt.StudyArea.set_fdne from one FDNE message (a, b (n+1, N, N))."""
+        bus_of = {str(v): b for b, v in self.params["ports"].items()}
+        ports = [bus_of[p] for p in body["ports"].split(",")]
+        a, b = np.asarray(body["a"]), np.asarray(body["b"])
+        rows = {}
+        for r, pr in enumerate(ports):
+            rows[pr] = {"a": a.tolist(), "b": b[1:, r, r].tolist(), "b0": float(b[0, r, r]), "units": "pu",
+                        "b_mutual": {pq: b[1:, r, c].tolist() for c, pq in enumerate(ports) if c != r},
+                        "b0_mutual": {pq: float(b[0, r, c]) for c, pq in enumerate(ports) if c != r}}
+        return rows
+
+    def _apply_models(self, cfg, bodies):
+        for body in bodies:
+            for bname, coeffs in self._fdne_rows(body).items():
+                bd = next(bb for bb in cfg["boundaries"] if bb["name"] == bname)
+                bd["equivalent"] = "fdne"
+                bd["fdne"] = coeffs
+        cfg["fdne_max_order"] = max(cfg.get("fdne_max_order", 8), max(len(b["a"]) for b in bodies))
+
+    # --- one exchange
+    def step(self, k, t_s, inputs):
+        p = self.params
+        sa_in = {"wind_mps": {w: self.wind[w].speed_mps(t_s) for w in self.wtgs}}
+        if self.fdne_on:
+            nort = inputs.get(f"{p['tsa']}/norton")
+            if nort is not None:
+                i_n = _cplx(nort.body["i_norton_pu"])
+                sa_in["i_norton_pu"] = {b: complex(v) for b, v in zip(self.port_order, i_n)}
+            st = inputs.get(f"{p['fdne']}/status")
+            if st is not None and st.body["updated"] and st.k != getattr(self, "_applied_update_k", None):
+                self._applied_update_k = st.k
+                for bname, coeffs in self._fdne_rows({"ports": ",".join(str(p["ports"][b]) for b in self.port_order),
+                                                      "a": st.body["a"], "b": st.body["b"]}).items():
+                    self.sa.set_fdne(bname, coeffs)
+        if p["controller"]:
+            for w in self.wtgs:
+                m = inputs.get(f"{p['controller']}/pitch/{w}")
+                if m is not None:
+                    self.pitch_cmd[w] = m.body["pitch_cmd_deg"]
+        sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
+        res = self.sa.advance_exchange(sa_in)
+        out = {}
+        bres = [res["boundaries"][b] for b in self.port_order]
+        out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}
+        if self.fdne_on:
+            kvs = [next(bb["kv"] for bb in self.sa_cfg["boundaries"] if bb["name"] == b) for b in self.port_order]
+            s_base = self.sa_cfg.get("s_base_mva", 100.0)
+            vb = np.array([kv / math.sqrt(3) for kv in kvs])                 # phase base [kV]
+            ib = np.array([s_base / (math.sqrt(3) * kv) for kv in kvs])       # [kA]
+            v = np.stack([b["v_samples_kv"] for b in bres], axis=1) / vb[None, :, None]
+            i = np.stack([b["i_samples_ka"] for b in bres], axis=1) / ib[None, :, None]
+            out["vi"] = {"v_pu": v, "i_pu": i, "dt_s": self.sa.dt_s}
+        if k % self.period == 0:
+            for w in self.wtgs:
+                t = res["turbines"][w]
+                vp, vbp = complex(t["v_pcc_phasor_pu"]), complex(t["v_boundary_phasor_pu"])
+                out[f"turbine/{w}"] = {
+                    "omega_r_pu": t["omega_r_pu"], "p_e_mw": t["p_e_mw"], "q_mvar": t["q_mvar"],
+                    "rated_mw": float(t.get("rated_mw", 200.0)), "pitch_deg": t["pitch_deg"],
+                    "t_mech_pu": t["t_mech_pu"], "t_shaft_pu": t["t_shaft_pu"], "v_pcc_pu": abs(vp),
+                    "v_pcc_ang_rad": math.atan2(vp.imag, vp.real), "v_b_mag_pu": abs(vbp),
+                    "v_b_ang_rad": math.atan2(vbp.imag, vbp.real), "x_pu": t["x_pu"],
+                    "x_base_mva": float(self.sa_cfg.get("s_base_mva", 100.0))}
+                out[f"wind/{w}"] = {"wind_mps": float(t["wind_mps"])}
+        while self._events and self._events[0][0] <= t_s + 1e-9:
+            _, code, fault = self._events.pop(0)
+            out["event"] = {"level": "info", "code": code, "text": f"{code.replace('_', ' ')}: {fault} at {t_s:.4f} s"}
+        return out

@@ -1,0 +1,114 @@
+"""FDNE node: owns the frequency-dependent network equivalent of the boundary (a thin adapter over hil.reduce).
+
+- serves the model (queryable hil/<run>/fdne/model, one reply per FDNE) that the EMT node fetches at start and then
+  evaluates inside every EMT step;
+- receives the boundary v/i sample blocks every exchange (hil/<run>/<emt>/vi) and monitors the model: the
+  one-step-ahead prediction error of the recursion on the measured samples (equation error), replying fdne_status;
+- publishes updated coefficients when a configured topology change requires them (`updates`: at t_s, switch to the
+  FDNE of another equivalent), in the status reply, applied by the EMT node from the next step on.
+"""
+from __future__ import annotations
+
+import logging
+
+import numba
+import numpy as np
+
+from hil.runtime.config import ConfigError, Spec
+from hil.runtime.node import Output, Responder
+from nodes import equivalent_cache
+
+log = logging.getLogger("hil.fdne")
+
+
+@numba.njit(cache=True)
+def prediction_error(a, b, v, i):
+    """Equation-error prediction of the recursion over a block: v, i (K, N, P) pu with the n previous samples
+    prepended (K = n + steps). Returns the predicted i for the last `steps` samples, (steps, N, P)."""
+    n = a.size
+    K, N, P = v.shape
+    pred = np.zeros((K - n, N, P))
+    for k in range(n, K):
+        for r in range(N):
+            for p in range(P):
+                acc = 0.0
+                for m in range(n + 1):
+                    for c in range(N):
+                        acc += b[m, r, c] * v[k - m, c, p]
+                    if m > 0:
+                        acc -= a[m - 1] * i[k - m, r, p]
+                pred[k - n, r, p] = acc
+    return pred
+
+
+class FdneNode(Responder):
+    KIND = "fdne"
+    PARAMS = {
+        **equivalent_cache.PARAMS,
+        "emt": Spec(str, "emt", "node publishing the boundary v/i blocks"),
+        "updates": Spec(list, [], "topology changes: {t_s, equivalent} (an equivalent file with the post-change FDNE)",
+                        item=dict),
+    }
+
+    @classmethod
+    def check_params(cls, params, source, section):
+        equivalent_cache.check(params, source, section)
+        for j, u in enumerate(params["updates"]):
+            if set(u) != {"t_s", "equivalent"}:
+                raise ConfigError(f"{source}: [{section}] updates[{j}] = {u}: needs exactly t_s and equivalent")
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        from hil.reduce.equivalent import Equivalent
+
+        self.eq = equivalent_cache.load(params, log.info)
+        self.fdnes = list(self.eq.fdnes)
+        self.model = "initial"
+        self.updates = sorted(({"t_s": u["t_s"], "fdnes": Equivalent.load(u["equivalent"]).fdnes,
+                                "name": u["equivalent"]} for u in params["updates"]), key=lambda u: u["t_s"])
+        ports = [p for f in self.fdnes for p in f.ports]
+        self.port_cols = {p: j for j, p in enumerate(ports)}
+        self.tail_v = self.tail_i = None
+
+    def _model_bodies(self):
+        return [{"model": self.model, "index": j, "count": len(self.fdnes), "dt_s": f.dt_s,
+                 "ports": ",".join(map(str, f.ports)), "a": f.a, "b": f.b} for j, f in enumerate(self.fdnes)]
+
+    def setup(self, rt):
+        rt.bus.serve("model", "fdne_model", self._model_bodies)
+
+    def subscriptions(self):
+        return {f"{self.params['emt']}/vi": "vi_block"}
+
+    def outputs(self):
+        return {"status": Output("fdne_status", "loop"), "event": Output("event")}
+
+    def handle(self, key, msg):
+        v, i = msg.body["v_pu"], msg.body["i_pu"]
+        if v.shape != i.shape or v.shape[1] != len(self.port_cols):
+            raise ValueError(f"vi_block shapes {v.shape}/{i.shape}; expected (steps, {len(self.port_cols)}, 3)")
+        err2 = tot2 = 0.0
+        for f in self.fdnes:
+            cols = [self.port_cols[p] for p in f.ports]
+            n = f.a.size
+            vv, ii = v[:, cols], i[:, cols]
+            if self.tail_v is not None:
+                vv = np.concatenate([self.tail_v[f.ports[0]], vv])
+                ii = np.concatenate([self.tail_i[f.ports[0]], ii])
+            if vv.shape[0] > n:
+                pred = prediction_error(f.a, f.b, np.ascontiguousarray(vv), np.ascontiguousarray(ii))
+                meas = ii[n:]
+                err2 += float(np.sum((meas - pred) ** 2))
+                tot2 += float(np.sum(meas ** 2))
+        self.tail_v = {f.ports[0]: v[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
+        self.tail_i = {f.ports[0]: i[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
+        size = max(1, v.size)
+        out = {"status": {"err_rms_pu": (err2 / size) ** 0.5, "i_rms_pu": (tot2 / size) ** 0.5, "model": self.model,
+                          "updated": False}}
+        if self.updates and msg.t_s + 1e-9 >= self.updates[0]["t_s"]:
+            u = self.updates.pop(0)
+            self.fdnes, self.model = list(u["fdnes"]), u["name"]
+            f = self.fdnes[0]
+            out["status"].update(updated=True, index=0, a=f.a, b=f.b, model=self.model)
+            out["event"] = {"level": "info", "code": "fdne_updated", "text": f"FDNE switched to {u['name']}"}
+        return out

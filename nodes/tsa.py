@@ -1,0 +1,110 @@
+"""TSA node: the reduced external grid (aggregated machines on the Kron-reduced network), a thin adapter over
+hil.reduce.TsaEquivalent.
+
+Each exchange: receives the boundary voltage phasors (hil/<run>/<emt>/boundary), integrates one exchange interval
+with them imposed, replies with the Norton source currents I_N (hil/<run>/tsa/norton, same k). Applies the external
+events (faults on retained buses) at their times; publishes machine states and retained-bus voltages at the
+controller rate. Serves `initial` (I_N and V_b at the power-flow point) so the EMT node starts in steady state.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from hil.runtime.config import ConfigError, Spec
+from hil.runtime.node import Output, Responder
+from nodes import equivalent_cache
+
+log = logging.getLogger("hil.tsa")
+
+INITIAL = None  # registered below
+
+
+def rows(z) -> np.ndarray:
+    z = np.asarray(z, dtype=complex).reshape(-1)
+    return np.stack([z.real, z.imag], axis=1)
+
+
+def cplx(rows_) -> np.ndarray:
+    r = np.asarray(rows_, dtype=float)
+    return r[:, 0] + 1j * r[:, 1]
+
+
+class TsaNode(Responder):
+    KIND = "tsa"
+    PARAMS = {
+        **equivalent_cache.PARAMS,
+        "emt": Spec(str, "emt", "node publishing the boundary phasors"),
+        "dt_s": Spec(float, 0.001, "TSA integration step [s] (<= the exchange period)", lo=1e-4, hi=0.02),
+        "events": Spec(list, [], "external events: {t_s, type = 'fault' | 'clear_fault' | 'load_step', bus, r_pu, "
+                       "x_pu, duration_s}; a fault with duration_s is cleared after it", item=dict),
+        "publish_every": Spec(int, 10, "machine/bus states every this many exchanges", lo=1, hi=100000),
+    }
+
+    @classmethod
+    def check_params(cls, params, source, section):
+        equivalent_cache.check(params, source, section)
+        for i, ev in enumerate(params["events"]):
+            if ev.get("type") not in ("fault", "clear_fault", "load_step") or "t_s" not in ev:
+                raise ConfigError(f"{source}: [{section}] events[{i}] = {ev}: needs t_s and type 'fault', "
+                                  "'clear_fault' or 'load_step'")
+
+    def __init__(self, name, params, ctx):
+        super().__init__(name, params, ctx)
+        from hil.reduce.tsa_equivalent import TsaEquivalent
+
+        self.eq = equivalent_cache.load(params, log.info)
+        self.tsa = TsaEquivalent(self.eq, dt_s=min(params["dt_s"], ctx.exchange_period_s))
+        self.boundary = list(self.tsa.boundary)
+        self.events = []
+        for ev in params["events"]:
+            ev = dict(ev)
+            dur = ev.pop("duration_s", None)
+            self.events.append(ev)
+            if ev["type"] == "fault" and dur is not None:
+                self.events.append({"type": "clear_fault", "bus": ev["bus"], "t_s": ev["t_s"] + dur})
+        self.events.sort(key=lambda e: e["t_s"])
+        for ev in self.events:  # fail at start, not at 13 s, on a bus the equivalent does not retain
+            b = ev.get("bus")
+            if b is not None and b not in self.tsa.inner:
+                raise ConfigError(f"[nodes.{name}] event on bus {b}: not retained in the equivalent "
+                                  f"(retained: {self.tsa.inner}); add it to [retained] buses of the reduction config")
+        self.n = 0
+
+    def setup(self, rt):
+        iN = self.tsa.norton_current(self.tsa.vb0)
+        rt.bus.serve("initial", "norton_initial", lambda: {
+            "i_norton_pu": rows(iN), "v_pu": rows(self.tsa.vb0), "ports": ",".join(map(str, self.boundary))})
+
+    def subscriptions(self):
+        return {f"{self.params['emt']}/boundary": "boundary"}
+
+    def outputs(self):
+        return {"norton": Output("norton", "loop"), "machines": Output("tsa_machines"), "buses": Output("tsa_buses"),
+                "event": Output("event")}
+
+    def handle(self, key, msg):
+        vb = cplx(msg.body["v_pu"])
+        if vb.size != len(self.boundary):
+            raise ValueError(f"{vb.size} boundary phasors, the equivalent has {len(self.boundary)} ({self.boundary})")
+        out = {}
+        texts = []
+        while self.events and self.events[0]["t_s"] <= msg.t_s + 1e-9:
+            ev = self.events.pop(0)
+            self.tsa.apply_event(ev)
+            texts.append(f"{ev['type']} at bus {ev.get('bus')} (t = {msg.t_s:.4f} s)")
+            code = {"fault": "fault_applied", "clear_fault": "fault_cleared"}.get(ev["type"], ev["type"])
+            out["event"] = {"level": "info", "code": code, "text": "; ".join(texts)}
+        res = self.tsa.advance(vb, self.ctx.exchange_period_s)
+        out["norton"] = {"i_norton_pu": rows([res.i_norton_pu[b] for b in self.boundary])}
+        self.n += 1
+        if msg.k % self.params["publish_every"] == 0:
+            names = list(res.speed_pu)
+            out["machines"] = {"names": ",".join(names), "speed_pu": np.array([res.speed_pu[n] for n in names]),
+                               "delta_rad": np.array([res.delta_rad[n] for n in names]),
+                               "p_e_pu": np.zeros(len(names))}
+            buses = list(res.v_retained_pu)
+            v = np.array([res.v_retained_pu[b] for b in buses])
+            out["buses"] = {"names": ",".join(map(str, buses)), "v_mag_pu": np.abs(v), "v_ang_rad": np.angle(v)}
+        return out
