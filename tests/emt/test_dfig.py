@@ -297,3 +297,27 @@ def test_measurements_plain_is_json():
     m = plain(sa.advance_exchange({}))
     s = json.dumps(m)
     assert len(m["boundaries"]["B1"]["v_samples_kv"]) == 20 and "omega_r_pu" in s
+
+
+@pytest.mark.reference
+def test_drive_train_torsional_mode():
+    """Two-mass drive train: after a wind step (10 -> 10.5 m/s) the shaft torque rings at the torsional mode
+    f = sqrt(K wb (1/2Ht + 1/2Hg)) sqrt(1 - zeta^2) / 2 pi, zeta = D (1/2Ht + 1/2Hg) / (2 w_n) (~1.99 Hz with
+    the defaults). Source: closed form of the two-mass model. Tolerance 5 % (the MPPT torque law adds a little
+    stiffness/damping)."""
+    sa = StudyArea(_cfg(10.0))
+    _run(sa, 50)
+    ms = _run(sa, 3000, {"wind_mps": {"WT1": 10.5}})
+    tsh = np.array([m["turbines"]["WT1"]["t_shaft_pu"] for m in ms])
+    c = sa.turbines[0].cfg
+    a = 1 / (2 * c["h_turb_s"]) + 1 / (2 * c["h_gen_s"])
+    wn = math.sqrt(c["k_shaft_pu_per_rad"] * 2 * math.pi * 60 * a)
+    zeta = c["d_shaft_pu"] * a / (2 * wn)
+    f_ex = wn * math.sqrt(1 - zeta ** 2) / (2 * math.pi)
+    x = tsh - np.convolve(tsh, np.ones(501) / 501, mode="same")     # remove the slow MPPT drift
+    x = x[300:2700]
+    spec = np.abs(np.fft.rfft(x * np.hanning(len(x)), n=1 << 16))
+    f = np.fft.rfftfreq(1 << 16, 1e-3)
+    band = (f > 0.5) & (f < 5.0)
+    f_pk = f[band][np.argmax(spec[band])]
+    assert abs(f_pk - f_ex) / f_ex < 0.05
