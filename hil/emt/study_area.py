@@ -401,7 +401,7 @@ class StudyArea:
                 "p_mech_mw": s[K.S_TM] * s[K.S_WT] * sm,
                 "wind_mps": tin[K.I_WIND], "v_dc_pu": s[K.S_VDC],
                 "crowbar_on": s[K.S_CB] > 0.5, "crowbar_count": int(s[K.S_CBN]),
-                "p_ref_mw": s[K.S_PREF] * sm, "s_base_mva": sm, "rated_mw": t.p_rated_mw,
+                "p_ref_mw": s[K.S_PREF] * sm, "machine_base_mva": sm, "rated_mw": t.p_rated_mw,
                 "x_base_mva": self.s_base_va * 1e-6,
             }
         return out
