@@ -93,7 +93,7 @@ def test_rls_recovers_a_rational_discrete_admittance():
     a, b = np.real(den)[1:], np.real(num).reshape(-1, 1, 1)
     assert min_passivity_eig(a, b, DT)[0] > 0
     adm = lambda f: fdne_response(a, b, f, DT)   # noqa: E731
-    ft = identify(adm, [1], FitOptions(order=3, sweep_s=1.0, p0=1e10, prefilter_hz=0.0))
+    ft = identify(adm, [1], FitOptions(order=3, sweep_s=1.0, p0=1e10, prefilter_hz=0.0, match_f0=False))
     assert ft.passivity_added_pu == 0.0 and ft.poles_moved == 0
     assert np.allclose(ft.a, a, atol=1e-6)
     assert np.allclose(ft.b, b, atol=1e-6)
@@ -108,3 +108,20 @@ def test_passivity_enforcement_makes_re_y_nonnegative():
     a2, b2, D, fc = enforce_passivity(a, b, DT, (5.0, 2000.0))
     assert D > 0
     assert min_passivity_eig(a2, b2, DT)[0] >= 0
+
+
+def test_rls_recovers_a_two_port_common_denominator_model():
+    """Multi-port: time-shifted sweeps on both ports identify a known passive 2 x 2 common-denominator model
+    (coefficients to 1e-6)."""
+    from scipy.signal import invresz
+    poles = [0.9995, 0.97 * np.exp(0.2j), 0.97 * np.exp(-0.2j)]
+    a = np.real(np.poly(poles))[1:]
+    b = np.zeros((4, 2, 2))
+    for (p, q), (r1, r2, d) in {(0, 0): (0.05, 0.1, 2.0), (1, 1): (0.03, 0.05, 2.0), (0, 1): (0.01, 0.02, -0.5)}.items():
+        num, _ = invresz([r1, r2 * np.exp(0.1j), r2 * np.exp(-0.1j)], poles, [d])
+        b[:, p, q] = b[:, q, p] = np.real(num)
+    assert min_passivity_eig(a, b, DT)[0] > 0
+    adm = lambda f: fdne_response(a, b, f, DT)   # noqa: E731
+    ft = identify(adm, [1, 2], FitOptions(order=3, sweep_s=1.0, p0=1e10, prefilter_hz=0.0, match_f0=False))
+    assert ft.passivity_added_pu == 0.0
+    assert np.allclose(ft.a, a, atol=1e-6) and np.allclose(ft.b, b, atol=1e-6)
