@@ -38,6 +38,21 @@ def _cplx(r) -> np.ndarray:
     return r[:, 0] + 1j * r[:, 1]
 
 
+def trim_pitch_deg(turbine: dict, f0_hz: float) -> float:
+    """Pitch [deg] at which the aerodynamic power at rated speed equals the rating for the turbine's initial wind
+    (0 at or below rated wind): the operating point a pitch controller holds above rated."""
+    from scipy.optimize import brentq
+
+    from hil.emt.dfig import DfigTurbine
+
+    d = DfigTurbine(turbine["name"], dict(turbine.get("dfig", {})), "lv", "pcc", 230.0, f0_hz)
+    w_rated, wind = d.cfg["w_rated_pu"], float(turbine.get("wind_mps", 10.0))
+    f = lambda beta: d.p_aero_pu(w_rated, wind, beta) - d.p_rated_pu
+    if f(0.0) <= 0:
+        return 0.0
+    return float(brentq(f, 0.0, 40.0, xtol=1e-9))
+
+
 def load_study_area(params: dict) -> dict:
     """The StudyArea config: the inline table, or the file named by study_area_file (JSON or TOML)."""
     if params["study_area_file"]:
@@ -64,6 +79,8 @@ class EmtNode(ClockNode):
         "wind": Spec(dict, {}, "wind per turbine name (hil.wind config: mean_mps, turbulence, events, csv); key "
                      "'default' for all; turbulence seeds default to the run seed"),
         "events": Spec(list, [], "study-area faults: {fault = <study-area fault name>, t_s, duration_s}", item=dict),
+        "trim_pitch": Spec(bool, True, "above rated wind at t = 0, start at the pitch that holds rated speed and power "
+                           "(the steady state a pitch controller keeps), not at the overspeed equilibrium of pitch 0"),
     }
 
     @classmethod
@@ -105,6 +122,10 @@ class EmtNode(ClockNode):
             if "turbulence" in wc and "seed" not in wc["turbulence"]:
                 wc["turbulence"]["seed"] = ctx.seed * 1000 + i
             self.wind[w] = WindSource.from_config(wc, where=f"wind.{w}")
+        if params["trim_pitch"]:
+            for t in self.sa_cfg["turbines"]:
+                t["wind_mps"] = self.wind[t["name"]].speed_mps(0.0)
+                t["pitch_deg"] = trim_pitch_deg(t, self.sa_cfg.get("f0_hz", 60.0))
         self.fdne_on = params["boundary_model"] == "fdne"
         self.period = params["controller_period_steps"]
         self.pitch_cmd = {t["name"]: float(t.get("pitch_deg", 0.0)) for t in self.sa_cfg["turbines"]}

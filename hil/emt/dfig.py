@@ -136,8 +136,11 @@ class DfigTurbine:
         return min(self.k_opt * w_pu ** 3, self.p_rated_pu)
 
     def equilibrium_speed(self, wind_mps: float, pitch_deg: float) -> float:
-        """Stable speed where P_aero = P_ref (largest crossing); rated speed if none (would overspeed)."""
+        """Stable speed where P_aero = P_ref (largest crossing); rated speed if none (would overspeed), and rated
+        speed when the pitch is trimmed for it (P_aero(rated) = rating: the point a pitch controller holds)."""
         f = lambda w: self.p_aero_pu(w, wind_mps, pitch_deg) - self.p_ref_pu(w)
+        if pitch_deg > 0 and abs(f(self.cfg["w_rated_pu"])) < 1e-6 * self.p_rated_pu:
+            return self.cfg["w_rated_pu"]
         ws = np.linspace(0.3, 2.0, 341)
         fs = np.array([f(w) for w in ws])
         idx = np.nonzero((fs[:-1] > 0) & (fs[1:] <= 0))[0]
