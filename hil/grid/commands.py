@@ -87,6 +87,42 @@ def load_events(path: str) -> list:
     return out
 
 
+def write_mcap(tr, path: str, case_name: str, events: list, options: dict) -> None:
+    """A TSA trajectory as a recording like any co-simulation's (tsa_machines, tsa_buses and event messages on
+    hil/simulate/tsa/...), so `hil view`, `hil metrics` and `hil replay` read it. CLI glue: the engine stays pure."""
+    import numpy as np
+
+    from hil.runtime import wire
+    from hil.runtime import messages  # noqa: F401
+    from hil.runtime.recorder import McapRecorder, versions
+
+    run = "simulate"
+    rec = McapRecorder(path, {"run_id": run, "mode": "tsa", "case": case_name,
+                              "config_json": json.dumps({"simulate": {k: str(v) for k, v in options.items()}}),
+                              "versions_json": json.dumps(versions())})
+    t_wall = time.time_ns()
+    names = ",".join(tr.machine_names)
+    buses = ",".join(map(str, tr.bus_ids))
+    evs = sorted(events, key=lambda e: e.get("t_s", 0.0))
+    for k, t in enumerate(tr.t_s):
+        ns = t_wall + int(t * 1e9)
+        while evs and evs[0].get("t_s", 0.0) <= t:
+            ev = evs.pop(0)
+            code = {"fault": "fault_applied", "clear_fault": "fault_cleared"}.get(ev.get("type"), str(ev.get("type")))
+            m = wire.Message("event", {"level": "info", "code": code, "text": json.dumps(ev)}, run=run, src="tsa",
+                             k=k, t_s=float(t), wall_ns=ns, seq=k + 1)
+            rec.write(f"hil/{run}/tsa/event", wire.encode(m), ns)
+        body = {"names": names, "speed_pu": tr.x[k, :, 1], "delta_rad": tr.x[k, :, 0],
+                "p_e_pu": np.zeros(len(tr.machine_names))}
+        rec.write(f"hil/{run}/tsa/machines", wire.encode(wire.Message("tsa_machines", body, run=run, src="tsa", k=k,
+                                                                      t_s=float(t), wall_ns=ns, seq=k + 1)), ns)
+        v = tr.v_bus[k]
+        body = {"names": buses, "v_mag_pu": np.abs(v), "v_ang_rad": np.angle(v)}
+        rec.write(f"hil/{run}/tsa/buses", wire.encode(wire.Message("tsa_buses", body, run=run, src="tsa", k=k,
+                                                                   t_s=float(t), wall_ns=ns, seq=k + 1)), ns)
+    rec.close()
+
+
 def cmd_simulate(args) -> int:
     from .tsa import TransientSimulator
     case = _load(args)
@@ -98,10 +134,10 @@ def cmd_simulate(args) -> int:
     fmt = "csv"
     if args.out:
         if args.out.endswith(".mcap"):
-            print("error: MCAP output needs the runtime's recorder (not yet available); use a .csv path",
-                  file=sys.stderr)
-            return 2
-        tr.to_csv(args.out)
+            fmt = "mcap"
+            write_mcap(tr, args.out, case.name, events, vars(args))
+        else:
+            tr.to_csv(args.out)
     out = {"case": case.name, "duration_s": args.duration, "dt_s": args.dt, "events": len(events), "out": args.out,
            "format": fmt, "wall_s": wall, "speedup_x_realtime": args.duration / wall,
            "newton_iterations": sim.newton_iterations, "failed_steps": sim.failed_steps,

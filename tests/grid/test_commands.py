@@ -86,3 +86,21 @@ def test_user_case_file(capsys, tmp_path):
     ev.write_text(json.dumps([{"t_s": 0.1, "type": "fault", "bus": 2, "x_pu": 0.05, "clear_after_s": 0.08}]))
     rc, d = _json(capsys, ["simulate", str(p), "--events", str(ev), "--duration", "2", "--dt", "0.005", "--json"])
     assert rc == 0 and abs(d["final_omega_pu"]["GEN"] - 1.0) < 0.01
+
+
+def test_simulate_mcap_is_a_recording_like_any_other(capsys, tmp_path):
+    """`hil simulate --out X.mcap` writes tsa_machines/tsa_buses/event messages that the recording tools read."""
+    from hil.runtime import mcapio
+
+    ev = tmp_path / "ev.json"
+    ev.write_text(json.dumps({"events": [{"t_s": 0.2, "type": "fault", "bus": 8, "clear_after_s": 0.1}]}))
+    out = tmp_path / "run.mcap"
+    rc, d = _json(capsys, ["simulate", "kundur", "--events", str(ev), "--duration", "1.0", "--dt", "0.005",
+                           "--out", str(out), "--json"])
+    assert rc == 0 and d["format"] == "mcap"
+    counts = mcapio.channel_counts(out)
+    assert counts["hil/simulate/tsa/machines"] == counts["hil/simulate/tsa/buses"] >= 201
+    codes = [m.body["code"] for _, _, m in mcapio.iter_messages(out, topics="*/event")]
+    assert codes[:2] == ["fault_applied", "fault_cleared"]
+    speeds = [m.body["speed_pu"] for _, _, m in mcapio.iter_messages(out, topics="*/machines")]
+    assert len(speeds[0]) == 4 and max(abs(s[0] - 1.0) for s in speeds) > 1e-4   # the fault moves G1
