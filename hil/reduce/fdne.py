@@ -15,7 +15,8 @@ network from the boundary bus. Identification (docs/reduction.md):
    undoes its bias towards high frequencies (|A| is ~ f at low frequency: a pole sits near z = 1);
 4. stability: poles outside |z| < r_max are reflected, b is re-identified by RLS with a fixed (output error);
 5. passivity: if min eig Re Y(e^{jw dt}) < 0 on the unit circle, the numerator is perturbed (poles fixed) by
-   constrained least squares (enforce_passivity_ls); fallback: a passive term D H(z) is added (enforce_passivity).
+   constrained least squares (enforce_passivity_ls); if that has not converged, the remaining (small) violation
+   is removed by adding a passive term D H(z) (enforce_passivity).
 """
 from __future__ import annotations
 
@@ -405,7 +406,7 @@ def _violations(a, b, dt_s, n_points):
     return f, lam, [(float(f[k]), float(lam[k]), U[k][:, 0]) for k in sorted(picks)]
 
 
-def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_iter=30, y_target=None):
+def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_iter=40, y_target=None):
     """Passivity by numerator perturbation (fixed poles; cf. Gustavsen's residue perturbation): minimise the
     in-band relative change sum_f ||dY(f)||^2 / ||Y(f)||^2 subject to u^H Re dY(f_v) u >= -lambda_v + margin at the
     violating local minima f_v (u: eigenvector of the smallest eigenvalue lambda_v of Re Y). Constraints accumulate
@@ -536,11 +537,11 @@ def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=
     if opts.match_f0 or min_passivity_eig(a, b, dt)[0] < 0:
         b_ls, ok = enforce_passivity_ls(a, b, dt, opts.band_hz, opts.passivity_margin,
                                         y_target=(f0_hz, y0) if opts.match_f0 else None)
-        if ok:
-            added = float(np.max(np.abs(b_ls - b)))
-            b = b_ls
-        else:
-            a, b, added, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
+        added = float(np.max(np.abs(b_ls - b)))
+        b = b_ls
+        if not ok:      # close to passive after the numerator perturbation: finish with the small D H(z) term
+            a, b, d_add, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
+            added = max(added, d_add)
     mn, _ = min_passivity_eig(a, b, dt)
     _, rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
     r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), admittance(np.array([f0_hz])))
