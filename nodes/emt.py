@@ -79,6 +79,11 @@ class EmtNode(ClockNode):
         "wind": Spec(dict, {}, "wind per turbine name (hil.wind config: mean_mps, turbulence, events, csv); key "
                      "'default' for all; turbulence seeds default to the run seed"),
         "events": Spec(list, [], "study-area faults: {fault = <study-area fault name>, t_s, duration_s}", item=dict),
+        "safety_controller": Spec(str, "pi", "local pitch controller used while the controller node is lost",
+                                  choices=("pi", "none")),
+        "safety_timeout_s": Spec(float, 0.1, "no fresh pitch command for this long [s of simulated time] (or the "
+                                 "controller's liveliness token gone) switches to the local safety controller",
+                                 lo=0.001, hi=60.0),
         "trim_pitch": Spec(bool, True, "above rated wind at t = 0, start at the pitch that holds rated speed and power "
                            "(the steady state a pitch controller keeps), not at the overspeed equilibrium of pitch 0"),
     }
@@ -130,6 +135,14 @@ class EmtNode(ClockNode):
         self.period = params["controller_period_steps"]
         self.pitch_cmd = {t["name"]: float(t.get("pitch_deg", 0.0)) for t in self.sa_cfg["turbines"]}
         self.sa = None
+        from hil.control import build_controller
+
+        self.safety = {w: build_controller(params["safety_controller"], {}) for w in self.wtgs}
+        self.safety_on: dict[str, bool] = {w: False for w in self.wtgs}
+        self.last_cmd_k: dict[str, int] = {w: -1 for w in self.wtgs}
+        self.last_cmd_t: dict[str, float] = {w: 0.0 for w in self.wtgs}
+        self.lost: set = set()
+        self._rt = None
 
     # --- bus wiring
     def inputs(self):
@@ -152,6 +165,8 @@ class EmtNode(ClockNode):
     def start(self, rt):
         """Fetch the FDNE model and the initial Norton currents, then build the study area (JIT cached)."""
         from hil.emt import StudyArea
+
+        self._rt = rt
 
         cfg = self.sa_cfg
         if self.fdne_on:
@@ -202,6 +217,10 @@ class EmtNode(ClockNode):
                 bd["fdne"] = coeffs
         cfg["fdne_max_order"] = max(cfg.get("fdne_max_order", 8), max(len(b["a"]) for b in bodies))
 
+    def _event(self, level, code, text):
+        if self._rt is not None:
+            self._rt.event(level, code, text)
+
     # --- one exchange
     def step(self, k, t_s, inputs):
         p = self.params
@@ -220,7 +239,19 @@ class EmtNode(ClockNode):
         if p["controller"]:
             for w in self.wtgs:
                 m = inputs.get(f"{p['controller']}/pitch/{w}")
-                if m is not None:
+                fresh = m is not None and m.k != self.last_cmd_k[w]
+                if fresh:
+                    self.last_cmd_k[w], self.last_cmd_t[w] = m.k, t_s
+                gone = p["controller"] in self.lost or t_s - self.last_cmd_t[w] > p["safety_timeout_s"]
+                if self.safety_on[w] and fresh and p["controller"] not in self.lost:
+                    self.safety_on[w] = False   # hand back: the servo's rate limit makes the change smooth
+                    self._event("warning", "safety_pitch_off", f"{w}: controller '{p['controller']}' back at {t_s:.3f} s")
+                elif not self.safety_on[w] and gone and t_s > p["safety_timeout_s"]:
+                    self.safety_on[w] = True
+                    self.safety[w].reset()
+                    self._event("error", "safety_pitch_on", f"{w}: no command from '{p['controller']}' for "
+                                f"{t_s - self.last_cmd_t[w]:.3f} s; local {p['safety_controller']} pitch control")
+                if fresh and not self.safety_on[w]:
                     self.pitch_cmd[w] = m.body["pitch_cmd_deg"]
         sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
         res = self.sa.advance_exchange(sa_in)
@@ -247,6 +278,9 @@ class EmtNode(ClockNode):
                     "v_b_ang_rad": math.atan2(vbp.imag, vbp.real), "x_pu": t["x_pu"],
                     "x_base_mva": float(self.sa_cfg.get("s_base_mva", 100.0))}
                 out[f"wind/{w}"] = {"wind_mps": float(t["wind_mps"])}
+                if self.safety_on[w]:  # the local controller sees what the remote one would have seen
+                    meas = dict(out[f"turbine/{w}"], t_s=t_s, v_pcc_mag_pu=out[f"turbine/{w}"]["v_pcc_pu"])
+                    self.pitch_cmd[w] = float(self.safety[w].step(meas, t_now_s=t_s)["pitch_cmd_deg"])
         while self._events and self._events[0][0] <= t_s + 1e-9:
             _, code, fault = self._events.pop(0)
             out["event"] = {"level": "info", "code": code, "text": f"{code.replace('_', ' ')}: {fault} at {t_s:.4f} s"}

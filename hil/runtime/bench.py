@@ -161,3 +161,49 @@ if __name__ == "__main__":
         role_receiver(a[0], float(a[1]), a[2])
     elif role == "recorder":
         role_recorder(a[0], float(a[1]), a[2], a[3])
+
+
+def run_scenario_bench(config_path: str, mode: str, duration_s: float, overrides: list[str], record: bool) -> dict:
+    """Run a scenario through the launcher (real processes, embedded router) and collect its timing figures."""
+    from hil.runtime import config as cfgmod
+    from hil.runtime.launcher import Launcher
+
+    tmp = Path(tempfile.mkdtemp(prefix="hil-bench-"))
+    over = list(overrides) + [f"run.mode={json.dumps(mode)}", f"run.duration_s={duration_s}"]
+    if record:
+        over.append(f"run.record={json.dumps(str(tmp / 'bench.mcap'))}")
+    cfg = cfgmod.load(config_path, over)
+    la = Launcher(cfg, progress=False)
+    rc = la.run()
+    s = la.summary()
+    clock = s["nodes"].get(cfg["clock"]) or {}
+    n = max(1, clock.get("steps", 0))
+    res = {"config": config_path, "mode": mode, "duration_s": duration_s, "rc": rc, "wall_s": s["wall_s"],
+           "delay_steps": cfg["run"]["delay_steps"], "record": record,
+           "steps": clock.get("steps", 0), "deadline_misses": clock.get("deadline_misses", 0),
+           "deadline_miss_pct": 100.0 * clock.get("deadline_misses", 0) / n,
+           "stale_inputs": clock.get("stale_inputs", 0), "stale_input_pct": 100.0 * clock.get("stale_inputs", 0) / n,
+           "lateness_us_p99": clock.get("lateness_us_p99", 0.0),
+           "nodes": {k: {f: v.get(f) for f in ("steps", "compute_us_p50", "compute_us_p99", "latency_us_p50",
+                                                "latency_us_p99")} for k, v in s["nodes"].items() if v}}
+    # run time excluding start-up: the clock's steps over the wall time between its first and last step
+    res["speedup_x_realtime"] = duration_s / s["wall_s"] if s["wall_s"] else 0.0
+    if record and rc == 0:
+        res["recorded_messages"] = _count_mcap(str(tmp / "bench.mcap"))
+    return res
+
+
+def cmd_bench_scenario(args) -> int:
+    res = run_scenario_bench(args.config, args.mode, args.duration, args.set or [], not args.no_record)
+    if args.json:
+        print(json.dumps(res))
+        return 0 if res["rc"] == 0 else 1
+    print(f"{args.mode}: {res['config']} {res['duration_s']:.0f} s simulated in {res['wall_s']:.1f} s wall "
+          f"(incl. start-up) = {res['speedup_x_realtime']:.2f}x real time, delay {res['delay_steps']} step(s)")
+    print(f"  clock: {res['steps']} steps, deadline misses {res['deadline_misses']} ({res['deadline_miss_pct']:.3f} %),"
+          f" stale inputs {res['stale_inputs']} ({res['stale_input_pct']:.3f} %), lateness p99 "
+          f"{res['lateness_us_p99']:.0f} us")
+    for n, st in res["nodes"].items():
+        print(f"  {n:<11} compute p50 {st['compute_us_p50']:7.1f} us p99 {st['compute_us_p99']:7.1f} us, "
+              f"latency p50 {st['latency_us_p50']:6.0f} us p99 {st['latency_us_p99']:6.0f} us")
+    return 0 if res["rc"] == 0 else 1

@@ -183,3 +183,12 @@ def register_bench(sub):
     p.add_argument("--recorder-rate", type=float, default=8000.0, help="recorder phase offered rate [msg/s]")
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     p.set_defaults(func=bench.cmd_bench_bus)
+
+    for mode in ("lockstep", "realtime"):
+        p = sub.add_parser(mode, help=f"a whole scenario in {mode} mode with the recorder: speed and timing figures")
+        p.add_argument("--config", default="configs/kundur_two_area.toml", help="scenario")
+        p.add_argument("--duration", type=float, default=100.0, help="simulated duration [s]")
+        p.add_argument("--no-record", action="store_true", help="without the recorder")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. run.delay_steps=2")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.set_defaults(func=bench.cmd_bench_scenario, mode=mode)

@@ -45,6 +45,8 @@ RUN_SPEC = {
     "start_timeout_s": Spec(float, 30.0, "how long the clock node waits for the other nodes to be alive [s]", lo=0.1, hi=3600),
     "reply_timeout_s": Spec(float, 10.0, "lockstep: how long to wait for one reply before failing [s]", lo=0.01, hi=3600),
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
+    "keep_going": Spec(bool, False, "a node other than the clock that dies does not end the run (the clock holds its "
+                       "inputs, the EMT node falls back); the launcher still names it and exits non-zero at the end"),
     "sched_fifo": Spec(bool, True, "realtime: request SCHED_FIFO for the clock node's loop when permitted"),
 }
 

@@ -85,6 +85,7 @@ class Launcher:
         self.final_stats: dict[str, dict] = {}
         self.last_stats: dict[str, dict] = {}
         self.interrupted = False
+        self.died: dict[str, int] = {}
         self.log_dir = Path(tempfile.mkdtemp(prefix=f"hil-{cfg['run']['id']}-"))
 
     def _env(self) -> dict:
@@ -170,10 +171,19 @@ class Launcher:
             for name, p in self.procs.items():
                 rc = p.proc.poll()
                 if rc is not None and rc != 0 and not (self.interrupted and rc in (-2, 130)):
+                    if self.cfg["run"]["keep_going"] and name != clock_name:
+                        if name not in self.died:
+                            self.died[name] = rc
+                            print(f"hil run: node '{name}' {_describe_rc(rc)}; going on (run.keep_going)",
+                                  file=sys.stderr)
+                        continue
                     return name, rc
             clock = self.procs[clock_name].proc.poll()
             if clock == 0:
-                return self._wait_rest()
+                rest = self._wait_rest()
+                if rest is None and self.died:
+                    return next(iter(self.died.items()))
+                return rest
             if self.progress and time.monotonic() >= next_progress:
                 next_progress += 5.0
                 st = self.last_stats.get(clock_name)
@@ -190,7 +200,7 @@ class Launcher:
             pending = [n for n, p in self.procs.items() if p.proc.poll() is None]
             for n, p in self.procs.items():
                 rc = p.proc.poll()
-                if rc not in (None, 0):
+                if rc not in (None, 0) and n not in self.died:
                     return n, rc
             if not pending:
                 return None

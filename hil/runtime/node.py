@@ -171,11 +171,12 @@ class _Mailbox:
             self.max_k = max(self.max_k, msg.k)
             self.cond.notify_all()
 
-    def wait_for(self, m: int, timeout_s: float, stop: threading.Event) -> bool:
+    def wait_for(self, m: int, timeout_s: float, stop: threading.Event, alive=lambda: True) -> bool:
+        """Wait for a reply with k >= m; False on timeout, stop, or when the source is no longer alive."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while self.max_k < m:
-                if stop.is_set():
+                if stop.is_set() or not alive():
                     return False
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -219,8 +220,30 @@ class ClockNode(NodeBase):
                 rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3), b.put(msg)), expect_type=inp.mtype)
         pubs = rt.publishers(self.outputs())
         self.setup(rt)
-        rt.declare_ready()
+        self.alive: set[str] = set()   # nodes whose liveliness token is present (updated by zenoh's thread)
+        self.lost: set[str] = set()    # required nodes that were alive and are gone (read by step())
+
+        def _on_alive(name, up):
+            if up:
+                self.alive.add(name)
+                if name in self.lost:
+                    self.lost.discard(name)
+                    rt.event("warning", "node_back", f"node '{name}' is alive again")
+                    for b in boxes.values():  # wake a waiting step
+                        with b.cond:
+                            b.cond.notify_all()
+            else:
+                self.alive.discard(name)
+                if rt.stats.state == "run" and name in others:
+                    self.lost.add(name)
+                    rt.event("error", "node_lost", f"node '{name}' lost its liveliness token")
+                    for b in boxes.values():
+                        with b.cond:
+                            b.cond.notify_all()
+
         others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
+        rt.bus.watch_alive(_on_alive)
+        rt.declare_ready()
         missing = rt.bus.wait_alive(others, ctx.cfg["run"]["start_timeout_s"])
         if missing:
             raise NodeError(
@@ -253,9 +276,14 @@ class ClockNode(NodeBase):
                     continue
                 due = m % inp.period == 0
                 box = boxes[inp.key]
-                if due and not realtime and not box.wait_for(m, reply_timeout, rt.stop):
+                src = inp.key.split("/")[0]
+                if due and not realtime and src not in self.lost and not box.wait_for(
+                        m, reply_timeout, rt.stop, lambda s=src: s not in self.lost):
                     if rt.stop.is_set():
                         break
+                    if src in self.lost:  # a lost node's inputs are held, not waited for
+                        rt.stats.stale_inputs += 1
+                        continue
                     raise NodeError(f"lockstep: no reply on {inp.key} for step {m} within {reply_timeout} s; "
                                     f"is node '{inp.key.split('/')[0]}' alive and subscribed? (run.reply_timeout_s)")
                 msg = box.take_upto(m)
@@ -289,34 +317,40 @@ class Responder(NodeBase):
         raise NotImplementedError
 
     def run(self, rt: "Runtime") -> None:
-        q: queue.Queue = queue.Queue()
+        """Handle each message in the subscriber's callback (no thread hand-off on the exchange path), one at a
+        time; the main thread only waits for the end of the run."""
         prefix = f"hil/{self.ctx.run_id}/"
+        lock = threading.Lock()
+        pubs: dict = {}
+
+        def _on(key, msg, recv_ns):
+            with lock:
+                if rt.stop.is_set():
+                    return
+                rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
+                t0 = time.perf_counter_ns()
+                try:
+                    out = self.handle(key[len(prefix):], msg)
+                except (ValueError, ArithmeticError) as e:  # bad content that passed the wire checks: count, go on
+                    from hil.runtime.wire import WireError
+
+                    rt.bus.rejects.reject(WireError("handler", f"{type(e).__name__}: {e}"), key)
+                    return
+                rt.publish(pubs, out, msg.k, msg.t_s)
+                rt.stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)
+                rt.stats.steps += 1
+                rt.stats.t_s = msg.t_s
+
+        pubs.update(rt.publishers(self.outputs()))
         for rel, mtype in self.subscriptions().items():
-            rt.bus.subscribe(prefix + rel, lambda key, msg, recv_ns: q.put((key, msg, recv_ns)), expect_type=mtype)
-        pubs = rt.publishers(self.outputs())
+            rt.bus.subscribe(prefix + rel, _on, expect_type=mtype)
         self.setup(rt)
         rt.declare_ready()
         rt.stats.state = "run"
-        while True:
-            try:
-                key, msg, recv_ns = q.get(timeout=0.05)
-            except queue.Empty:
-                if rt.stop.is_set() or rt.run_over.is_set():
-                    break
-                continue
-            rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
-            t0 = time.perf_counter_ns()
-            try:
-                out = self.handle(key[len(prefix):], msg)
-            except (ValueError, ArithmeticError) as e:  # bad content that passed the wire checks: count, go on
-                from hil.runtime.wire import WireError
-
-                rt.bus.rejects.reject(WireError("handler", f"{type(e).__name__}: {e}"), key)
-                continue
-            rt.publish(pubs, out, msg.k, msg.t_s)
-            rt.stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)
-            rt.stats.steps += 1
-            rt.stats.t_s = msg.t_s
+        while not (rt.stop.wait(0.05) or rt.run_over.is_set()):
+            pass
+        with lock:  # a handler in progress finishes before the node reports and closes
+            rt.stop.set()
 
 
 class Runtime:
@@ -331,6 +365,7 @@ class Runtime:
         self.fifo = False
         self._stats_pub = self.bus.publisher("stats", "stats", "record")
         self._control_pub = self.bus.publisher("control", "control", "record")
+        self._event_pub = self.bus.publisher("event", "event", "record")
         self.bus.subscribe(f"hil/{ctx.run_id}/*/control", self._on_control, expect_type="control")
 
     def _on_control(self, key, msg, recv_ns):
@@ -338,7 +373,14 @@ class Runtime:
             self.run_over.set()
 
     def publishers(self, outputs: dict[str, Output]) -> dict:
-        return {sig: self.bus.publisher(sig, o.mtype, o.qos) for sig, o in outputs.items()}
+        return {sig: (self._event_pub if sig == "event" else self.bus.publisher(sig, o.mtype, o.qos))
+                for sig, o in outputs.items()}
+
+    def event(self, level: str, code: str, text: str) -> None:
+        """Publish an event (recorded; the launcher shows warnings and errors)."""
+        log.log(logging.ERROR if level == "error" else logging.WARNING if level == "warning" else logging.INFO,
+                "event %s: %s", code, text)
+        self._event_pub.send({"level": level, "code": code, "text": text}, self.stats.steps, self.stats.t_s)
 
     def publish(self, pubs: dict, out: dict | None, k: int, t_s: float) -> None:
         for sig, body in (out or {}).items():
