@@ -74,6 +74,8 @@ class EmtNode(ClockNode):
         "tsa": Spec(str, "tsa", "TSA node name"),
         "fdne": Spec(str, "fdne", "FDNE node name"),
         "controller": Spec(str, "controller", "controller node name ('' = no controller: pitch held)"),
+        "fdne_reply_every": Spec(int, 10, "the FDNE node's status period [exchange steps] (its reply_every)",
+                                 lo=1, hi=100000),
         "controller_period_steps": Spec(int, 10, "controller period [exchange steps] (10 = 100 Hz at 1 kHz)",
                                         lo=1, hi=100000),
         "wind": Spec(dict, {}, "wind per turbine name (hil.wind config: mean_mps, turbulence, events, csv); key "
@@ -84,6 +86,9 @@ class EmtNode(ClockNode):
         "safety_timeout_s": Spec(float, 0.1, "no fresh pitch command for this long [s of simulated time] (or the "
                                  "controller's liveliness token gone) switches to the local safety controller",
                                  lo=0.001, hi=60.0),
+        "wind_fade_in_s": Spec(float, 5.0, "turbulence and gusts fade in linearly over this time [s] from the wind at "
+                               "t = 0 = the source's mean, so the run starts at the power-flow operating point",
+                               lo=0.0, hi=3600.0),
         "trim_pitch": Spec(bool, True, "above rated wind at t = 0, start at the pitch that holds rated speed and power "
                            "(the steady state a pitch controller keeps), not at the overspeed equilibrium of pitch 0"),
     }
@@ -129,7 +134,7 @@ class EmtNode(ClockNode):
             self.wind[w] = WindSource.from_config(wc, where=f"wind.{w}")
         if params["trim_pitch"]:
             for t in self.sa_cfg["turbines"]:
-                t["wind_mps"] = self.wind[t["name"]].speed_mps(0.0)
+                t["wind_mps"] = self.wind_mps(t["name"], 0.0)
                 t["pitch_deg"] = trim_pitch_deg(t, self.sa_cfg.get("f0_hz", 60.0))
         self.fdne_on = params["boundary_model"] == "fdne"
         self.period = params["controller_period_steps"]
@@ -148,7 +153,8 @@ class EmtNode(ClockNode):
     def inputs(self):
         ins = []
         if self.fdne_on:
-            ins += [Input(f"{self.params['tsa']}/norton", "norton"), Input(f"{self.params['fdne']}/status", "fdne_status")]
+            ins += [Input(f"{self.params['tsa']}/norton", "norton"),
+                    Input(f"{self.params['fdne']}/status", "fdne_status", period=self.params["fdne_reply_every"])]
         if self.params["controller"]:
             ins += [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period) for w in self.wtgs]
         return ins
@@ -156,7 +162,7 @@ class EmtNode(ClockNode):
     def outputs(self):
         out = {"boundary": Output("boundary", "loop"), "event": Output("event")}
         if self.fdne_on:
-            out["vi"] = Output("vi_block", "loop")
+            out["vi"] = Output("vi_block", "record")   # monitored, not waited for each step: no express flush
         for w in self.wtgs:
             out[f"turbine/{w}"] = Output("turbine", "loop")
             out[f"wind/{w}"] = Output("wind")
@@ -217,6 +223,15 @@ class EmtNode(ClockNode):
                 bd["fdne"] = coeffs
         cfg["fdne_max_order"] = max(cfg.get("fdne_max_order", 8), max(len(b["a"]) for b in bodies))
 
+    def wind_mps(self, wtg: str, t_s: float) -> float:
+        """Hub-height wind of a turbine: the source, its deviation from the mean faded in over wind_fade_in_s."""
+        src = self.wind[wtg]
+        v = src.speed_mps(t_s)
+        fade = self.params["wind_fade_in_s"]
+        if fade > 0 and t_s < fade and src.csv is None:
+            v = src.mean_mps + (v - src.mean_mps) * max(t_s, 0.0) / fade
+        return float(v)
+
     def _event(self, level, code, text):
         if self._rt is not None:
             self._rt.event(level, code, text)
@@ -224,7 +239,7 @@ class EmtNode(ClockNode):
     # --- one exchange
     def step(self, k, t_s, inputs):
         p = self.params
-        sa_in = {"wind_mps": {w: self.wind[w].speed_mps(t_s) for w in self.wtgs}}
+        sa_in = {"wind_mps": {w: self.wind_mps(w, t_s) for w in self.wtgs}}
         if self.fdne_on:
             nort = inputs.get(f"{p['tsa']}/norton")
             if nort is not None:

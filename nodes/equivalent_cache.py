@@ -17,10 +17,14 @@ PARAMS = {
 
 
 def cache_path(params: dict) -> Path:
+    """Cache file named by a hash of the reduction config, the code that builds it and the case data."""
     import hil
 
-    raw = Path(params["reduce_config"]).read_bytes()
-    h = hashlib.sha256(raw + hil.__version__.encode()).hexdigest()[:16]
+    h = hashlib.sha256(Path(params["reduce_config"]).read_bytes() + hil.__version__.encode())
+    root = Path(hil.__file__).parent
+    for f in sorted([*root.glob("reduce/*.py"), *root.glob("grid/*.py"), *root.glob("grid/cases/*")]):
+        h.update(f.read_bytes())
+    h = h.hexdigest()[:16]
     return Path(params["cache_dir"]) / f"{Path(params['reduce_config']).stem}-{h}.equivalent.json"
 
 

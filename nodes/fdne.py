@@ -3,7 +3,8 @@
 - serves the model (queryable hil/<run>/fdne/model, one reply per FDNE) that the EMT node fetches at start and then
   evaluates inside every EMT step;
 - receives the boundary v/i sample blocks every exchange (hil/<run>/<emt>/vi) and monitors the model: the
-  one-step-ahead prediction error of the recursion on the measured samples (equation error), replying fdne_status;
+  one-step-ahead prediction error of the recursion on the measured samples (equation error), replying fdne_status
+  every `reply_every` exchanges (RMS over the blocks since the last reply);
 - publishes updated coefficients when a configured topology change requires them (`updates`: at t_s, switch to the
   FDNE of another equivalent), in the status reply, applied by the EMT node from the next step on.
 """
@@ -46,6 +47,8 @@ class FdneNode(Responder):
     PARAMS = {
         **equivalent_cache.PARAMS,
         "emt": Spec(str, "emt", "node publishing the boundary v/i blocks"),
+        "reply_every": Spec(int, 10, "status replies (and coefficient updates) every this many exchanges; every block "
+                            "is monitored", lo=1, hi=100000),
         "updates": Spec(list, [], "topology changes: {t_s, equivalent} (an equivalent file with the post-change FDNE)",
                         item=dict),
     }
@@ -69,6 +72,8 @@ class FdneNode(Responder):
         ports = [p for f in self.fdnes for p in f.ports]
         self.port_cols = {p: j for j, p in enumerate(ports)}
         self.tail_v = self.tail_i = None
+        self.err2 = self.tot2 = 0.0
+        self.size = 0
 
     def _model_bodies(self):
         return [{"model": self.model, "index": j, "count": len(self.fdnes), "dt_s": f.dt_s,
@@ -102,7 +107,15 @@ class FdneNode(Responder):
                 tot2 += float(np.sum(meas ** 2))
         self.tail_v = {f.ports[0]: v[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
         self.tail_i = {f.ports[0]: i[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
-        size = max(1, v.size)
+        self.err2 += err2
+        self.tot2 += tot2
+        self.size += v.size
+        if msg.k % self.params["reply_every"]:
+            return {}
+        size = max(1, self.size)
+        err2, tot2 = self.err2, self.tot2
+        self.err2 = self.tot2 = 0.0
+        self.size = 0
         out = {"status": {"err_rms_pu": (err2 / size) ** 0.5, "i_rms_pu": (tot2 / size) ** 0.5, "model": self.model,
                           "updated": False}}
         if self.updates and msg.t_s + 1e-9 >= self.updates[0]["t_s"]:

@@ -188,6 +188,9 @@ def run_scenario_bench(config_path: str, mode: str, duration_s: float, overrides
                                                 "latency_us_p99")} for k, v in s["nodes"].items() if v}}
     # run time excluding start-up: the clock's steps over the wall time between its first and last step
     res["speedup_x_realtime"] = duration_s / s["wall_s"] if s["wall_s"] else 0.0
+    run_wall = clock.get("run_wall_s") or 0.0
+    res["stepping_wall_s"] = run_wall
+    res["stepping_speedup_x_realtime"] = duration_s / run_wall if run_wall else 0.0
     if record and rc == 0:
         res["recorded_messages"] = _count_mcap(str(tmp / "bench.mcap"))
     return res
@@ -199,7 +202,8 @@ def cmd_bench_scenario(args) -> int:
         print(json.dumps(res))
         return 0 if res["rc"] == 0 else 1
     print(f"{args.mode}: {res['config']} {res['duration_s']:.0f} s simulated in {res['wall_s']:.1f} s wall "
-          f"(incl. start-up) = {res['speedup_x_realtime']:.2f}x real time, delay {res['delay_steps']} step(s)")
+          f"(incl. start-up) = {res['speedup_x_realtime']:.2f}x real time; stepping {res['stepping_wall_s']:.1f} s = "
+          f"{res['stepping_speedup_x_realtime']:.2f}x; delay {res['delay_steps']} step(s)")
     print(f"  clock: {res['steps']} steps, deadline misses {res['deadline_misses']} ({res['deadline_miss_pct']:.3f} %),"
           f" stale inputs {res['stale_inputs']} ({res['stale_input_pct']:.3f} %), lateness p99 "
           f"{res['lateness_us_p99']:.0f} us")

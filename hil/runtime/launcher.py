@@ -118,6 +118,21 @@ class Launcher:
         env = self._env()
         if not busmod.connect_endpoints(self.cfg["bus"]):
             self._start_router(env)
+        try:
+            failed, t_start = self._run_nodes(env)
+        finally:
+            if self.router is not None:
+                self.router.signal(signal.SIGINT)
+                if self.router.wait(3.0) is None:
+                    self.router.signal(signal.SIGKILL)
+        self.wall_s = time.monotonic() - t_start
+        self.failed = failed
+        self.print_summary(failed)
+        if failed:
+            return 1
+        return 130 if self.interrupted else 0
+
+    def _run_nodes(self, env: dict):
         cfg_path = self.log_dir / "resolved.json"
         cfg_path.write_text(json.dumps({k: self.cfg[k] for k in ("run", "bus", "nodes", "meta")}, indent=1))
         run_id = self.cfg["run"]["id"]
@@ -148,16 +163,7 @@ class Launcher:
             signal.signal(signal.SIGTERM, old_term)
             time.sleep(0.1)
             self.session.close()
-            if self.router is not None:
-                self.router.signal(signal.SIGINT)
-                if self.router.wait(3.0) is None:
-                    self.router.signal(signal.SIGKILL)
-        self.wall_s = time.monotonic() - t_start
-        self.failed = failed
-        self.print_summary(failed)
-        if failed:
-            return 1
-        return 130 if self.interrupted else 0
+        return failed, t_start
 
     def _on_interrupt(self, signum, frame):
         self.interrupted = True

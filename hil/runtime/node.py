@@ -111,6 +111,8 @@ class Stats:
         self.deadline_misses = 0
         self.stale_inputs = 0
         self.t_s = 0.0          # simulated time of the last step (clock) or of the last handled message
+        self.run_start_ns = 0   # monotonic time of the first step / message, for run_wall_s
+        self.run_end_ns = 0
 
     def body(self, bus: busmod.Bus, final: bool) -> dict:
         last = None if final else self.WINDOW
@@ -124,6 +126,7 @@ class Stats:
             "lateness_us_p50": z50, "lateness_us_p99": z99, "lateness_us_max": zmax,
             "deadline_misses": self.deadline_misses, "stale_inputs": self.stale_inputs,
             "rejected": dict(bus.rejects.counts), "published": dict(bus.published), "received": dict(bus.received),
+            "run_wall_s": (self.run_end_ns - self.run_start_ns) / 1e9 if self.run_start_ns else 0.0,
         }
 
 
@@ -301,6 +304,9 @@ class ClockNode(NodeBase):
             rt.stats.compute_us.add((t1 - t0) / 1e3)
             rt.stats.steps += 1
             rt.stats.t_s = k * dt
+            rt.stats.run_end_ns = time.monotonic_ns()
+            if k == 0:
+                rt.stats.run_start_ns = rt.stats.run_end_ns
             if realtime and time.monotonic_ns() > pacer.deadline_ns(k + 1):
                 rt.stats.deadline_misses += 1
         rt.send_control("stop", reason)
@@ -410,6 +416,9 @@ def run_node(name: str, cfg: dict) -> int:
                               f"(nodes: {', '.join(cfg['nodes'])}); fix: give a node name")
         name = of_kind[0]
     ctx = Context.from_config(cfg)
+    # zenoh's callback threads and the node's main thread share the GIL: a short switch interval (default 5 ms)
+    # keeps a reply from waiting behind a compute step
+    sys.setswitchinterval(1e-4)
     params = cfg["nodes"][name]
     cls = registry.resolve(params["kind"])
     node = cls(name, params, ctx)                      # configure

@@ -20,6 +20,7 @@ import time
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
+import msgpack
 from mcap.writer import CompressionType, Writer
 
 from hil.runtime import wire
@@ -87,11 +88,16 @@ class McapRecorder:
         return cid
 
     def write(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """Record one sample. Only the header is checked here (the type picks the channel and its schema): the
+        recorder keeps up with the bus; consumers validate bodies."""
         try:
-            msg = wire.decode(payload)
-            mtype, pub_ns, seq = msg.type, msg.wall_ns, msg.seq
-            self.last_t_s = max(self.last_t_s, msg.t_s)
-        except wire.WireError:
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            mtype, pub_ns, seq, t_s = obj["type"], obj["wall_ns"], obj["seq"], obj["t_s"]
+            if obj.get("v") != wire.SCHEMA_VERSION or mtype not in wire.MESSAGE_TYPES or not (
+                    isinstance(pub_ns, int) and isinstance(seq, int) and isinstance(t_s, (int, float))):
+                raise ValueError(mtype)
+            self.last_t_s = max(self.last_t_s, float(t_s))
+        except Exception:  # anything undecodable: recorded as sent, on a channel without schema
             mtype, pub_ns, seq = None, recv_ns, 0
             self.invalid += 1
         cid = self._channel(key, mtype)
