@@ -162,6 +162,16 @@ def register(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=lambda a: __import__("hil.metrics", fromlist=["x"]).cmd_metrics(a))
 
+    p = sub.add_parser("report", help="compare pitch controllers: the paper's figures and a metrics table")
+    p.add_argument("files", nargs="*", help="recordings (MCAP), one per controller")
+    p.add_argument("--config", help="or: run this scenario once per controller first")
+    p.add_argument("--controllers", default="str,pi,none", help="with --config: comma-separated controllers")
+    p.add_argument("--duration", type=float, help="with --config: override run.duration_s")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="with --config: override run.mode")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="with --config: config overrides")
+    p.add_argument("--out", required=True, help="output folder (report.md, PNG figures, metrics.json)")
+    p.set_defaults(func=lambda a: __import__("hil.report", fromlist=["x"]).cmd_report(a))
+
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
 

@@ -8,7 +8,7 @@ per curve, grouped by panel (entity path = panel/curve), on the timeline `sim_ti
   /pitch/<wtg>, /pitch/<wtg>_cmd ; /pitch_rate/<wtg>                    pitch [deg] and its rate [deg/s]
   /mech_torque/<wtg> ; /voltage/<wtg>_pcc, /voltage/<wtg>_boundary      T_mech [pu]; voltages [pu]
   /str_gains/<wtg>_kp|ki|kd ; /str_model/<wtg>_a1|a2|b1|b2               controller telemetry
-  /tsa/<signal>/<field>                                                 TSA node signals (machine speeds, voltages)
+  /tsa_speed/<machine>, /tsa_voltage/bus<id>                            TSA machine speeds, retained-bus voltages
   /timing/<node>/<figure>                                               latency, lateness, stale inputs, misses
   /other/<node>/<signal>/<field>                                        every other numeric field
 
@@ -34,7 +34,8 @@ OMEGA_LIMIT_PU = 1.25
 PANELS = [
     ("rotor_speed", "Rotor speed [pu] (limit 1.25)"), ("active_power", "Active power [MW]"),
     ("pitch", "Pitch angle [deg]"), ("pitch_rate", "Pitch rate [deg/s]"), ("mech_torque", "Mechanical torque [pu]"),
-    ("voltage", "PCC and boundary voltage [pu]"), ("tsa", "TSA machines and buses"),
+    ("voltage", "PCC and boundary voltage [pu]"), ("tsa_speed", "TSA machine speeds [pu]"),
+    ("tsa_voltage", "Retained-bus voltages [pu]"),
     ("str_gains", "Controller gains"), ("str_model", "Identified model"), ("timing", "Timing per node"),
 ]
 TIMING_FIELDS = ("latency_us_p50", "latency_us_p99", "lateness_us_p99", "compute_us_p99", "stale_inputs",
@@ -98,6 +99,12 @@ class Converter:
                 self._put(f"/str_gains/{w}_{g}", t, b.get(g))
             for g in ("a1", "a2", "b1", "b2"):
                 self._put(f"/str_model/{w}_{g}", t, b.get(g))
+        elif msg.type == "tsa_machines":
+            for n, w in zip(b["names"].split(","), b["speed_pu"]):
+                self._put(f"/tsa_speed/{n.replace('+', '_')}", t, w)
+        elif msg.type == "tsa_buses":
+            for n, v in zip(b["names"].split(","), b["v_mag_pu"]):
+                self._put(f"/tsa_voltage/bus{n}", t, v)
         elif msg.type == "stats":
             for f in TIMING_FIELDS:
                 self._put(f"/timing/{node}/{f}", t, b.get(f))
