@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 
@@ -19,6 +20,11 @@ def _load(args):
         sink, path = ("save", view[5:]) if view.startswith("save:") else (view, "")
         overrides.append(f'nodes.viewer={{kind="viewer", required=false, sink="{sink}", path="{path}"}}')
     ctrl = getattr(args, "controller", None)
+    if ctrl is None and hasattr(args, "controller"):
+        ctrl = os.environ.get("HIL_CONTROLLER") or None   # docker-compose passes the choice to every service
+        if ctrl not in (None, "str", "pi", "none", "external"):
+            raise __import__("hil.runtime.config", fromlist=["x"]).ConfigError(
+                f"HIL_CONTROLLER={ctrl!r}: allowed str, pi, none, external")
     if ctrl == "external":
         overrides.append('nodes.controller={kind="external", hint="e.g. python nodes/controller_template.py"}')
     elif ctrl:
@@ -61,6 +67,33 @@ def cmd_router(args) -> int:
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
     bus.run_router(args.listen, {"lease_ms": args.lease_ms}, stop)
+    return 0
+
+
+def cmd_status(args) -> int:
+    """Which nodes of a run are alive on the bus (exit 1 if a named node is not): docker health checks use it."""
+    from hil.runtime import bus
+
+    cfg = {"connect": [args.connect] if args.connect else [], "mode": "client"}
+    if not bus.connect_endpoints(cfg):
+        cfg["connect"] = [f"tcp/127.0.0.1:{bus.DEFAULT_ROUTER_PORT}"]
+    try:
+        b = bus.Bus(args.run, "status", cfg, mode="client")
+    except Exception as e:
+        print(f"hil status: cannot reach the bus at {bus.connect_endpoints(cfg)} ({e})", file=sys.stderr)
+        return 1
+    try:
+        alive = b.alive_nodes()
+    finally:
+        b.close()
+    if args.json:
+        print(json.dumps({"run": args.run, "alive": sorted(alive)}))
+    else:
+        print(f"run '{args.run}': alive: {', '.join(sorted(alive)) or 'none'}")
+    missing = [n for n in args.node or [] if n not in alive]
+    if missing:
+        print(f"hil status: not alive: {', '.join(missing)}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -171,6 +204,13 @@ def register(sub):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="with --config: config overrides")
     p.add_argument("--out", required=True, help="output folder (report.md, PNG figures, metrics.json)")
     p.set_defaults(func=lambda a: __import__("hil.report", fromlist=["x"]).cmd_report(a))
+
+    p = sub.add_parser("status", help="the nodes of a run alive on the bus (health checks)")
+    p.add_argument("--run", required=True, help="run id")
+    p.add_argument("--node", action="append", help="exit 1 unless this node is alive (repeatable)")
+    p.add_argument("--connect", help="zenoh endpoint (default HIL_ZENOH_CONNECT or tcp/127.0.0.1:7447)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
