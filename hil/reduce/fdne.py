@@ -270,13 +270,11 @@ def _stabilise(a, r_max):
 
 
 def min_passivity_eig(a, b, dt_s, n_points: int = 20000) -> tuple:
-    """Minimum eigenvalue of Re Y = (Y + Y^H)/2 on the unit circle (0 .. Nyquist) and its frequency."""
-    f = np.linspace(0.0, 0.5 / dt_s, n_points)
-    Y = fdne_response(a, b, f, dt_s)
-    H = 0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2)))
-    ev = np.linalg.eigvalsh(H)[:, 0]
-    k = int(np.argmin(ev))
-    return float(ev[k]), float(f[k])
+    """Minimum eigenvalue of Re Y = (Y + Y^H)/2 on the unit circle (0 .. Nyquist, grid plus local refinement around
+    the lowest minima) and its frequency."""
+    f, lam, _ = _min_eig_refined(a, b, dt_s, n_points)
+    k = int(np.argmin(lam))
+    return float(lam[k]), float(f[k])
 
 
 @dataclass
@@ -339,9 +337,7 @@ def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
     """Make min eig Re Y(e^{jw dt}) >= 0 on the unit circle by adding a passive term D H(z) I, H = 1 (constant
     conductance) or a first-order high-pass with corner fc >= the band top (chosen to disturb the band least).
     The order grows by one for a high-pass term. Returns (a, b, D, fc_hz or 0)."""
-    f = np.linspace(0.0, 0.5 / dt_s, n_points)
-    Y = fdne_response(a, b, f, dt_s)
-    ev = np.linalg.eigvalsh(0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2))))[:, 0]
+    f, ev, _ = _min_eig_refined(a, b, dt_s, n_points)
     if ev.min() >= 0:
         return a, b, 0.0, 0.0
     N = b.shape[1]
@@ -388,11 +384,31 @@ def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
     return a2, b2, D, fc
 
 
-def _violations(a, b, dt_s, n_points):
-    f = np.linspace(0.0, 0.5 / dt_s, n_points)
+def _min_eig_refined(a, b, dt_s, n_points, n_refine=40):
+    """Smallest eigenvalue of Re Y on the unit circle: a grid of n_points over 0 .. Nyquist, then a 64-point local
+    grid around each of the n_refine lowest local minima (narrow dips between grid points are found).
+    Returns (f, lam, U) of the grid points and the refined points together, sorted by frequency."""
+    fny = 0.5 / dt_s
+    f = np.linspace(0.0, fny, n_points)
     Y = fdne_response(a, b, f, dt_s)
     ev, U = np.linalg.eigh(0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2))))
     lam = ev[:, 0]
+    loc = np.where((lam <= np.r_[np.inf, lam[:-1]]) & (lam <= np.r_[lam[1:], np.inf]))[0]
+    loc = loc[np.argsort(lam[loc])[:n_refine]]
+    h = fny / (n_points - 1)
+    if loc.size:
+        fr = np.clip((f[loc][:, None] + h * np.linspace(-1.0, 1.0, 64)[None, :]).ravel(), 0.0, fny)
+        Yr = fdne_response(a, b, fr, dt_s)
+        evr, Ur = np.linalg.eigh(0.5 * (Yr + np.conj(np.swapaxes(Yr, 1, 2))))
+        f = np.r_[f, fr]
+        lam = np.r_[lam, evr[:, 0]]
+        U = np.concatenate([U, Ur])
+    o = np.argsort(f, kind="stable")
+    return f[o], lam[o], U[o]
+
+
+def _violations(a, b, dt_s, n_points, max_points: int = 12):
+    f, lam, U = _min_eig_refined(a, b, dt_s, n_points)
     bad = np.where(lam < 0)[0]
     if bad.size == 0:
         return f, lam, []
@@ -403,14 +419,15 @@ def _violations(a, b, dt_s, n_points):
         if lam[k] <= lam[lo] and lam[k] <= lam[hi]:
             picks.add(k)
     picks |= {int(bad[0]), int(bad[-1])}
+    picks = sorted(picks, key=lambda k: lam[k])[:max_points]
     return f, lam, [(float(f[k]), float(lam[k]), U[k][:, 0]) for k in sorted(picks)]
 
 
-def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_iter=40, y_target=None):
+def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_iter=15, y_target=None):
     """Passivity by numerator perturbation (fixed poles; cf. Gustavsen's residue perturbation): minimise the
     in-band relative change sum_f ||dY(f)||^2 / ||Y(f)||^2 subject to u^H Re dY(f_v) u >= -lambda_v + margin at the
     violating local minima f_v (u: eigenvector of the smallest eigenvalue lambda_v of Re Y). Constraints accumulate
-    over iterations (solved as heavily weighted equalities). The perturbation keeps b[m] symmetric.
+    over iterations; each iteration is a quadratic programme (SLSQP). The perturbation keeps b[m] symmetric.
     y_target = (f0_hz, Y0): also make Y(f0) equal Y0 exactly (fundamental-frequency match). Returns (b, passive)."""
     N = b.shape[1]
     n1 = b.shape[0]
@@ -457,6 +474,7 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
         if not viol and not (first and eq_C):
             return bb, True
         first = False
+        x_now = np.concatenate([(bb - b)[:, p, q] for p, q in pairs])
         for fv, lam, u in viol:
             ph = basis([fv])[0]
             row = np.zeros(npar)
@@ -465,13 +483,9 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
                 row[k * n1:(k + 1) * n1] = np.real(coef * ph)
             cons_C.append(row)
             # required total change from the original b at this point: current margin deficit + earlier changes
-            x_now = np.concatenate([(bb - b)[:, p, q] for p, q in pairs])
             cons_d.append(float(row @ x_now) - lam + margin)
-        C = np.array(cons_C + eq_C).reshape(-1, npar); d = np.array(cons_d + eq_d)
-        scale = 1e3 * np.sqrt(np.mean(np.sum(M ** 2, axis=1))) / max(np.sqrt(np.mean(np.sum(C ** 2, axis=1))), 1e-300)
-        A_ls = np.vstack([M, scale * C])
-        rhs = np.r_[np.zeros(M.shape[0]), scale * d]
-        x = np.linalg.lstsq(A_ls, rhs, rcond=None)[0]
+        x = _qp(M, np.array(cons_C).reshape(-1, npar), np.array(cons_d), np.array(eq_C).reshape(-1, npar),
+                np.array(eq_d), x_now)
         bb = b.copy()
         for k, (p, q) in enumerate(pairs):
             bb[:, p, q] += x[k * n1:(k + 1) * n1]
@@ -479,6 +493,26 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
                 bb[:, q, p] += x[k * n1:(k + 1) * n1]
     _, _, viol = _violations(a, bb, dt_s, n_points)
     return bb, not viol
+
+
+def _qp(M, C, d, E, e, x0):
+    """min ||M x||^2 subject to C x >= d and E x = e (SLSQP; falls back to weighted least squares)."""
+    from scipy.optimize import minimize
+    Q = M.T @ M
+    sc = 1.0 / max(np.max(np.abs(np.diag(Q))), 1e-300)
+    Q = Q * sc
+    cons = []
+    if C.size:
+        cons.append({"type": "ineq", "fun": lambda x: C @ x - d, "jac": lambda x: C})
+    if E.size:
+        cons.append({"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E})
+    res = minimize(lambda x: float(x @ Q @ x), x0, jac=lambda x: 2 * Q @ x, constraints=cons, method="SLSQP",
+                   options={"maxiter": 200, "ftol": 1e-12})
+    if res.success or np.all(C @ res.x - d >= -1e-9):
+        return res.x
+    A = np.vstack([M, 1e3 * np.vstack([C, E])]) if E.size else np.vstack([M, 1e3 * C])
+    rhs = np.r_[np.zeros(M.shape[0]), 1e3 * np.r_[d, e]]
+    return np.linalg.lstsq(A, rhs, rcond=None)[0]
 
 
 def _prefilter(x, rho):

@@ -14,3 +14,12 @@ def kundur_built():
     cfg = ReduceConfig.load(os.path.join(CONFIGS, "kundur.toml"))
     eq, extras = build_equivalent(cfg)
     return cfg, eq, extras
+
+
+@pytest.fixture(scope="session")
+def ieee39_built():
+    from hil.reduce.config import ReduceConfig
+    from hil.reduce.equivalent import build_equivalent
+    cfg = ReduceConfig.load(os.path.join(CONFIGS, "ieee39.toml"))
+    eq, extras = build_equivalent(cfg)
+    return cfg, eq, extras
