@@ -63,6 +63,17 @@ class Fdne:
         from .fdne import fdne_response
         return fdne_response(self.a, self.b, f_hz, self.dt_s)
 
+    def emt_port_coeffs(self, port) -> dict:
+        """Row `port` (a boundary bus id) in the hil.emt Port/set_fdne layout (per unit): {"a", "b" (taps 1..n),
+        "b0", "b_mutual" {bus: taps}, "b0_mutual" {bus: b0}, "units": "pu"}."""
+        p = self.ports.index(int(port))
+        out = {"a": self.a.tolist(), "b": self.b[1:, p, p].tolist(), "b0": float(self.b[0, p, p]), "units": "pu"}
+        others = [q for q in range(len(self.ports)) if q != p]
+        if others:
+            out["b_mutual"] = {self.ports[q]: self.b[1:, p, q].tolist() for q in others}
+            out["b0_mutual"] = {self.ports[q]: float(self.b[0, p, q]) for q in others}
+        return out
+
     def to_dict(self):
         d = {"dt_s": self.dt_s, "ports": self.ports, "a": self.a.tolist(), "b": self.b.tolist()}
         d.update(self.info)

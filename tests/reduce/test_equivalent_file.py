@@ -133,3 +133,15 @@ def test_cli_reduce_bad_config_exit_code(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil", "reduce", str(cfg)], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 2 and "not in case" in r.stderr
+
+
+def test_emt_port_layout_reproduces_the_recursion(kundur_built):
+    """The hil.emt layout (b0 separate, taps 1..n) is the same recursion as the file's b (n+1, N, N)."""
+    from hil.emt.solver import fdne_admittance
+    _, eq, _ = kundur_built
+    fd = eq.fdnes[0]
+    c = fd.emt_port_coeffs(10)
+    for f in (5.0, 60.0, 700.0):
+        y = fdne_admittance(c["a"], c["b"], c["b0"], 2 * np.pi * f, fd.dt_s)
+        # rel 1e-8: the two evaluations differ in rounding order only (direct form is sensitive near z = 1)
+        assert y == pytest.approx(complex(fd.response([f])[0, 0, 0]), rel=1e-8)
