@@ -23,7 +23,7 @@ QUANTITIES = [  # (file stem, y label, series key)
     ("pitch_rate", "pitch rate [deg/s]", "pitch_rate_deg_s"),
     ("mech_torque", "mechanical torque [pu]", "t_mech_pu"),
     ("pcc_voltage", "PCC voltage [pu]", "v_pcc_pu"),
-    ("sync_rel_speed", "relative speed of the synchronous generators [pu]", "rel_speed_pu"),
+    ("sync_rel_speed", "relative speed [pu]", "rel_speed_pu"),
 ]
 TABLE_FIELDS = ("omega_r_max_pu", "s_above_1_25_pu", "p_e_max_mw", "p_e_max_mw_outside_fault", "s_above_rated",
                 "pitch_rate_max_deg_s", "pitch_travel_deg", "t_mech_max_pu", "v_pcc_min_pu", "v_pcc_max_pu",
@@ -89,7 +89,8 @@ def figures(runs: dict[str, dict], out_dir: Path) -> list[str]:
         if key == "rel_speed_pu":
             machines = next((r["machines"] for r in runs.values() if r["machines"]), "")
             if "," in machines:
-                label = f"{label}: {machines.split(',')[-1]} - {machines.split(',')[0]}"
+                ax.set_title(f"relative speed of the synchronous generators: {machines.split(',')[-1]} - "
+                             f"{machines.split(',')[0]}", fontsize=9)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

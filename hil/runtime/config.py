@@ -43,7 +43,10 @@ RUN_SPEC = {
     "seed": Spec(int, 0, "random seed of every stochastic part (noise, turbulence)", lo=0, hi=2**63 - 1),
     "record": Spec(str, "", "MCAP file to record every message to ('' = no recording)"),
     "start_timeout_s": Spec(float, 30.0, "how long the clock node waits for the other nodes to be alive [s]", lo=0.1, hi=3600),
-    "reply_timeout_s": Spec(float, 10.0, "lockstep: how long to wait for one reply before failing [s]", lo=0.01, hi=3600),
+    "reply_timeout_s": Spec(float, 10.0, "lockstep: how long to wait for one reply before holding the input [s]",
+                            lo=0.01, hi=3600),
+    "max_reply_timeouts": Spec(int, 3, "lockstep: a node silent for this many due replies in a row ends the run",
+                               lo=1, hi=1000000),
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
     "keep_going": Spec(bool, False, "a node other than the clock that dies does not end the run (the clock holds its "
                        "inputs, the EMT node falls back); the launcher still names it and exits non-zero at the end"),

@@ -39,7 +39,7 @@ EVENT = register(MessageType("event", {
 }, "discrete events worth recording, on hil/<run>/<node>/event"))
 
 TURBINE = register(MessageType("turbine", {
-    "omega_r_pu": Field("f64", "pu", "generator rotor speed (1 pu = synchronous)", lo=0.0, hi=3.0),
+    "omega_r_pu": Field("f64", "pu", "generator rotor speed (1 pu = synchronous)", lo=0.0, hi=20.0),
     "p_e_mw": Field("f64", "MW", "electrical active power delivered at the PCC"),
     "q_mvar": Field("f64", "Mvar", "reactive power delivered at the PCC", optional=True),
     "rated_mw": Field("f64", "MW", "rated active power of the (aggregated) turbine", lo=0.0),

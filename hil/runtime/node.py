@@ -264,6 +264,7 @@ class ClockNode(NodeBase):
                 rt.fifo = clock.try_sched_fifo()
         dly = {i.key: (i.delay if i.delay is not None else ctx.delay_steps) for i in ins}
         reply_timeout = ctx.cfg["run"]["reply_timeout_s"]
+        misses: dict[str, int] = {}
         dt = ctx.exchange_period_s
         pacer.start(0.001)
         reason = "duration reached"
@@ -287,8 +288,17 @@ class ClockNode(NodeBase):
                     if src in self.lost:  # a lost node's inputs are held, not waited for
                         rt.stats.stale_inputs += 1
                         continue
-                    raise NodeError(f"lockstep: no reply on {inp.key} for step {m} within {reply_timeout} s; "
-                                    f"is node '{inp.key.split('/')[0]}' alive and subscribed? (run.reply_timeout_s)")
+                    # alive but silent (it refused the request, or hangs): hold the input, count it, go on; a node
+                    # that stays silent for max_reply_timeouts steps in a row ends the run
+                    misses[inp.key] = misses.get(inp.key, 0) + 1
+                    rt.stats.stale_inputs += 1
+                    rt.event("warning", "reply_timeout", f"no reply on {inp.key} for step {m} within {reply_timeout} s")
+                    if misses[inp.key] >= ctx.cfg["run"]["max_reply_timeouts"]:
+                        raise NodeError(f"lockstep: no reply on {inp.key} for {misses[inp.key]} steps in a row "
+                                        f"(each waited {reply_timeout} s); is node '{src}' alive and subscribed? "
+                                        "(run.reply_timeout_s, run.max_reply_timeouts)")
+                    continue
+                misses[inp.key] = 0
                 msg = box.take_upto(m)
                 if msg is not None:
                     held[inp.key] = msg
