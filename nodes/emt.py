@@ -21,21 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from hil.runtime.config import ConfigError, Spec
+from hil.runtime.messages import phasor_rows as _rows
+from hil.runtime.messages import rows_phasor as _cplx
 from hil.runtime.node import ClockNode, Input, NodeError, Output
 
 log = logging.getLogger("hil.emt")
 
-TURBINE_FIELDS = ("omega_r_pu", "p_e_mw", "q_mvar", "pitch_deg", "t_mech_pu", "t_shaft_pu", "v_pcc_pu", "x_pu")
-
-
-def _rows(z) -> np.ndarray:
-    z = np.asarray(z, dtype=complex).reshape(-1)
-    return np.stack([z.real, z.imag], axis=1)
-
-
-def _cplx(r) -> np.ndarray:
-    r = np.asarray(r, dtype=float)
-    return r[:, 0] + 1j * r[:, 1]
 
 
 def trim_pitch_deg(turbine: dict, f0_hz: float) -> float:

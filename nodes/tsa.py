@@ -13,22 +13,13 @@ import logging
 import numpy as np
 
 from hil.runtime.config import ConfigError, Spec
+from hil.runtime.messages import phasor_rows as rows
+from hil.runtime.messages import rows_phasor as cplx
 from hil.runtime.node import Output, Responder
 from nodes import equivalent_cache
 
 log = logging.getLogger("hil.tsa")
 
-INITIAL = None  # registered below
-
-
-def rows(z) -> np.ndarray:
-    z = np.asarray(z, dtype=complex).reshape(-1)
-    return np.stack([z.real, z.imag], axis=1)
-
-
-def cplx(rows_) -> np.ndarray:
-    r = np.asarray(rows_, dtype=float)
-    return r[:, 0] + 1j * r[:, 1]
 
 
 class TsaNode(Responder):

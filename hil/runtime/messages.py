@@ -4,7 +4,21 @@ Physics packages register their own types next to their nodes; every type lives 
 """
 from __future__ import annotations
 
+import numpy as np
+
 from hil.runtime.wire import Field, MessageType, register
+
+
+def phasor_rows(z) -> np.ndarray:
+    """Complex phasors -> the wire's (N, 2) rows [re, im]."""
+    z = np.asarray(z, dtype=complex).reshape(-1)
+    return np.stack([z.real, z.imag], axis=1)
+
+
+def rows_phasor(r) -> np.ndarray:
+    """The wire's (N, 2) rows [re, im] -> complex phasors."""
+    r = np.asarray(r, dtype=float)
+    return r[:, 0] + 1j * r[:, 1]
 
 STATS = register(MessageType("stats", {
     "state": Field("str", "", "lifecycle state: configure | ready | run | stop"),

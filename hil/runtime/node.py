@@ -426,9 +426,6 @@ def run_node(name: str, cfg: dict) -> int:
                               f"(nodes: {', '.join(cfg['nodes'])}); fix: give a node name")
         name = of_kind[0]
     ctx = Context.from_config(cfg)
-    # zenoh's callback threads and the node's main thread share the GIL: a short switch interval (default 5 ms)
-    # keeps a reply from waiting behind a compute step
-    sys.setswitchinterval(1e-4)
     params = cfg["nodes"][name]
     cls = registry.resolve(params["kind"])
     node = cls(name, params, ctx)                      # configure

@@ -21,9 +21,3 @@ def popen_hil(*args, env=None):
     e.update(env or {})
     return subprocess.Popen([sys.executable, "-m", "hil", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=e)
-
-
-@pytest.fixture
-def run_id(request):
-    """A run id unique to the test, so concurrent runs never share key expressions."""
-    return "t" + str(abs(hash(request.node.nodeid)) % 10**8) + str(os.getpid())

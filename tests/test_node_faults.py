@@ -1,0 +1,56 @@
+"""Node faults in a running co-simulation: the controller killed mid-run (real processes, real bus)."""
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hil.runtime import bus as busmod
+from hil.runtime import mcapio
+from tests.runtime.conftest import popen_hil
+
+pytestmark = pytest.mark.integration
+SCEN = "tests/runtime/data/emt_thevenin.toml"
+
+
+def _wait_emt_steps(port, run_id, n, timeout=120.0):
+    b = busmod.Bus(run_id, "probe", {"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
+    steps = [0]
+    b.subscribe(f"hil/{run_id}/emt/stats", lambda k, m, r: steps.__setitem__(0, m.body["steps"]), expect_type="stats")
+    t_end = time.monotonic() + timeout
+    while steps[0] < n and time.monotonic() < t_end:
+        time.sleep(0.02)
+    b.close()
+    assert steps[0] >= n
+
+
+def test_controller_killed_switches_to_safety_pitch_within_100_ms_and_back(tmp_path, run_id):
+    import psutil
+
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "faults.mcap"
+    p = popen_hil("run", SCEN, "--record", str(rec), "--run-id", run_id, "--duration", "8",
+                  "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+    _wait_emt_steps(port, run_id, 1500)
+    victim = next(c for c in psutil.Process(p.pid).children(recursive=True)
+                  if "node controller" in " ".join(c.cmdline()))
+    victim.send_signal(signal.SIGKILL)
+    time.sleep(1.0)
+    # a controller comes back: the same node, started by hand as an operator would
+    emt = next(c for c in psutil.Process(p.pid).children(recursive=True) if "node emt" in " ".join(c.cmdline()))
+    resolved = emt.cmdline()[emt.cmdline().index("--config") + 1]
+    back = subprocess.Popen([sys.executable, "-m", "hil", "node", "controller", "--config", resolved],
+                            stderr=subprocess.DEVNULL)
+    out, err = p.communicate(timeout=180)
+    back.wait(timeout=60)
+    assert p.returncode == 1 and "node 'controller' was killed by signal SIGKILL" in err   # named, run not lost
+    ev = [(m.t_s, m.body["code"]) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
+    codes = [c for _, c in ev]
+    assert "node_lost" in codes and "safety_pitch_on" in codes and "safety_pitch_off" in codes, ev
+    t_on = next(t for t, c in ev if c == "safety_pitch_on")
+    t_cmd_last = max(m.t_s for _, _, m in mcapio.iter_messages(rec, topics="*/controller/pitch/wt1") if m.t_s < t_on)
+    assert t_on - t_cmd_last <= 0.1 + 0.011                    # noticed within 100 ms of simulated time
+    pitch = [m.body["pitch_deg"] for _, _, m in mcapio.iter_messages(rec, topics="*/emt/turbine/wt1")]
+    assert max(pitch) > 0.5 and all(0.0 <= x <= 45.0 for x in pitch)   # the safety controller kept pitching
