@@ -158,6 +158,17 @@ class Equivalent:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "equivalent") -> "Equivalent":
+        """Validate and build; anything malformed raises EquivalentError naming the file and the part."""
+        try:
+            return cls._from_dict(d, where)
+        except EquivalentError:
+            raise
+        except (TypeError, ValueError, KeyError, AttributeError, IndexError) as e:
+            raise EquivalentError(f"{where}: malformed equivalent ({type(e).__name__}: {e}); rebuild it with "
+                                  "`hil reduce CONFIG`") from None
+
+    @classmethod
+    def _from_dict(cls, d: dict, where: str) -> "Equivalent":
         if not isinstance(d, dict):
             raise EquivalentError(f"{where}: top level must be a JSON object")
         if d.get("format") != FORMAT:

@@ -203,8 +203,9 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         section = f"nodes.{name}"
         if not name or not all(c.isalnum() or c in "-_" for c in name) or name == "alive":
             raise ConfigError(f"{source}: [{section}]: node names use letters, digits, '-' and '_' (and not 'alive')")
-        if not isinstance(table, dict) or "kind" not in table:
-            raise ConfigError(f"{source}: [{section}] kind is required; known kinds: {', '.join(registry.kinds())}")
+        if not isinstance(table, dict) or not isinstance(table.get("kind"), str):
+            raise ConfigError(f"{source}: [{section}] kind (a string) is required; known kinds: "
+                              f"{', '.join(registry.kinds())}, or 'package.module:Class'")
         cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
         specs = {**NODE_COMMON, **cls.PARAMS}
         params = check_table(source, section, table, specs)
