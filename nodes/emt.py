@@ -80,6 +80,9 @@ class EmtNode(ClockNode):
         "wind_fade_in_s": Spec(float, 5.0, "turbulence and gusts fade in linearly over this time [s] from the wind at "
                                "t = 0 = the source's mean, so the run starts at the power-flow operating point",
                                lo=0.0, hi=3600.0),
+        "tsa_fallback_s": Spec(float, 0.5, "TSA node lost (or silent) this long [s of simulated time]: the held Norton "
+                               "currents are replaced by the initial power-flow ones, a fixed equivalent (FDNE + "
+                               "constant sources)", lo=0.001, hi=3600.0),
         "trim_pitch": Spec(bool, True, "above rated wind at t = 0, start at the pitch that holds rated speed and power "
                            "(the steady state a pitch controller keeps), not at the overspeed equilibrium of pitch 0"),
     }
@@ -139,6 +142,7 @@ class EmtNode(ClockNode):
         self.last_cmd_t: dict[str, float] = {w: 0.0 for w in self.wtgs}
         self.lost: set = set()
         self._rt = None
+        self.last_norton_k, self.last_norton_t, self.tsa_fallback = -1, 0.0, False
 
     # --- bus wiring
     def inputs(self):
@@ -180,6 +184,7 @@ class EmtNode(ClockNode):
                 b = next(bb for bb in cfg["boundaries"] if bb["name"] == bus_of[p])
                 b["i_norton_pu"] = [val.real, val.imag]
             self.port_order = [bus_of[p] for p in ports]
+            self.i_norton0 = {bus_of[p]: complex(v) for p, v in zip(ports, i_n)}
         else:
             self.port_order = list(self.bnames)
         try:
@@ -233,7 +238,19 @@ class EmtNode(ClockNode):
         sa_in = {"wind_mps": {w: self.wind_mps(w, t_s) for w in self.wtgs}}
         if self.fdne_on:
             nort = inputs.get(f"{p['tsa']}/norton")
-            if nort is not None:
+            fresh = nort is not None and nort.k != self.last_norton_k
+            if fresh:
+                self.last_norton_k, self.last_norton_t = nort.k, t_s
+                if self.tsa_fallback:
+                    self.tsa_fallback = False
+                    self._event("warning", "tsa_back", f"TSA node '{p['tsa']}' answers again at {t_s:.3f} s")
+            elif not self.tsa_fallback and t_s - self.last_norton_t > p["tsa_fallback_s"] and t_s > p["tsa_fallback_s"]:
+                self.tsa_fallback = True   # held long enough: fall back to the fixed (power-flow) equivalent
+                self._event("error", "tsa_fallback", f"no Norton currents from '{p['tsa']}' for "
+                            f"{t_s - self.last_norton_t:.3f} s: fixed equivalent (initial Norton currents)")
+            if self.tsa_fallback:
+                sa_in["i_norton_pu"] = dict(self.i_norton0)
+            elif nort is not None:   # fresh, or held while the TSA is late or lost
                 i_n = _cplx(nort.body["i_norton_pu"])
                 sa_in["i_norton_pu"] = {b: complex(v) for b, v in zip(self.port_order, i_n)}
             st = inputs.get(f"{p['fdne']}/status")

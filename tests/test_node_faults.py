@@ -54,3 +54,29 @@ def test_controller_killed_switches_to_safety_pitch_within_100_ms_and_back(tmp_p
     assert t_on - t_cmd_last <= 0.1 + 0.011                    # noticed within 100 ms of simulated time
     pitch = [m.body["pitch_deg"] for _, _, m in mcapio.iter_messages(rec, topics="*/emt/turbine/wt1")]
     assert max(pitch) > 0.5 and all(0.0 <= x <= 45.0 for x in pitch)   # the safety controller kept pitching
+
+
+def test_tsa_killed_holds_then_falls_back_to_the_fixed_equivalent(tmp_path, run_id):
+    import psutil
+
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "tsa.mcap"
+    p = popen_hil("run", "configs/kundur_two_area.toml", "--record", str(rec), "--run-id", run_id, "--duration", "4",
+                  "--mode", "realtime", "--set", "run.keep_going=true",
+                  "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+    _wait_emt_steps(port, run_id, 1000, timeout=180)
+    victim = next(c for c in psutil.Process(p.pid).children(recursive=True) if "node tsa" in " ".join(c.cmdline()))
+    victim.send_signal(signal.SIGKILL)
+    out, err = p.communicate(timeout=180)
+    assert p.returncode == 1 and "node 'tsa' was killed by signal SIGKILL" in err
+    ev = [(m.t_s, m.body["code"]) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
+    codes = [c for _, c in ev]
+    assert "node_lost" in codes and "tsa_fallback" in codes, ev
+    t_lost = next(t for t, c in ev if c == "node_lost")
+    t_fb = next(t for t, c in ev if c == "tsa_fallback")
+    assert 0.0 < t_fb - t_lost <= 0.5 + 0.05          # held for tsa_fallback_s, then the fixed equivalent
+    steps = [m.k for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]
+    assert steps[-1] == 3999                            # the EMT node ran to the end
+    v = [abs(complex(*m.body["v_pu"][0])) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]
+    assert 0.8 < v[-1] < 1.2                            # a sane boundary voltage on the fixed equivalent
