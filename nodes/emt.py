@@ -65,6 +65,10 @@ class EmtNode(ClockNode):
         "tsa": Spec(str, "tsa", "TSA node name"),
         "fdne": Spec(str, "fdne", "FDNE node name"),
         "controller": Spec(str, "controller", "controller node name ('' = no controller: pitch held)"),
+        "controller_delay_steps": Spec(int, 5, "declared latency of the pitch commands [exchange steps]: the command "
+                                       "answering the measurement of step m acts from step m + this (<= the "
+                                       "controller period; the pitch servo's 0.3 s makes a few ms immaterial)",
+                                       lo=1, hi=100000),
         "fdne_reply_every": Spec(int, 10, "the FDNE node's status period [exchange steps] (its reply_every)",
                                  lo=1, hi=100000),
         "controller_period_steps": Spec(int, 10, "controller period [exchange steps] (10 = 100 Hz at 1 kHz)",
@@ -99,6 +103,9 @@ class EmtNode(ClockNode):
         if params["boundary_model"] == "fdne" and sorted(params["ports"]) != sorted(bnames):
             raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: name every boundary {bnames} with "
                               "its external bus id, e.g. ports = {B10 = 10}")
+        if params["controller_delay_steps"] > params["controller_period_steps"]:
+            raise ConfigError(f"{source}: [{section}] controller_delay_steps = {params['controller_delay_steps']} "
+                              f"must not exceed controller_period_steps = {params['controller_period_steps']}")
         faults = {f["name"] for f in sa.get("faults", [])}
         for i, ev in enumerate(params["events"]):
             if ev.get("fault") not in faults or "t_s" not in ev:
@@ -151,7 +158,8 @@ class EmtNode(ClockNode):
             ins += [Input(f"{self.params['tsa']}/norton", "norton"),
                     Input(f"{self.params['fdne']}/status", "fdne_status", period=self.params["fdne_reply_every"])]
         if self.params["controller"]:
-            ins += [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period) for w in self.wtgs]
+            ins += [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period,
+                          delay=self.params["controller_delay_steps"]) for w in self.wtgs]
         return ins
 
     def outputs(self):

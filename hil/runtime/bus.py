@@ -125,6 +125,8 @@ class Bus:
         self._subs = []
         self._token = None
         self._lock = threading.Lock()
+        self.impair_rules = list(bus_cfg.get("impair", []))
+        self.impaired: dict[str, int] = {}
 
     # --- publishing
     def publisher(self, signal: str, mtype: str, qos: str = "record") -> Publisher:
@@ -152,6 +154,13 @@ class Bus:
             except Exception as e:  # a handler bug must not kill zenoh's thread silently
                 self.rejects.reject(wire.WireError("handler", f"handler raised {type(e).__name__}: {e}"), k)
 
+        from hil.runtime import impair
+
+        rule = impair.matching(self.impair_rules, self.run, keyexpr)
+        if rule is not None:  # robustness tests: the bus misbehaves on this link
+            imp = impair.Impairment(rule, self.impaired, self._lock)
+            self._subs.append(self.session.declare_subscriber(keyexpr, lambda s: imp(_on_sample, s)))
+            return
         self._subs.append(self.session.declare_subscriber(keyexpr, _on_sample))
 
     def subscribe_raw(self, keyexpr: str, callback) -> None:

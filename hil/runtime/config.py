@@ -61,6 +61,8 @@ BUS_SPEC = {
     "router_listen": Spec(str, "tcp/127.0.0.1:0", "endpoint of the launcher's embedded router (port 0 = a free port)"),
     "multicast_scouting": Spec(bool, False, "zenoh multicast scouting (off: explicit endpoints only)"),
     "lease_ms": Spec(int, 1000, "zenoh link lease [ms]: a hung node is seen as gone after this", lo=100, hi=60000),
+    "impair": Spec(list, [], "robustness tests: [{link, delay_ms, jitter_ms, drop, dup, reorder, seed}] on received "
+                   "links (hil/runtime/impair.py)", item=dict),
 }
 
 NODE_COMMON = {
@@ -189,6 +191,9 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         "meta": raw.get("meta", {}),
         "source": source,
     }
+    from hil.runtime import impair
+
+    impair.check(cfg["bus"]["impair"], source)
     rid = cfg["run"]["id"]
     if not rid or not all(c.isalnum() or c in "-_" for c in rid):
         raise ConfigError(f"{source}: [run] id = {rid!r}: use letters, digits, '-' and '_' only (it is part of key expressions)")

@@ -38,6 +38,8 @@ STATS = register(MessageType("stats", {
     "rejected": Field("map", "", "dropped messages per reason (see wire.REASONS)"),
     "published": Field("map", "", "messages published per signal"),
     "received": Field("map", "", "messages accepted per signal key"),
+    "impaired": Field("map", "", "robustness tests: received samples dropped / delayed / duplicated / reordered",
+                      optional=True),
     "run_wall_s": Field("f64", "s", "clock node: wall time from the first to the last step", optional=True),
 }, "per-node timing and health, about 10 Hz, on hil/<run>/<node>/stats"))
 

@@ -126,6 +126,7 @@ class Stats:
             "lateness_us_p50": z50, "lateness_us_p99": z99, "lateness_us_max": zmax,
             "deadline_misses": self.deadline_misses, "stale_inputs": self.stale_inputs,
             "rejected": dict(bus.rejects.counts), "published": dict(bus.published), "received": dict(bus.received),
+            "impaired": dict(bus.impaired),
             "run_wall_s": (self.run_end_ns - self.run_start_ns) / 1e9 if self.run_start_ns else 0.0,
         }
 
