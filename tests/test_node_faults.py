@@ -80,3 +80,33 @@ def test_tsa_killed_holds_then_falls_back_to_the_fixed_equivalent(tmp_path, run_
     assert steps[-1] == 3999                            # the EMT node ran to the end
     v = [abs(complex(*m.body["v_pu"][0])) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]
     assert 0.8 < v[-1] < 1.2                            # a sane boundary voltage on the fixed equivalent
+
+
+def test_recorder_killed_and_restarted_continues_in_a_new_file(tmp_path, run_id):
+    """The first file is finished (recovered) and readable, a new one continues the run."""
+    import psutil
+
+    from tests.runtime.test_integration import _wait_steps_on_bus
+
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "rec.mcap"
+    p = popen_hil("run", "tests/runtime/fixture.toml", "--mode", "realtime", "--duration", "8", "--record", str(rec),
+                  "--run-id", run_id, "--set", "run.keep_going=true", "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    _wait_steps_on_bus(port, run_id, 1500)
+    kids = psutil.Process(p.pid).children(recursive=True)
+    victim = next(c for c in kids if "node recorder" in " ".join(c.cmdline()))
+    resolved = victim.cmdline()[victim.cmdline().index("--config") + 1]
+    victim.send_signal(signal.SIGKILL)
+    time.sleep(0.5)
+    back = subprocess.Popen([sys.executable, "-m", "hil", "node", "recorder", "--config", resolved],
+                            stderr=subprocess.PIPE, text=True)
+    out, err = p.communicate(timeout=120)
+    back.communicate(timeout=60)
+    assert back.returncode == 0
+    first, second = rec, tmp_path / "rec.1.mcap"
+    assert mcapio.is_finished(first) and mcapio.is_finished(second)
+    k1 = [m.k for _, _, m in mcapio.iter_messages(first, topics="*/plant/y")]
+    k2 = [m.k for _, _, m in mcapio.iter_messages(second, topics="*/plant/y")]
+    assert len(k1) > 500 and len(k2) > 500 and max(k1) < min(k2) and max(k2) == 7999
+    meta2 = mcapio.run_metadata(second)
+    assert meta2["continues"] == str(first)

@@ -97,6 +97,21 @@ def cmd_status(args) -> int:
     return 0
 
 
+def cmd_recover(args) -> int:
+    from hil.runtime import mcapio
+
+    try:
+        if mcapio.is_finished(args.file):
+            print(f"{args.file}: finished already, nothing to do")
+            return 0
+        n = mcapio.recover(args.file, args.out)
+    except (mcapio.RecordingError, OSError) as e:
+        print(f"hil recover: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.out or args.file}: {n} messages kept, file finished")
+    return 0
+
+
 def cmd_kinds(args) -> int:
     from hil.runtime import registry
 
@@ -211,6 +226,11 @@ def register(sub):
     p.add_argument("--connect", help="zenoh endpoint (default HIL_ZENOH_CONNECT or tcp/127.0.0.1:7447)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("recover", help="finish an unfinished recording (its recorder was killed)")
+    p.add_argument("file", help="recording (MCAP)")
+    p.add_argument("--out", help="write the finished copy here instead of in place")
+    p.set_defaults(func=cmd_recover)
 
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)

@@ -49,7 +49,7 @@ def iter_messages(path, topics: str | None = None, decode: bool = True) -> Itera
         if isinstance(e, RecordingError):
             raise
         raise RecordingError(f"{path}: cannot read the recording ({type(e).__name__}: {e}); it may be truncated "
-                             "or not an MCAP file") from None
+                             "or not an MCAP file (an unfinished recording is repaired by `hil recover FILE`)") from None
 
 
 def channel_counts(path) -> dict[str, int]:
@@ -60,7 +60,8 @@ def channel_counts(path) -> dict[str, int]:
     except (McapError, EOFError, ValueError, OSError) as e:
         raise RecordingError(f"{path}: cannot read the summary ({type(e).__name__}: {e})") from None
     if summary is None or summary.statistics is None:
-        raise RecordingError(f"{path}: no summary section (the recorder did not finish the file)")
+        raise RecordingError(f"{path}: no summary section (the recorder did not finish the file; "
+                             "`hil recover FILE` repairs it)")
     out: dict[str, int] = {}
     for cid, n in summary.statistics.channel_message_counts.items():
         topic = summary.channels[cid].topic
@@ -79,3 +80,55 @@ def run_metadata(path) -> dict:
                         meta[k.removesuffix("_json")] = json.loads(meta.pop(k))
                 return meta
     raise RecordingError(f"{path}: no hil.run metadata record")
+
+
+def is_finished(path) -> bool:
+    """True when the recording has its summary and footer (the recorder closed it)."""
+    try:
+        with _open(path) as f:
+            return make_reader(f).get_summary() is not None
+    except (McapError, EOFError, ValueError, OSError, RecordingError):
+        return False
+
+
+def recover(path, out=None) -> int:
+    """Rewrite an unfinished recording (its recorder was killed) as a finished one with every message that reached
+    the file; in place unless `out` is given. Returns the number of messages kept."""
+    import os
+
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.writer import CompressionType, Writer
+
+    src = Path(path)
+    dst = Path(out) if out else src.with_suffix(".recovered.tmp")
+    n = 0
+    with _open(src) as f, open(dst, "wb") as g:
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start(profile="", library="hil-cosim (recovered)")
+        schema_ids: dict[int, int] = {0: 0}
+        channel_ids: dict[int, int] = {}
+        try:
+            for rec in _records(f):
+                if isinstance(rec, Schema):
+                    schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    channel_ids[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                             schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
+                elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                    w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                    n += 1
+                elif isinstance(rec, Metadata):
+                    w.add_metadata(rec.name, dict(rec.metadata) | {"recovered": "true"})
+        except Exception:  # the truncation: keep what came before it
+            pass
+        w.finish()
+    if not out:
+        os.replace(dst, src)
+    return n
+
+
+def _records(f):
+    """Every record of an MCAP stream, chunks opened, until the end or the first damaged record."""
+    from mcap.stream_reader import StreamReader
+
+    return StreamReader(f, skip_magic=False, emit_chunks=False).records

@@ -23,7 +23,7 @@ from pathlib import Path
 import msgpack
 from mcap.writer import CompressionType, Writer
 
-from hil.runtime import wire
+from hil.runtime import mcapio, wire
 from hil.runtime.config import Spec
 from hil.runtime.node import NodeBase
 
@@ -121,7 +121,8 @@ class RecorderNode(NodeBase):
     PARAMS = {
         "path": Spec(str, "recordings/run.mcap", "MCAP file to write (its folder is created)"),
         "compression": Spec(str, "zstd", "chunk compression", choices=("zstd", "lz4", "none")),
-        "chunk_size": Spec(int, 1 << 20, "MCAP chunk size [bytes]", lo=1024, hi=1 << 30),
+        "chunk_size": Spec(int, 256 << 10, "MCAP chunk size [bytes]: what a killed recorder can lose at most",
+                           lo=1024, hi=1 << 30),
         "drain_s": Spec(float, 0.5, "after the run is over, keep recording this long for messages in flight [s]",
                         lo=0.0, hi=60.0),
     }
@@ -135,7 +136,20 @@ class RecorderNode(NodeBase):
             "log_time": "recorder receive wall clock, ns since Unix epoch",
             "publish_time": "publisher header wall_ns, ns since Unix epoch",
         }
-        self.rec = McapRecorder(self.params["path"], meta, self.params["compression"], self.params["chunk_size"])
+        path = Path(self.params["path"])
+        if path.exists() and not mcapio.is_finished(path):
+            # a recorder of this run was killed: finish its file, continue in a new one next to it
+            kept = mcapio.recover(path)
+            i = 1
+            while path.with_name(f"{path.stem}.{i}{path.suffix}").exists():
+                i += 1
+            cont = path.with_name(f"{path.stem}.{i}{path.suffix}")
+            rt.event("warning", "recording_continued", f"{path} was unfinished: recovered {kept} messages; "
+                     f"recording continues in {cont}")
+            meta["continues"] = str(path)
+            path = cont
+        self.path = path
+        self.rec = McapRecorder(path, meta, self.params["compression"], self.params["chunk_size"])
         q: queue.SimpleQueue = queue.SimpleQueue()
         rt.bus.subscribe_raw(f"hil/{self.ctx.run_id}/**",
                              lambda s: q.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
