@@ -150,6 +150,12 @@ class EmtNode(ClockNode):
         self.lost: set = set()
         self._rt = None
         self.last_norton_k, self.last_norton_t, self.tsa_fallback = -1, 0.0, False
+        from hil.emt.dfig import DEFAULTS as DFIG_DEFAULTS
+
+        self.pitch_limits = {t["name"]: (float(t.get("dfig", {}).get("pitch_min_deg", DFIG_DEFAULTS.get("pitch_min_deg", 0.0))),
+                                         float(t.get("dfig", {}).get("pitch_max_deg", DFIG_DEFAULTS.get("pitch_max_deg", 45.0))))
+                             for t in self.sa_cfg["turbines"]}
+        self.clamped_commands, self._last_clamp_event_t = 0, -1e9
 
     # --- bus wiring
     def inputs(self):
@@ -236,6 +242,18 @@ class EmtNode(ClockNode):
             v = src.mean_mps + (v - src.mean_mps) * max(t_s, 0.0) / fade
         return float(v)
 
+    def _clamp_pitch(self, wtg: str, cmd_deg: float, t_s: float) -> float:
+        """A command outside the servo's angle range is clamped and flagged (event, at most one a second)."""
+        lo, hi = self.pitch_limits[wtg]
+        if lo <= cmd_deg <= hi:
+            return cmd_deg
+        self.clamped_commands += 1
+        if t_s - self._last_clamp_event_t >= 1.0:
+            self._last_clamp_event_t = t_s
+            self._event("warning", "command_clamped", f"{wtg}: pitch command {cmd_deg:.2f} deg outside [{lo}, {hi}] "
+                        f"deg, clamped ({self.clamped_commands} so far)")
+        return min(max(cmd_deg, lo), hi)
+
     def _event(self, level, code, text):
         if self._rt is not None:
             self._rt.event(level, code, text)
@@ -283,7 +301,7 @@ class EmtNode(ClockNode):
                     self._event("error", "safety_pitch_on", f"{w}: no command from '{p['controller']}' for "
                                 f"{t_s - self.last_cmd_t[w]:.3f} s; local {p['safety_controller']} pitch control")
                 if fresh and not self.safety_on[w]:
-                    self.pitch_cmd[w] = m.body["pitch_cmd_deg"]
+                    self.pitch_cmd[w] = self._clamp_pitch(w, m.body["pitch_cmd_deg"], t_s)
         sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
         res = self.sa.advance_exchange(sa_in)
         out = {}

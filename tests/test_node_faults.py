@@ -110,3 +110,38 @@ def test_recorder_killed_and_restarted_continues_in_a_new_file(tmp_path, run_id)
     assert len(k1) > 500 and len(k2) > 500 and max(k1) < min(k2) and max(k2) == 7999
     meta2 = mcapio.run_metadata(second)
     assert meta2["continues"] == str(first)
+
+
+BAD_CONTROLLER = r'''
+import sys, time, msgpack, zenoh
+run, ep = sys.argv[1], sys.argv[2]
+c = zenoh.Config(); c.insert_json5("mode", '"client"'); c.insert_json5("connect/endpoints", f'["{ep}"]')
+s = zenoh.open(c)
+pub = s.declare_publisher(f"hil/{run}/controller/pitch/wt1")
+stop = []
+def on(smp):
+    m = msgpack.unpackb(smp.payload.to_bytes())
+    pub.put(msgpack.packb({"v": 1, "type": "pitch_cmd", "run": run, "src": "controller", "k": m["k"], "t_s": m["t_s"],
+                           "wall_ns": time.time_ns(), "seq": 1, "body": {"pitch_cmd_deg": 90.0}}))
+sub = s.declare_subscriber(f"hil/{run}/emt/turbine/wt1", on)
+ctl = s.declare_subscriber(f"hil/{run}/*/control", lambda smp: stop.append(1))
+tok = s.liveliness().declare_token(f"hil/{run}/alive/controller")
+while not stop: time.sleep(0.05)
+tok.undeclare(); s.close()
+'''
+
+
+def test_out_of_range_commands_are_clamped_and_flagged(tmp_path, run_id):
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "clamp.mcap"
+    p = popen_hil("run", SCEN, "--controller", "external", "--record", str(rec), "--run-id", run_id, "--duration", "3",
+                  "--mode", "lockstep", "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+    ext = subprocess.Popen([sys.executable, "-c", BAD_CONTROLLER, run_id, f"tcp/127.0.0.1:{port}"])
+    out, err = p.communicate(timeout=180)
+    ext.kill()
+    assert p.returncode == 0, err
+    codes = [m.body["code"] for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
+    assert "command_clamped" in codes
+    pitch = [m.body["pitch_deg"] for _, _, m in mcapio.iter_messages(rec, topics="*/emt/turbine/wt1")]
+    assert max(pitch) <= 45.0 + 1e-9 and max(pitch) > 10.0    # the servo went to its limit, not to 90 deg

@@ -168,12 +168,18 @@ class _Mailbox:
         self.cond = threading.Condition()
         self.msgs: dict[int, object] = {}
         self.max_k = -1
+        self.taken_k = -1      # newest step already used: anything at or before it is stale
+        self.current_k = 0     # the clock's step: a reply cannot be for a later one
 
-    def put(self, msg) -> None:
+    def put(self, msg) -> bool:
+        """Store a reply; False (and nothing stored) for a step already used or not yet requested."""
         with self.cond:
+            if msg.k <= self.taken_k or msg.k > self.current_k:
+                return False
             self.msgs[msg.k] = msg
             self.max_k = max(self.max_k, msg.k)
             self.cond.notify_all()
+            return True
 
     def wait_for(self, m: int, timeout_s: float, stop: threading.Event, alive=lambda: True) -> bool:
         """Wait for a reply with k >= m; False on timeout, stop, or when the source is no longer alive."""
@@ -197,6 +203,7 @@ class _Mailbox:
             msg = self.msgs[top]
             for k in ks:
                 del self.msgs[k]
+            self.taken_k = top
             return msg
 
 
@@ -219,9 +226,18 @@ class ClockNode(NodeBase):
         ins = self.inputs()
         boxes = {i.key: _Mailbox() for i in ins}
         held: dict[str, object] = {i.key: None for i in ins}
+        from hil.runtime.wire import WireError
+
+        def _on_reply(key, msg, recv_ns, box):
+            rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
+            if not box.put(msg):  # duplicate, out of order, or for a future step
+                rt.bus.rejects.reject(WireError("bad_step", f"k={msg.k}, clock at step {box.current_k}, last used "
+                                                            f"{box.taken_k}"), key)
+
         for inp in ins:
-            rt.bus.subscribe(f"hil/{ctx.run_id}/{inp.key}", lambda key, msg, recv_ns, b=boxes[inp.key]: (
-                rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3), b.put(msg)), expect_type=inp.mtype)
+            rt.bus.subscribe(f"hil/{ctx.run_id}/{inp.key}",
+                             lambda key, msg, recv_ns, b=boxes[inp.key]: _on_reply(key, msg, recv_ns, b),
+                             expect_type=inp.mtype)
         pubs = rt.publishers(self.outputs())
         self.setup(rt)
         self.alive: set[str] = set()   # nodes whose liveliness token is present (updated by zenoh's thread)
@@ -275,6 +291,8 @@ class ClockNode(NodeBase):
                 break
             if realtime:
                 rt.stats.lateness_us.add(pacer.wait(k) / 1e3)
+            for box in boxes.values():
+                box.current_k = k
             for inp in ins:
                 m = k - dly[inp.key]
                 if m < 0:

@@ -39,6 +39,7 @@ REASONS = (
     "non_finite",      # NaN or infinity in a field that must be finite
     "out_of_range",    # a value outside the field's declared physical range
     "handler",         # valid on the wire, but the receiving node refused it (the log says why)
+    "bad_step",        # a reply for a step not yet requested, or older than one already used (duplicate, late)
 )
 
 log = logging.getLogger("hil.wire")

@@ -73,6 +73,10 @@ def test_realtime_run_reports_stats_and_counts_bad_messages(tmp_path, run_id):
     for _ in range(5):
         s.put(key, b"garbage")
         s.put(key, nan)
+    # replies to the clock for a far-future step and for step 0 (long used): dropped as bad_step, never used
+    for k in (10**9, 0):
+        s.put(f"hil/{run_id}/pi/u", msgpack.packb({"v": 1, "type": "fixture_u", "run": run_id, "src": "x", "k": k,
+                                                    "t_s": 0.0, "wall_ns": 0, "seq": 0, "body": {"u": 99.0}}))
     out, err = p.communicate(timeout=60)
     s.close()
     assert p.returncode == 0, err
@@ -82,6 +86,7 @@ def test_realtime_run_reports_stats_and_counts_bad_messages(tmp_path, run_id):
     assert plant["lateness_us_p99"] > 0 and plant["compute_us_p50"] > 0
     assert 0 <= plant["deadline_misses"] < 3000 and 0 <= plant["stale_inputs"] < 3000
     assert pi["rejected"] == {"not_msgpack": 5, "non_finite": 5}
+    assert plant["rejected"] == {"bad_step": 2}
     assert pi["latency_us_p50"] > 0
     # the recorder keeps the garbage too (on a channel without schema): nothing on the bus is lost
     counts = mcapio.channel_counts(rec)
