@@ -211,3 +211,88 @@ def cmd_bench_scenario(args) -> int:
         print(f"  {n:<11} compute p50 {st['compute_us_p50']:7.1f} us p99 {st['compute_us_p99']:7.1f} us, "
               f"latency p50 {st['latency_us_p50']:6.0f} us p99 {st['latency_us_p99']:6.0f} us")
     return 0 if res["rc"] == 0 else 1
+
+
+def run_soak(config_path: str, duration_s: float, overrides: list[str]) -> dict:
+    """A long realtime run with the recorder and a (saving) viewer: memory growth per process, recorder
+    completeness, and the clock's timing in the first and the last minute."""
+    import threading
+
+    import psutil
+
+    from hil.runtime import config as cfgmod
+    from hil.runtime import mcapio
+    from hil.runtime.launcher import Launcher
+
+    tmp = Path(tempfile.mkdtemp(prefix="hil-soak-"))
+    rec = tmp / "soak.mcap"
+    over = list(overrides) + ['run.mode="realtime"', f"run.duration_s={duration_s}", f"run.record={json.dumps(str(rec))}",
+                              f'nodes.viewer={{kind="viewer", required=false, sink="save", path="{tmp / "soak.rrd"}"}}']
+    cfg = cfgmod.load(config_path, over)
+    la = Launcher(cfg, progress=False)
+    result: dict = {}
+    rss: dict[str, list] = {}
+    warm = min(30.0, duration_s / 5)
+    t0 = time.monotonic()
+    done = threading.Event()
+
+    def _sample():  # the launcher needs the main thread (signal handlers)
+        while not done.wait(5.0):
+            for name, p in list(la.procs.items()):
+                try:
+                    rss.setdefault(name, []).append((time.monotonic() - t0,
+                                                     psutil.Process(p.proc.pid).memory_info().rss))
+                except psutil.Error:
+                    pass
+
+    th = threading.Thread(target=_sample, daemon=True)
+    th.start()
+    result["rc"] = la.run()
+    done.set()
+    th.join()
+    mem = {}
+    for name, samples in rss.items():
+        base = [r for t, r in samples if t >= warm]
+        if len(base) >= 2:
+            mem[name] = {"rss_mb_start": round(base[0] / 1e6, 1), "rss_mb_end": round(base[-1] / 1e6, 1),
+                         "growth_pct": round(100.0 * (base[-1] - base[0]) / base[0], 2)}
+    counts = mcapio.channel_counts(rec)
+    final = {m.src: m.body for _, _, m in mcapio.iter_messages(rec, topics="*/stats") if m.body["final"]}
+    dropped = 0
+    for node, st in final.items():
+        for sig, n in st["published"].items():
+            if sig in ("stats",):
+                continue
+            dropped += max(0, n - counts.get(f"hil/{cfg['run']['id']}/{node}/{sig}", 0))
+    clock = cfg["clock"]
+    lat = [(m.t_s, m.body["lateness_us_p99"], m.body["deadline_misses"], m.body["stale_inputs"])
+           for _, _, m in mcapio.iter_messages(rec, topics=f"*/{clock}/stats") if not m.body["final"]]
+    first = [x for x in lat if x[0] <= 60.0]
+    last = [x for x in lat if x[0] >= lat[-1][0] - 60.0] if lat else []
+
+    def rate(win):
+        if len(win) < 2 or win[-1][0] <= win[0][0]:
+            return 0.0
+        return (win[-1][2] - win[0][2]) / ((win[-1][0] - win[0][0]) / cfg["run"]["exchange_period_s"]) * 100.0
+
+    return {"config": config_path, "duration_s": duration_s, "rc": result.get("rc"), "memory": mem,
+            "max_growth_pct": max((m["growth_pct"] for m in mem.values()), default=0.0),
+            "recorder_dropped": dropped, "recorded_messages": sum(counts.values()),
+            "lateness_us_p99_first_min": float(np.median([x[1] for x in first])) if first else 0.0,
+            "lateness_us_p99_last_min": float(np.median([x[1] for x in last])) if last else 0.0,
+            "deadline_miss_pct_first_min": rate(first), "deadline_miss_pct_last_min": rate(last)}
+
+
+def cmd_bench_soak(args) -> int:
+    res = run_soak(args.config, args.duration, args.set or [])
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"soak: {res['config']} {res['duration_s']:.0f} s realtime with recorder and viewer (rc {res['rc']})")
+    for n, m in res["memory"].items():
+        print(f"  {n:<11} RSS {m['rss_mb_start']:7.1f} -> {m['rss_mb_end']:7.1f} MB ({m['growth_pct']:+.2f} %)")
+    print(f"  recorder: {res['recorded_messages']} messages, {res['recorder_dropped']} dropped")
+    print(f"  clock lateness p99 first minute {res['lateness_us_p99_first_min']:.0f} us, last minute "
+          f"{res['lateness_us_p99_last_min']:.0f} us; deadline misses {res['deadline_miss_pct_first_min']:.2f} % -> "
+          f"{res['deadline_miss_pct_last_min']:.2f} %")
+    return 0

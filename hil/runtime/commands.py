@@ -262,3 +262,10 @@ def register_bench(sub):
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, e.g. run.delay_steps=2")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=bench.cmd_bench_scenario, mode=mode)
+
+    p = sub.add_parser("soak", help="a long realtime run with recorder and viewer: memory, drops, timing stability")
+    p.add_argument("--config", default="configs/kundur_two_area.toml", help="scenario")
+    p.add_argument("--duration", type=float, default=600.0, help="simulated (= wall) duration [s]")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=bench.cmd_bench_soak)
