@@ -15,7 +15,6 @@ from __future__ import annotations
 import datetime
 import json
 import platform
-import sys
 
 import numpy as np
 

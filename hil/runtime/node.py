@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import array
 import logging
-import queue
 import signal
 import sys
 import threading

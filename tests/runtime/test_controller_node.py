@@ -1,7 +1,6 @@
 """The controller node (str | pi | none) and the external-controller template, over the real bus."""
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest

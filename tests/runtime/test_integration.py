@@ -1,6 +1,5 @@
 """Integration: real `hil` processes, a real embedded zenoh router on loopback, real MCAP files."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -9,7 +8,6 @@ import time
 import msgpack
 import psutil
 import pytest
-import zenoh
 
 from hil.runtime import bus as busmod
 from hil.runtime import mcapio

@@ -1,14 +1,11 @@
 """Replay, controller regression and re-runs from recordings, with real processes and a real router."""
 import json
-import shutil
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
-import zenoh
 
 from hil.runtime import bus as busmod
 from hil.runtime import mcapio, wire
