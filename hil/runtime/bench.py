@@ -252,7 +252,7 @@ def run_soak(config_path: str, duration_s: float, overrides: list[str]) -> dict:
     th.join()
     mem = {}
     for name, samples in rss.items():
-        base = [r for t, r in samples if t >= warm]
+        base = [r for t, r in samples if t >= warm and r > 0]   # 0: a process already exiting
         if len(base) >= 2:
             mem[name] = {"rss_mb_start": round(base[0] / 1e6, 1), "rss_mb_end": round(base[-1] / 1e6, 1),
                          "growth_pct": round(100.0 * (base[-1] - base[0]) / base[0], 2)}
