@@ -50,10 +50,37 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     elif (mode or bus_cfg.get("mode", "peer")) == "peer":
         conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus_cfg.get("multicast_scouting", False))))
+    user, pw = credentials(bus_cfg, bus_cfg.get("_node"))
+    if user:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": pw}))
     lease = int(bus_cfg.get("lease_ms", 1000))
     conf.insert_json5("transport/link/tx/lease", str(lease))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
     return conf
+
+
+def read_users(path: str) -> dict[str, str]:
+    """`user:password` lines (the zenoh usrpwd dictionary format)."""
+    out = {}
+    for line in open(path).read().splitlines():
+        if line.strip() and not line.startswith("#") and ":" in line:
+            u, p = line.split(":", 1)
+            out[u.strip()] = p.strip()
+    return out
+
+
+def credentials(bus_cfg: dict, node: str | None) -> tuple[str | None, str | None]:
+    """This session's zenoh identity: HIL_ZENOH_USER / HIL_ZENOH_PASSWORD, else the node's name with its password
+    from [bus] users_file; (None, None) without authentication."""
+    user = os.environ.get("HIL_ZENOH_USER")
+    if user:
+        return user, os.environ.get("HIL_ZENOH_PASSWORD", "")
+    users_file = bus_cfg.get("users_file", "")
+    if users_file and node:
+        users = read_users(users_file)
+        if node in users:
+            return node, users[node]
+    return None, None
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -118,7 +145,9 @@ class Bus:
 
     def __init__(self, run: str, node: str, bus_cfg: dict, mode: str | None = None):
         self.run, self.node = run, node
-        self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
+        if bus_cfg.get("acl_file"):
+            mode = "client"   # with access control every message passes the router, which enforces it
+        self.session = open_session(lambda: zenoh_config({**bus_cfg, "_node": node}, mode=mode))
         self.rejects = wire.RejectCounter(node)
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}
@@ -246,13 +275,21 @@ class Bus:
             pass
 
 
-def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.Event | None = None) -> None:
-    """The embedded router: a zenoh-python session in router mode, until `stop` is set (or forever)."""
-    cfg = dict(bus_cfg or {})
+def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.Event | None = None,
+               users_file: str = "", acl_file: str = "") -> None:
+    """The embedded router: a zenoh-python session in router mode, until `stop` is set (or forever). With a users
+    file it authenticates every session (usrpwd); with an ACL file (zenoh's access_control JSON5) it enforces it."""
+    cfg = {k: v for k, v in (bus_cfg or {}).items() if k not in ("users_file", "acl_file")}
     cfg["connect"] = []
     old = os.environ.pop(ENV_CONNECT, None)
     try:
-        session = zenoh.open(zenoh_config(cfg, mode="router", listen=listen))
+        conf = zenoh_config(cfg, mode="router", listen=listen)
+        if users_file:
+            conf.insert_json5("transport/auth/usrpwd", json.dumps(
+                {"user": "router", "password": read_users(users_file).get("router", ""), "dictionary_file": users_file}))
+        if acl_file:
+            conf.insert_json5("access_control", open(acl_file).read())
+        session = zenoh.open(conf)
     finally:
         if old is not None:
             os.environ[ENV_CONNECT] = old

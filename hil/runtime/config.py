@@ -61,6 +61,10 @@ BUS_SPEC = {
     "router_listen": Spec(str, "tcp/127.0.0.1:0", "endpoint of the launcher's embedded router (port 0 = a free port)"),
     "multicast_scouting": Spec(bool, False, "zenoh multicast scouting (off: explicit endpoints only)"),
     "lease_ms": Spec(int, 1000, "zenoh link lease [ms]: a hung node is seen as gone after this", lo=100, hi=60000),
+    "users_file": Spec(str, "", "zenoh usrpwd authentication: `user:password` lines; every node logs in as its name "
+                       "(configs/security/users.txt)"),
+    "acl_file": Spec(str, "", "zenoh access control (JSON5) enforced by the launcher's router; nodes then run as "
+                     "clients (configs/security/acl.json5)"),
     "impair": Spec(list, [], "robustness tests: [{link, delay_ms, jitter_ms, drop, dup, reorder, seed}] on received "
                    "links (hil/runtime/impair.py)", item=dict),
 }

@@ -102,8 +102,12 @@ class Launcher:
         if port == "0":
             listen = f"tcp/{host}:{busmod.free_tcp_port(host)}"
         env.pop(busmod.ENV_CONNECT, None)
-        self.router = NodeProcess("router", [sys.executable, "-m", "hil", "router", "--listen", listen],
-                                  self.log_dir, env, self.echo)
+        argv = [sys.executable, "-m", "hil", "router", "--listen", listen]
+        if self.cfg["bus"]["users_file"]:
+            argv += ["--users", self.cfg["bus"]["users_file"]]
+        if self.cfg["bus"]["acl_file"]:
+            argv += ["--acl", self.cfg["bus"]["acl_file"]]
+        self.router = NodeProcess("router", argv, self.log_dir, env, self.echo)
         self.cfg["bus"]["connect"] = [listen]
         if not busmod.wait_listening(listen, 20.0) or self.router.proc.poll() is not None:
             raise RuntimeError(f"embedded router {_describe_rc(self.router.proc.returncode)}: {self.router.last_error()}")
