@@ -4,6 +4,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from hil.runtime import bus as busmod
@@ -145,3 +146,24 @@ def test_out_of_range_commands_are_clamped_and_flagged(tmp_path, run_id):
     assert "command_clamped" in codes
     pitch = [m.body["pitch_deg"] for _, _, m in mcapio.iter_messages(rec, topics="*/emt/turbine/wt1")]
     assert max(pitch) <= 45.0 + 1e-9 and max(pitch) > 10.0    # the servo went to its limit, not to 90 deg
+
+
+def test_fdne_killed_keeps_the_last_coefficients(tmp_path, run_id):
+    import psutil
+
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "fdne.mcap"
+    p = popen_hil("run", "configs/kundur_two_area.toml", "--record", str(rec), "--run-id", run_id, "--duration", "3",
+                  "--mode", "realtime", "--set", "run.keep_going=true",
+                  "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+    _wait_emt_steps(port, run_id, 1000, timeout=180)
+    victim = next(c for c in psutil.Process(p.pid).children(recursive=True) if "node fdne" in " ".join(c.cmdline()))
+    victim.send_signal(signal.SIGKILL)
+    out, err = p.communicate(timeout=180)
+    assert "node 'fdne' was killed by signal SIGKILL" in err
+    ev = [m.body for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
+    assert any(e["code"] == "node_lost" and "'fdne'" in e["text"] for e in ev)
+    assert not any(e["code"] == "tsa_fallback" for e in ev)       # the TSA keeps serving the Norton currents
+    v = [abs(complex(*m.body["v_pu"][0])) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]
+    assert len(v) == 3000 and np.std(v[-1000:]) < 0.01 and 0.9 < v[-1] < 1.1   # same FDNE, steady boundary
