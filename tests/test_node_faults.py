@@ -9,21 +9,14 @@ import pytest
 
 from hil.runtime import bus as busmod
 from hil.runtime import mcapio
-from tests.runtime.conftest import popen_hil
+from tests.runtime.conftest import popen_hil, wait_steps_on_bus
 
 pytestmark = pytest.mark.integration
 SCEN = "tests/runtime/data/emt_thevenin.toml"
 
 
 def _wait_emt_steps(port, run_id, n, timeout=120.0):
-    b = busmod.Bus(run_id, "probe", {"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
-    steps = [0]
-    b.subscribe(f"hil/{run_id}/emt/stats", lambda k, m, r: steps.__setitem__(0, m.body["steps"]), expect_type="stats")
-    t_end = time.monotonic() + timeout
-    while steps[0] < n and time.monotonic() < t_end:
-        time.sleep(0.02)
-    b.close()
-    assert steps[0] >= n
+    wait_steps_on_bus(port, run_id, n, timeout, node="emt")
 
 
 def test_controller_killed_switches_to_safety_pitch_within_100_ms_and_back(tmp_path, run_id):
@@ -57,20 +50,26 @@ def test_controller_killed_switches_to_safety_pitch_within_100_ms_and_back(tmp_p
     assert max(pitch) > 0.5 and all(0.0 <= x <= 45.0 for x in pitch)   # the safety controller kept pitching
 
 
-def test_tsa_killed_holds_then_falls_back_to_the_fixed_equivalent(tmp_path, run_id):
+def _kundur_kill_mid_run(tmp_path, run_id, node, duration_s):
+    """Run the Kundur case in realtime (keep_going), SIGKILL `node` after 1000 EMT steps; (returncode, stderr, file)."""
     import psutil
 
     port = busmod.free_tcp_port()
-    rec = tmp_path / "tsa.mcap"
-    p = popen_hil("run", "configs/kundur_two_area.toml", "--record", str(rec), "--run-id", run_id, "--duration", "4",
-                  "--mode", "realtime", "--set", "run.keep_going=true",
+    rec = tmp_path / f"{node}.mcap"
+    p = popen_hil("run", "configs/kundur_two_area.toml", "--record", str(rec), "--run-id", run_id, "--duration",
+                  str(duration_s), "--mode", "realtime", "--set", "run.keep_going=true",
                   "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
     assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
     _wait_emt_steps(port, run_id, 1000, timeout=180)
-    victim = next(c for c in psutil.Process(p.pid).children(recursive=True) if "node tsa" in " ".join(c.cmdline()))
+    victim = next(c for c in psutil.Process(p.pid).children(recursive=True) if f"node {node}" in " ".join(c.cmdline()))
     victim.send_signal(signal.SIGKILL)
     out, err = p.communicate(timeout=180)
-    assert p.returncode == 1 and "node 'tsa' was killed by signal SIGKILL" in err
+    return p.returncode, err, rec
+
+
+def test_tsa_killed_holds_then_falls_back_to_the_fixed_equivalent(tmp_path, run_id):
+    rc, err, rec = _kundur_kill_mid_run(tmp_path, run_id, "tsa", 4)
+    assert rc == 1 and "node 'tsa' was killed by signal SIGKILL" in err
     ev = [(m.t_s, m.body["code"]) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
     codes = [c for _, c in ev]
     assert "node_lost" in codes and "tsa_fallback" in codes, ev
@@ -87,13 +86,11 @@ def test_recorder_killed_and_restarted_continues_in_a_new_file(tmp_path, run_id)
     """The first file is finished (recovered) and readable, a new one continues the run."""
     import psutil
 
-    from tests.runtime.test_integration import _wait_steps_on_bus
-
     port = busmod.free_tcp_port()
     rec = tmp_path / "rec.mcap"
     p = popen_hil("run", "tests/runtime/fixture.toml", "--mode", "realtime", "--duration", "8", "--record", str(rec),
                   "--run-id", run_id, "--set", "run.keep_going=true", "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
-    _wait_steps_on_bus(port, run_id, 1500)
+    wait_steps_on_bus(port, run_id, 1500)
     kids = psutil.Process(p.pid).children(recursive=True)
     victim = next(c for c in kids if "node recorder" in " ".join(c.cmdline()))
     resolved = victim.cmdline()[victim.cmdline().index("--config") + 1]
@@ -149,19 +146,8 @@ def test_out_of_range_commands_are_clamped_and_flagged(tmp_path, run_id):
 
 
 def test_fdne_killed_keeps_the_last_coefficients(tmp_path, run_id):
-    import psutil
-
-    port = busmod.free_tcp_port()
-    rec = tmp_path / "fdne.mcap"
-    p = popen_hil("run", "configs/kundur_two_area.toml", "--record", str(rec), "--run-id", run_id, "--duration", "3",
-                  "--mode", "realtime", "--set", "run.keep_going=true",
-                  "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
-    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
-    _wait_emt_steps(port, run_id, 1000, timeout=180)
-    victim = next(c for c in psutil.Process(p.pid).children(recursive=True) if "node fdne" in " ".join(c.cmdline()))
-    victim.send_signal(signal.SIGKILL)
-    out, err = p.communicate(timeout=180)
-    assert "node 'fdne' was killed by signal SIGKILL" in err
+    rc, err, rec = _kundur_kill_mid_run(tmp_path, run_id, "fdne", 3)
+    assert rc == 1 and "node 'fdne' was killed by signal SIGKILL" in err
     ev = [m.body for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
     assert any(e["code"] == "node_lost" and "'fdne'" in e["text"] for e in ev)
     assert not any(e["code"] == "tsa_fallback" for e in ev)       # the TSA keeps serving the Norton currents

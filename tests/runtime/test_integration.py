@@ -11,7 +11,7 @@ import pytest
 
 from hil.runtime import bus as busmod
 from hil.runtime import mcapio
-from tests.runtime.conftest import FIXTURE, hil, popen_hil
+from tests.runtime.conftest import FIXTURE, hil, popen_hil, wait_steps_on_bus
 
 pytestmark = pytest.mark.integration
 
@@ -64,7 +64,7 @@ def test_realtime_run_reports_stats_and_counts_bad_messages(tmp_path, run_id):
     # an intruder on the same bus sends garbage and NaN to the PI node's input
     assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60.0)
     s = busmod.open_session(lambda: busmod.zenoh_config({"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client"), 60.0)
-    _wait_steps_on_bus(port, run_id, 200)
+    wait_steps_on_bus(port, run_id, 200)
     key = f"hil/{run_id}/plant/y"
     nan = msgpack.packb({"v": 1, "type": "fixture_y", "run": run_id, "src": "x", "k": 1, "t_s": 0.0, "wall_ns": 0,
                          "seq": 0, "body": {"y": float("nan"), "payload": []}})
@@ -108,19 +108,6 @@ def _child(launcher_pid, name, timeout=30.0):
     raise AssertionError(f"node {name} not started; children: {seen}")
 
 
-def _wait_steps_on_bus(port, run_id, n, timeout=120.0):
-    """Wait until the clock node's stats on the run's bus report at least n steps (the run is really going)."""
-    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", timeout)
-    b = busmod.Bus(run_id, "probe", {"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
-    steps = [0]
-    b.subscribe(f"hil/{run_id}/plant/stats", lambda k, m, r: steps.__setitem__(0, m.body["steps"]), expect_type="stats")
-    t_end = time.monotonic() + timeout
-    while steps[0] < n and time.monotonic() < t_end:
-        time.sleep(0.05)
-    b.close()
-    assert steps[0] >= n, f"the run did not reach {n} steps within {timeout} s"
-
-
 def _started(run_id, extra=()):
     port = busmod.free_tcp_port()
     rec_args = list(extra) + ["--set", f'bus.router_listen="tcp/127.0.0.1:{port}"']
@@ -132,7 +119,7 @@ def test_sigint_of_launcher_leaves_complete_recording(tmp_path, run_id):
     port, extra = _started(run_id)
     p = popen_hil("run", FIXTURE, "--mode", "realtime", "--duration", "60", "--record", str(rec), "--run-id", run_id,
                   *extra)
-    _wait_steps_on_bus(port, run_id, 500)
+    wait_steps_on_bus(port, run_id, 500)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
@@ -149,7 +136,7 @@ def test_sigkill_of_a_node_is_named_and_recording_survives(tmp_path, run_id):
     p = popen_hil("run", FIXTURE, "--mode", "realtime", "--duration", "60", "--record", str(rec), "--run-id", run_id,
                   *extra)
     victim = _child(p.pid, "pi")
-    _wait_steps_on_bus(port, run_id, 500)
+    wait_steps_on_bus(port, run_id, 500)
     victim.send_signal(signal.SIGKILL)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 1
