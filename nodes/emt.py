@@ -147,7 +147,6 @@ class EmtNode(ClockNode):
         self.safety_on: dict[str, bool] = {w: False for w in self.wtgs}
         self.last_cmd_k: dict[str, int] = {w: -1 for w in self.wtgs}
         self.last_cmd_t: dict[str, float] = {w: 0.0 for w in self.wtgs}
-        self.lost: set = set()
         self._rt = None
         self.last_norton_k, self.last_norton_t, self.tsa_fallback = -1, 0.0, False
         from hil.emt.dfig import DEFAULTS as DFIG_DEFAULTS
@@ -214,15 +213,20 @@ class EmtNode(ClockNode):
                  self.params["boundary_model"])
 
     def _fdne_rows(self, body) -> dict:
-        """Per-boundary coefficient dicts of hil.emt.StudyArea.set_fdne from one FDNE message (a, b (n+1, N, N))."""
-        bus_of = {str(v): b for b, v in self.params["ports"].items()}
-        ports = [bus_of[p] for p in body["ports"].split(",")]
-        a, b = np.asarray(body["a"]), np.asarray(body["b"])
+        """Per-boundary coefficient dicts of hil.emt.StudyArea.set_fdne from one FDNE message (a, b (n+1, N, N)),
+        by hil.reduce's Fdne.emt_port_coeffs with the bus ids renamed to study-area boundary names."""
+        from hil.reduce.equivalent import Fdne
+
+        bus_of = {int(v): b for b, v in self.params["ports"].items()}
+        ports = [int(p) for p in body["ports"].split(",")]
+        fd = Fdne(0.0, ports, body["a"], body["b"])
         rows = {}
-        for r, pr in enumerate(ports):
-            rows[pr] = {"a": a.tolist(), "b": b[1:, r, r].tolist(), "b0": float(b[0, r, r]), "units": "pu",
-                        "b_mutual": {pq: b[1:, r, c].tolist() for c, pq in enumerate(ports) if c != r},
-                        "b0_mutual": {pq: float(b[0, r, c]) for c, pq in enumerate(ports) if c != r}}
+        for bus in ports:
+            c = fd.emt_port_coeffs(bus)
+            for key in ("b_mutual", "b0_mutual"):
+                if key in c:
+                    c[key] = {bus_of[int(q)]: v for q, v in c[key].items()}
+            rows[bus_of[bus]] = c
         return rows
 
     def _apply_models(self, cfg, bodies):

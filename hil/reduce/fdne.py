@@ -29,25 +29,6 @@ from numba import njit
 
 # ---------------------------------------------------------------------------------------------- kernel (EMT side)
 @njit(cache=True)
-def fdne_step(a, b, v_hist, i_hist, v_now):
-    """One step of the recursion. a (n,), b (n+1, N, N), v_hist/i_hist (n, N) with row 0 = sample k-1,
-    v_now (N,). Returns i_now (N,). Does not modify the histories (see fdne_push)."""
-    n = a.shape[0]
-    N = v_now.shape[0]
-    out = np.zeros(N)
-    for p in range(N):
-        s = 0.0
-        for q in range(N):
-            s += b[0, p, q] * v_now[q]
-        for i in range(n):
-            s -= a[i] * i_hist[i, p]
-            for q in range(N):
-                s += b[i + 1, p, q] * v_hist[i, q]
-        out[p] = s
-    return out
-
-
-@njit(cache=True)
 def fdne_history_current(a, b, v_hist, i_hist):
     """History part h(k) = I(k) - b[0] V(k) (known before V(k)): for a Dommel companion, stamp b[0] as a
     conductance matrix and inject -h(k)."""
@@ -61,6 +42,18 @@ def fdne_history_current(a, b, v_hist, i_hist):
             for q in range(N):
                 s += b[i + 1, p, q] * v_hist[i, q]
         out[p] = s
+    return out
+
+
+@njit(cache=True)
+def fdne_step(a, b, v_hist, i_hist, v_now):
+    """One step of the recursion. a (n,), b (n+1, N, N), v_hist/i_hist (n, N) with row 0 = sample k-1,
+    v_now (N,). Returns i_now (N,) = b[0] v_now + the history current. Does not modify the histories (fdne_push)."""
+    out = fdne_history_current(a, b, v_hist, i_hist)
+    N = v_now.shape[0]
+    for p in range(N):
+        for q in range(N):
+            out[p] += b[0, p, q] * v_now[q]
     return out
 
 

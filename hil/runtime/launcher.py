@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 from hil.runtime import bus as busmod
-from hil.runtime import wire
 
 STOP_GRACE_S = 10.0
 
@@ -269,7 +268,6 @@ class Launcher:
 
 
 def launch(cfg: dict, echo: bool = False, json_summary: bool = False) -> int:
-    wire.MESSAGE_TYPES  # noqa: B018 - runtime message types are registered on import of hil.runtime.node
     la = Launcher(cfg, echo=echo)
     try:
         rc = la.run()
