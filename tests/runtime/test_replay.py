@@ -1,4 +1,5 @@
 """Replay, controller regression and re-runs from recordings, with real processes and a real router."""
+import gc
 import json
 import subprocess
 import sys
@@ -55,8 +56,12 @@ def test_replay_at_1x_keeps_the_inter_message_timing(router, tmp_path):
     _synthetic(path, 1500, 2_000_000)                   # 3 s at 500 msg/s
     sink = _Sink(router, "hil/syn/**")
     time.sleep(0.5)
-    r = hil("replay", str(path), "--connect", router, "--json", timeout=60)
-    time.sleep(0.3)
+    gc.disable()   # the sink lives in the pytest process: a GC pause of its large heap would be charged to the replay
+    try:
+        r = hil("replay", str(path), "--connect", router, "--json", timeout=60)
+        time.sleep(0.3)
+    finally:
+        gc.enable()
     sink.close()
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["messages"] == 1500
