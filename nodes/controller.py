@@ -42,20 +42,35 @@ class ControllerNode(Responder):
         "turbines": Spec(list, ["wt1"], "wind-turbine names (the <wtg> of the key expressions)", item=str),
         "emt": Spec(str, "emt", "name of the node publishing the turbine measurements"),
         "params": Spec(dict, {}, "the algorithm's parameters (see docs/control.md), e.g. {ts_s = 0.01}"),
+        "params_by_controller": Spec(dict, {}, "extra parameters per algorithm, merged over params for the one "
+                                               "selected, e.g. {str = {rls_offset = true}} (so that --controller "
+                                               "pi does not see STR-only keys)"),
     }
+
+    @staticmethod
+    def algorithm_params(params) -> dict:
+        extra = params["params_by_controller"].get(params["controller"], {})
+        if not isinstance(extra, dict):
+            raise ValueError(f"params_by_controller.{params['controller']} must be a table of parameters")
+        return {**params["params"], **extra}
 
     @classmethod
     def check_params(cls, params, source, section):
         if not params["turbines"]:
             raise ConfigError(f"{source}: [{section}] turbines is empty; fix: name at least one, e.g. ['wt1']")
+        unknown = sorted(set(params["params_by_controller"]) - set(CONTROLLERS))
+        if unknown:
+            raise ConfigError(f"{source}: [{section}] params_by_controller: unknown controller(s) {unknown}; "
+                              f"allowed {sorted(CONTROLLERS)}; fix: use the algorithm names")
         try:
-            build_controller(params["controller"], params["params"])
+            build_controller(params["controller"], cls.algorithm_params(params))
         except ValueError as e:
             raise ConfigError(f"{source}: [{section}] params: {e}") from None
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
-        self.ctrls = {w: build_controller(params["controller"], params["params"]) for w in params["turbines"]}
+        algo = self.algorithm_params(params)
+        self.ctrls = {w: build_controller(params["controller"], algo) for w in params["turbines"]}
 
     def subscriptions(self):
         return {f"{self.params['emt']}/turbine/{w}": "turbine" for w in self.params["turbines"]}

@@ -310,6 +310,10 @@ def _str_params():
                                       "or 'measured' (meas pitch_deg)", kind="choice",
                            choices=("command", "measured")),
         "rls_increments": Param(True, "identify on increments (removes the operating-point offset)", kind="bool"),
+        "rls_offset": Param(False, "extra RLS parameter c: a drifting constant in the increment model that absorbs "
+                                   "the unmeasured wind's speed drift (see docs/control.md)", kind="bool"),
+        "rls_prefilter_hz": Param(0.0, "low-pass (2nd order, critically damped) applied to both y and u before the "
+                                       "RLS, below the drive-train mode (0: off) [Hz]", lo=0.0, hi=20.0),
         "k_p_pu": Param(1.0, "MPPT constant k_p: P_m = k_p (w / r_gear)^3 [pu]", lo=0.0, lo_open=True),
         "r_gear": Param(1.2, "gear ratio / rated-speed scaling of the MPPT curve (paper: 1.2)", lo=0.0,
                         lo_open=True),
@@ -381,7 +385,7 @@ class STRController(PitchController):
     def reset(self):
         super().reset()
         p = self.params
-        self.rls = RLS(4, forgetting=p["forgetting"], p0=p["p0"], trace_max=p["trace_max"],
+        self.rls = RLS(5 if p["rls_offset"] else 4, forgetting=p["forgetting"], p0=p["p0"], trace_max=p["trace_max"],
                        trace_min=p["trace_min"], dead_zone=p["dead_zone_pu"] / p["y_scale_pu"],
                        outlier_sigma=p["outlier_sigma"])
         self.y_hist: deque = deque(maxlen=4)    # y_n(k), y_n(k-1), ...  (scaled)
@@ -398,10 +402,25 @@ class STRController(PitchController):
         self._dither_sign = 1.0
         self._last_clamped = False
         self.w_filt = None
+        self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
+        self._pf_u = None
 
     def _on_invalid(self):
         self.y_hist.clear()
         self.u_hist.clear()
+        self._pf_y = self._pf_u = None
+
+    def _prefilter(self, state, x):
+        """Same critically damped 2nd-order low-pass on y and u (identical LTI filters keep A y = B u)."""
+        fc = self.params["rls_prefilter_hz"]
+        if fc <= 0.0:
+            return state, x
+        if state is None:
+            state = [x, x]
+        k = 1.0 - math.exp(-2.0 * math.pi * fc * self.ts_s)
+        state[0] += k * (x - state[0])
+        state[1] += k * (state[0] - state[1])
+        return state, state[1]
 
     # sensorless reference -------------------------------------------------------------------------------------
     def p_e_pu(self, m, flags) -> float:
@@ -438,6 +457,7 @@ class STRController(PitchController):
     # identification ---------------------------------------------------------------------------------------------
     def _identify(self, y_n, flags):
         p = self.params
+        self._pf_y, y_n = self._prefilter(self._pf_y, y_n)
         self.y_hist.appendleft(y_n)
         yh, uh = self.y_hist, self.u_hist
         if p["rls_increments"]:
@@ -445,17 +465,21 @@ class STRController(PitchController):
                 return
             phi = [-(yh[1] - yh[2]), -(yh[2] - yh[3]), uh[0] - uh[1], uh[1] - uh[2]]
             target = yh[0] - yh[1]
+            if p["rls_offset"]:
+                phi.append(1.0)
         else:
             if len(yh) < 3 or len(uh) < 2:
                 return
             phi = [-yh[1], -yh[2], uh[0], uh[1]]
             target = yh[0]
+            if p["rls_offset"]:
+                phi.append(1.0)
         eps = self.rls.update(phi, target)
         flags.update(f"rls_{f}" for f in self.rls.flags)
         self.err_var = self.rls.err_var
         sign = p["plant_gain_sign"]
         bmin = p["b_sum_min_pu_per_deg"] / p["y_scale_pu"]
-        if self.rls.project([0.0, 0.0, sign, sign], bmin):
+        if self.rls.project([0.0, 0.0, sign, sign] + [0.0] * (self.rls.n - 4), bmin):
             flags.add("b_sign_projected")
 
     def rel_std_bsum(self) -> float:
@@ -493,7 +517,7 @@ class STRController(PitchController):
         self.e_hist.appendleft(e)
         self._identify(y / p["y_scale_pu"], flags)
 
-        a1, a2, b1n, b2n = (float(v) for v in self.rls.theta)
+        a1, a2, b1n, b2n = (float(v) for v in self.rls.theta[:4])
         sc = p["y_scale_pu"]
         rel = self.rel_std_bsum()
         converged = self.rls.n_updates >= p["min_updates"] and rel <= p["conv_rel_std"]
@@ -555,6 +579,7 @@ class STRController(PitchController):
         u_id = cmd
         if self.params["rls_input"] == "measured":
             u_id = m["pitch_deg"]
+        self._pf_u, u_id = self._prefilter(self._pf_u, u_id)
         self.u_hist.appendleft(u_id)
 
 

@@ -6,7 +6,7 @@ L'' = Ls - Lm^2/Lr (motor convention). e'' is predicted one step ahead by the ke
 Converters (average models): RSC = ideal rotor voltage source (limited by the DC voltage); GSC = voltage
 source behind the filter reactance (a second R-L-EMF branch). DC link with chopper, crowbar on rotor
 overcurrent. Controls: stator-flux-oriented RSC (torque from the MPPT tracking characteristic, Q or V),
-GSC DC-voltage control with unity reactive current, SRF-PLL. Two-mass drive train, Cp(lambda, beta) eq. 3,
+GSC DC-voltage control with unity reactive current, SRF-PLL. Two-mass drive train (GE 1.5 MW data), Cp eq. 3,
 first-order pitch servo with rate and angle limits. Per unit on the aggregated machine base
 (n_units x 2.2 MVA, 0.69 kV); time in s.
 """
@@ -25,8 +25,17 @@ DEFAULTS = {
     "n_units": 100,            # aggregated units (2 MW, 2.2 MVA each)
     "unit_mw": 2.0, "unit_mva": 2.2, "v_kv": 0.69,
     "rs_pu": 0.00462, "xls_pu": 0.102, "xm_pu": 4.348, "rr_pu": 0.006, "xlr_pu": 0.08596,
-    "h_gen_s": 0.3, "h_turb_s": 1.2,            # sum 1.5 s (Table 2 inertia constant); split is an assumption
-    "k_shaft_pu_per_rad": 0.2, "d_shaft_pu": 1.0,
+    # drive train, GE 1.5 MW (Clark, Miller, Sanchez-Gasca, "Modeling of GE Wind Turbine-Generators for Grid
+    # Studies" v4.5, 2010; PSS/E WT3T1: H 4.94 s, Htfrac 0.875, Freq1 1.8 Hz, Dshaft 1.5 pu): H_t 4.33 s, H_g 0.62 s,
+    # K from the 1.8 Hz shaft mode: K = (2 pi 1.8)^2 2 H_t H_g / (w_b (H_t + H_g)) = 0.368 pu/el. rad.
+    # (Paper Table 2's 1.5 MWs/MVA is listed with the generator data; read as the whole drive train it would be
+    # 3.3x below GE's 4.94 s and NREL 5 MW's 4.9 s on this base: see docs/emt.md.)
+    "h_gen_s": 0.62, "h_turb_s": 4.33,
+    "k_shaft_pu_per_rad": 0.368, "d_shaft_pu": 1.5,
+    # power limit of the torque control, x the turbine rating: the 2.2 MVA generator of a 2.0 MW turbine (paper
+    # Table 1) delivers 1.1 pu; GE v4.5 torque control Pmax = 1.12 pu. The MPPT law P = k_opt w^3 (= rating at
+    # rated speed) continues above rated speed up to this limit (reached at 1.2 x 1.1^(1/3) = 1.239 pu)
+    "p_max_over_rated": 1.1,
     "v_rated_mps": 12.0, "v_cut_in_mps": 6.0, "v_cut_out_mps": 25.0, "w_rated_pu": 1.2,
     "pitch_rate_deg_s": 10.0, "pitch_tau_s": 0.3, "pitch_min_deg": 0.0, "pitch_max_deg": 45.0,
     "pll_kp": 0.353, "pll_ki": 23.6,
@@ -81,6 +90,10 @@ class DfigTurbine:
         self.lam_opt, self.cp_max = cp_optimum(0.0)
         self.p_rated_pu = self.p_rated_mw * 1e6 / self.s_va
         self.k_opt = self.p_rated_pu / c["w_rated_pu"] ** 3
+        if not 1.0 <= c["p_max_over_rated"] <= 1.5:
+            raise ValueError(f"turbine {name}: p_max_over_rated={c['p_max_over_rated']!r}; allowed [1.0, 1.5] "
+                             f"(1.1: the 2.2 MVA generator of the 2 MW turbine)")
+        self.p_max_pu = c["p_max_over_rated"] * self.p_rated_pu
         self.g_machine = self.g_gsc = -1
 
     # ------------------------------------------------------------------ network
@@ -101,7 +114,7 @@ class DfigTurbine:
         p[K.P_IBPK] = math.sqrt(2) * self.ib_rms
         p[K.P_HT], p[K.P_HG] = c["h_turb_s"], c["h_gen_s"]
         p[K.P_KSH], p[K.P_DSH] = c["k_shaft_pu_per_rad"], c["d_shaft_pu"]
-        p[K.P_KOPT], p[K.P_PMAX] = self.k_opt, self.p_rated_pu
+        p[K.P_KOPT], p[K.P_PMAX] = self.k_opt, self.p_max_pu
         p[K.P_LOPT], p[K.P_CPMAX], p[K.P_VRATED] = self.lam_opt, self.cp_max, c["v_rated_mps"]
         p[K.P_PRATED], p[K.P_WTRATED] = self.p_rated_pu, c["w_rated_pu"]
         p[K.P_TAUP], p[K.P_RATEP] = c["pitch_tau_s"], c["pitch_rate_deg_s"]
@@ -132,8 +145,9 @@ class DfigTurbine:
         return self.p_rated_pu * cp(lam, pitch_deg) / self.cp_max * (wind_mps / c["v_rated_mps"]) ** 3
 
     def p_ref_pu(self, w_pu: float) -> float:
-        """MPPT tracking characteristic P = k_opt w^3, limited to the turbine rating."""
-        return min(self.k_opt * w_pu ** 3, self.p_rated_pu)
+        """MPPT tracking characteristic P = k_opt w^3 (the rating at rated speed), limited to p_max_over_rated x
+        the rating (overspeed lets the converter absorb up to 10 % more power)."""
+        return min(self.k_opt * w_pu ** 3, self.p_max_pu)
 
     def equilibrium_speed(self, wind_mps: float, pitch_deg: float) -> float:
         """Stable speed where P_aero = P_ref (largest crossing); rated speed if none (would overspeed), and rated

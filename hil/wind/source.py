@@ -6,7 +6,8 @@ Config (plain dict; unknown keys / bad values raise ValueError naming the key, t
      "csv": "path/to/wind.csv",              # optional: base signal from a record (time_s, wind_mps)
      "turbulence": {"category": "A",         # A / B / C (I_ref 0.16 / 0.14 / 0.12) or "i_ref": 0.15
                     "seed": 1, "duration_s": 600.0, "dt_s": 0.05, "hub_height_m": 80.0,
-                    "scale_to_sigma": True, "v_hub_mps": None},   # v_hub default: mean_mps or the CSV mean
+                    "scale_to_sigma": True, "v_hub_mps": None,    # v_hub default: mean_mps or the CSV mean
+                    "rotor_diameter_m": None},  # given: rotor-effective (disc-averaged) wind, else the hub point
      "events": [{"type": "ramp", "t_start_s": 10, "duration_s": 20, "delta_mps": 3},
                 {"type": "step", "t_s": 5, "delta_mps": 1},
                 {"type": "eog", "t_start_s": 30, "turbine_class": "I", "rotor_diameter_m": 80,
@@ -89,7 +90,7 @@ class WindSource:
             tw = f"{where}.turbulence"
             tc = cfg["turbulence"]
             _keys(tw, tc, {"category", "i_ref", "seed", "duration_s", "dt_s", "hub_height_m", "scale_to_sigma",
-                           "v_hub_mps"})
+                           "v_hub_mps", "rotor_diameter_m"})
             if "category" in tc and "i_ref" in tc:
                 raise ValueError(f"{tw}: give either 'category' or 'i_ref', not both. Fix: remove one.")
             if "i_ref" in tc:
@@ -114,7 +115,9 @@ class WindSource:
             dur = _num(tw, tc, "duration_s", 600.0, lo=dt * 16, hi=1e6)
             turb = KaimalTurbulence(v_hub, i_ref=i_ref, seed=seed, duration_s=dur, dt_s=dt,
                                     hub_height_m=_num(tw, tc, "hub_height_m", 80.0, lo=1.0, hi=500.0),
-                                    scale_to_sigma=sts)
+                                    scale_to_sigma=sts,
+                                    rotor_diameter_m=None if tc.get("rotor_diameter_m") is None else
+                                    _num(tw, tc, "rotor_diameter_m", None, lo=1.0, hi=500.0))
         events = []
         evs = cfg.get("events", [])
         if not isinstance(evs, list):

@@ -135,3 +135,29 @@ def test_two_mass_drive_train_ramp_safe(name):
     r = nonlinear_run(name, {}, RAMP, 55.0, two_mass=True)
     assert r["max_rate_deg_s"] <= 10.0 + 1e-9 and 0.0 <= r["pitch_min_deg"] and r["pitch_max_deg"] <= 27.0
     assert r["pitch_end_deg"] == 0.0 and r["omega_max_pu"] < 1.25
+
+
+@pytest.mark.reference
+def test_drift_term_removes_the_bias_of_a_slow_wind_disturbance():
+    # Linearised plant at 16 m/s, wind deviation 0.3 sin(2 pi 0.05 t) + 0.02 t m/s (slow, unmeasured), PRBS dither
+    # 0.05 deg, 40 s. Reference: the exact ZOH ARX. The per-sample increment model sees the wind as a slowly
+    # drifting constant; without the drift parameter b1 + b2 is 0.9 % off, with it within 0.2 % (measured 0.05 %).
+    from hil.control import build_controller
+    from hil.control.sim import LinearPlant, run_linear
+
+    def bsum_err(par):
+        lin = LinearPlant(16.0)
+        c = build_controller("str", dict(par, dither_deg=0.05))
+        o = run_linear(c, lin, lambda t: 0.3 * np.sin(2 * np.pi * 0.05 * t) + 0.02 * t, 40.0)["out"][-1]
+        return abs((o["b1"] + o["b2"]) / (lin.arx[2] + lin.arx[3]) - 1.0)
+
+    assert bsum_err({}) > 0.004
+    assert bsum_err({"rls_offset": True}) < 0.002
+
+
+@pytest.mark.parametrize("v", [13.0, 21.0])
+def test_prefilter_keeps_the_exact_arx_on_the_step_protocol(v):
+    # Identical LTI prefilters on y and u leave A y = B u unchanged: the step protocol of 6.1 with the 2 Hz
+    # prefilter and the drift term still identifies a1, a2, b1, b2 within 2 % (measured 0.5-0.8 %).
+    r = linear_wind_step(v, "str", {"dither_deg": 0.05, "rls_offset": True, "rls_prefilter_hz": 2.0})
+    np.testing.assert_allclose(np.array(r["arx_est"]), np.array(r["true_arx"]), rtol=0.02)

@@ -53,15 +53,39 @@ def test_steady_state_power_vs_wind_matches_cp_model():
 
 
 def test_above_rated_constant_pitch_overspeeds():
-    """At 15 m/s with the pitch held at 0 deg the electrical power is limited to the 200 MW rating and the
-    rotor accelerates (nothing inside the EMT model limits the speed: that is the pitch controller's job)."""
+    """At 15 m/s with the pitch held at 0 deg the electrical power is limited to 1.1 x the 200 MW rating (the
+    2.2 MVA generator, paper Table 1) and the rotor accelerates past the 1.239 pu where the tracking law reaches
+    that limit (nothing inside the EMT model limits the speed: that is the pitch controller's job)."""
     sa = StudyArea(_cfg(15.0, 0.0))
-    ms = _run(sa, 1500)
+    ms = _run(sa, 3000)
     w = np.array([m["turbines"]["WT1"]["omega_r_pu"] for m in ms])
-    assert w[-1] - w[0] > 0.05
+    assert w[-1] - w[0] > 0.05 and w[-1] > 1.25
     assert np.all(np.diff(w[::100]) > 0)
     p = np.mean([m["turbines"]["WT1"]["p_e_mw"] for m in ms[-200:]])
-    assert abs(p - 200.0) / 200.0 < 0.03
+    assert abs(p - 220.0) / 220.0 < 0.03
+
+
+@pytest.mark.reference
+def test_drive_train_and_power_limit_match_ge():
+    """Drive train against GE 1.5 MW (Clark, Miller, Sanchez-Gasca, 'Modeling of GE Wind Turbine-Generators for
+    Grid Studies' v4.5, 2010; PSS/E WT3T1 data H 4.94 s, Htfrac 0.875, Freq1 1.8 Hz, Dshaft 1.5 pu): total H within
+    1 % of 4.94 s, turbine share within 1 % of 0.875, and the torsional mode of the linearised two-mass model
+    (speeds and twist, electrical torque constant) at 1.8 Hz within 2 %. Power limit of the torque law: the rating at
+    rated speed 1.2 pu and 1.1 x the rating from 1.2 x 1.1^(1/3) = 1.239 pu up (to 1e-9)."""
+    from hil.emt.dfig import DEFAULTS, DfigTurbine
+    ht, hg, k, d = (DEFAULTS[x] for x in ("h_turb_s", "h_gen_s", "k_shaft_pu_per_rad", "d_shaft_pu"))
+    assert abs((ht + hg) - 4.94) / 4.94 < 0.01
+    assert abs(ht / (ht + hg) - 0.875) / 0.875 < 0.01
+    wb = 2 * math.pi * 60.0
+    a = np.array([[-d / (2 * ht), d / (2 * ht), -k / (2 * ht)],
+                  [d / (2 * hg), -d / (2 * hg), k / (2 * hg)],
+                  [wb, -wb, 0.0]])
+    f_mode = np.max(np.abs(np.linalg.eigvals(a).imag)) / (2 * math.pi)
+    assert abs(f_mode - 1.8) / 1.8 < 0.02, f_mode
+    t = DfigTurbine("t", {}, "LV", "PCC", 230.0)
+    assert abs(t.p_ref_pu(1.2) - t.p_rated_pu) < 1e-9
+    assert abs(t.p_ref_pu(1.2 * 1.1 ** (1 / 3)) - 1.1 * t.p_rated_pu) < 1e-9
+    assert abs(t.p_ref_pu(1.3) - 1.1 * t.p_rated_pu) < 1e-9
 
 
 def test_three_phase_fault_at_pcc_ride_through_and_recovery():
@@ -116,8 +140,8 @@ def test_pitching_reduces_power_and_speed():
     constant-pitch trajectory and the mechanical power drops (Cp_max(10 deg) = 0.256 < 0.48)."""
     sa0 = StudyArea(_cfg(14.0))
     sa1 = StudyArea(_cfg(14.0))
-    m0 = _run(sa0, 1500)[-1]["turbines"]["WT1"]
-    m1 = _run(sa1, 1500, {"pitch_cmd_deg": {"WT1": 10.0}})[-1]["turbines"]["WT1"]
+    m0 = _run(sa0, 3000)[-1]["turbines"]["WT1"]   # 3 s: the GE drive train (H 4.95 s) responds slower
+    m1 = _run(sa1, 3000, {"pitch_cmd_deg": {"WT1": 10.0}})[-1]["turbines"]["WT1"]
     assert m1["omega_r_pu"] < m0["omega_r_pu"] - 0.02
     assert m1["p_mech_mw"] < m0["p_mech_mw"]
 
@@ -302,8 +326,8 @@ def test_measurements_plain_is_json():
 @pytest.mark.reference
 def test_drive_train_torsional_mode():
     """Two-mass drive train: after a wind step (10 -> 10.5 m/s) the shaft torque rings at the torsional mode
-    f = sqrt(K wb (1/2Ht + 1/2Hg)) sqrt(1 - zeta^2) / 2 pi, zeta = D (1/2Ht + 1/2Hg) / (2 w_n) (~1.99 Hz with
-    the defaults). Source: closed form of the two-mass model. Tolerance 5 % (the MPPT torque law adds a little
+    f = sqrt(K wb (1/2Ht + 1/2Hg)) sqrt(1 - zeta^2) / 2 pi, zeta = D (1/2Ht + 1/2Hg) / (2 w_n) (~1.80 Hz with
+    the GE defaults). Source: closed form of the two-mass model. Tolerance 5 % (the MPPT torque law adds a little
     stiffness/damping)."""
     sa = StudyArea(_cfg(10.0))
     _run(sa, 50)

@@ -145,7 +145,76 @@ def test_csv_missing_file():
     ({"mean_mps": 10, "events": [{"type": "gust"}]}, r"'type' = 'gust' is invalid"),
     ({"mean_mps": 10, "events": [{"type": "ramp", "t_start_s": 1, "duration_s": 1}]}, r"missing 'delta_mps'"),
     ({"mean_mps": 0, "turbulence": {}}, r"positive hub speed"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": 0.0}}, r"'rotor_diameter_m' = 0.0 is invalid"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": "71"}}, r"'rotor_diameter_m' = '71' is invalid"),
 ])
 def test_config_errors(cfg, match):
     with pytest.raises(ValueError, match=match):
         WindSource.from_config(cfg)
+
+
+# ---- rotor-effective wind (disc average with the IEC 61400-1 ed. 3 Annex B coherence) -------------------------
+def _iec_coh(r, f, v, l_c=340.2):
+    return np.exp(-12.0 * np.sqrt((f * r / v) ** 2 + (0.12 * r / l_c) ** 2))
+
+
+@pytest.mark.reference
+def test_rotor_admittance_equals_monte_carlo_disc_average():
+    # chi^2(f) = (1/A^2) int int Coh(|x1 - x2|, f): the quadrature over the disc-distance density against a direct
+    # Monte Carlo average over 400k random point pairs of the disc (independent method), V 15 m/s, D 71 m.
+    # Tolerance 1 % (Monte Carlo error ~0.2 %). Limits: D -> 0 gives 1; high frequency -> 0.
+    from hil.wind.turbulence import rotor_admittance_sq
+
+    rng = np.random.default_rng(5)
+    n, rad = 400_000, 35.5
+
+    def pts():
+        r = rad * np.sqrt(rng.uniform(size=n))
+        a = rng.uniform(0, 2 * np.pi, size=n)
+        return r * np.cos(a), r * np.sin(a)
+
+    (x1, y1), (x2, y2) = pts(), pts()
+    d = np.hypot(x1 - x2, y1 - y2)
+    for f in (0.0, 0.005, 0.02, 0.1, 0.3):
+        mc = float(np.mean(_iec_coh(d, f, 15.0)))
+        assert rotor_admittance_sq(f, 15.0, 71.0) == pytest.approx(mc, rel=0.01), f
+    assert rotor_admittance_sq(0.1, 15.0, 0.01) == pytest.approx(1.0, abs=1e-3)
+    assert rotor_admittance_sq(5.0, 15.0, 71.0) < 1e-3
+
+
+@pytest.mark.reference
+def test_rotor_effective_spectrum_is_kaimal_times_admittance():
+    # 1 h at 10 Hz, seed 3, D 71 m: band-averaged Welch PSD within 20 % of S_Kaimal(f) chi^2(f) in log bands
+    # 0.006-0.5 Hz; the point record (same seed) keeps sigma1 while the rotor wind is below it.
+    from hil.wind.turbulence import rotor_admittance_sq
+
+    v = 15.0
+    src = WindSource.from_config({"mean_mps": v, "turbulence": {"category": "A", "seed": 3, "duration_s": 3600.0,
+                                                                "dt_s": 0.1, "scale_to_sigma": False,
+                                                                "rotor_diameter_m": 71.0}})
+    t, u = src.series(3600.0, 0.1)
+    f, p = welch(u - u.mean(), fs=10.0, nperseg=8192)
+    k = kaimal_psd(f, v, sigma1_mps(v, 0.16), integral_scale_m(80.0)) * rotor_admittance_sq(f, v, 71.0)
+    edges = np.logspace(np.log10(0.006), np.log10(0.5), 8)
+    ratios = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        s = (f >= a) & (f < b)
+        ratios.append(p[s].mean() / k[s].mean())
+    assert all(0.8 < r < 1.2 for r in ratios), ratios
+
+
+@pytest.mark.reference
+def test_rotor_effective_sigma_follows_the_filtered_spectrum_exactly():
+    # 10 min, category A, 15 m/s, scale_to_sigma: the point record has sigma1 = 2.696 m/s; the rotor record (D 71 m)
+    # has sigma1 sqrt(sum S_k chi^2_k / sum S_k) exactly (deterministic amplitudes; to 1e-9), about 2.0 m/s.
+    from hil.wind.turbulence import rotor_admittance_sq
+
+    src = WindSource.from_config({"mean_mps": 15.0, "turbulence": {"category": "A", "seed": 1000, "duration_s": 600.0,
+                                                                   "dt_s": 0.05, "rotor_diameter_m": 71.0}})
+    tb = src.turbulence
+    assert tb.point_sigma_mps == pytest.approx(2.696, rel=1e-9)
+    fk = np.arange(1, tb.n // 2) / tb.duration_s
+    s = kaimal_psd(fk, 15.0, 2.696, 340.2)
+    expect = 2.696 * np.sqrt(np.sum(s * rotor_admittance_sq(fk, 15.0, 71.0)) / np.sum(s))
+    assert tb.record_sigma_mps == pytest.approx(expect, rel=1e-9)
+    assert 1.9 < tb.record_sigma_mps < 2.1   # 2.01 m/s over 10 min (1.84 m/s on the 120 s record of Kundur)
