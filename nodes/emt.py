@@ -235,7 +235,7 @@ class EmtNode(ClockNode):
                 bd = next(bb for bb in cfg["boundaries"] if bb["name"] == bname)
                 bd["equivalent"] = "fdne"
                 bd["fdne"] = coeffs
-        cfg["fdne_max_order"] = max(cfg.get("fdne_max_order", 8), max(len(b["a"]) for b in bodies))
+        cfg["fdne_max_order"] = max(cfg.get("fdne_max_order", 8), max(np.shape(b["a"])[-1] for b in bodies))
 
     def wind_mps(self, wtg: str, t_s: float) -> float:
         """Hub-height wind of a turbine: the source, its deviation from the mean faded in over wind_fade_in_s."""

@@ -3,7 +3,8 @@
 - serves the model (queryable hil/<run>/fdne/model, one reply per FDNE) that the EMT node fetches at start and then
   evaluates inside every EMT step;
 - receives the boundary v/i sample blocks every exchange (hil/<run>/<emt>/vi) and monitors the model: the
-  one-step-ahead prediction error of the recursion on the measured samples (equation error), replying fdne_status
+  one-step-ahead prediction error of the recursion on the measured samples (equation error; a parallel-form model
+  is run on the measured voltages instead, as its section currents are not measured), replying fdne_status
   every `reply_every` exchanges (RMS over the blocks since the last reply);
 - publishes updated coefficients when a configured topology change requires them (`updates`: at t_s, switch to the
   FDNE of another equivalent), in the status reply, applied by the EMT node from the next step on.
@@ -74,10 +75,29 @@ class FdneNode(Responder):
         self.tail_v = self.tail_i = None
         self.err2 = self.tot2 = 0.0
         self.size = 0
+        self.sim_states = {}        # parallel-form FDNEs: the model run on the measured voltages
+
+    def _simulation_error(self, f, v, i):
+        """(sum of squared errors, sum of squared currents) of a parallel-form FDNE over a block v, i (K, N, 3):
+        its sections are run on the measured voltages, started at the first block from the 60 Hz steady state
+        fitted to that block (least squares on cos/sin)."""
+        from hil.reduce.fdne import FdneState
+
+        st = self.sim_states.get(f.ports[0])
+        if st is None:
+            st = self.sim_states[f.ports[0]] = FdneState(f.a, f.b, phases=3, window=1, dt_s=f.dt_s)
+            w = 2 * np.pi * self.eq.f_hz * f.dt_s * np.arange(v.shape[0])
+            X = np.stack([np.cos(w), -np.sin(w)], axis=1)
+            coef = np.linalg.lstsq(X, v.reshape(v.shape[0], -1), rcond=None)[0]      # (2, N*3)
+            vc = (coef[0] + 1j * coef[1]).reshape(v.shape[1], 3).T                   # (3, N)
+            st.init_steady_state(vc, self.eq.f_hz)
+        pred = st.run(v)
+        return float(np.sum((i - pred) ** 2)), float(np.sum(i ** 2))
 
     def _model_bodies(self):
         return [{"model": self.model, "index": j, "count": len(self.fdnes), "dt_s": f.dt_s,
-                 "ports": ",".join(map(str, f.ports)), "a": f.a, "b": f.b} for j, f in enumerate(self.fdnes)]
+                 "ports": ",".join(map(str, f.ports)), "a": f.sections[0], "b": f.sections[1]}
+                for j, f in enumerate(self.fdnes)]
 
     def setup(self, rt):
         rt.bus.serve("model", "fdne_model", self._model_bodies)
@@ -95,6 +115,11 @@ class FdneNode(Responder):
         err2 = tot2 = 0.0
         for f in self.fdnes:
             cols = [self.port_cols[p] for p in f.ports]
+            if f.a.ndim == 2:       # parallel form: section currents are model states, simulate on measured V
+                e2, t2 = self._simulation_error(f, v[:, cols], i[:, cols])
+                err2 += e2
+                tot2 += t2
+                continue
             n = f.a.size
             vv, ii = v[:, cols], i[:, cols]
             if self.tail_v is not None:
@@ -105,8 +130,8 @@ class FdneNode(Responder):
                 meas = ii[n:]
                 err2 += float(np.sum((meas - pred) ** 2))
                 tot2 += float(np.sum(meas ** 2))
-        self.tail_v = {f.ports[0]: v[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
-        self.tail_i = {f.ports[0]: i[-f.a.size:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
+        self.tail_v = {f.ports[0]: v[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
+        self.tail_i = {f.ports[0]: i[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
         self.err2 += err2
         self.tot2 += tot2
         self.size += v.size
@@ -121,7 +146,8 @@ class FdneNode(Responder):
         if self.updates and msg.t_s + 1e-9 >= self.updates[0]["t_s"]:
             u = self.updates.pop(0)
             self.fdnes, self.model = list(u["fdnes"]), u["name"]
+            self.sim_states = {}
             f = self.fdnes[0]
-            out["status"].update(updated=True, index=0, a=f.a, b=f.b, model=self.model)
+            out["status"].update(updated=True, index=0, a=f.sections[0], b=f.sections[1], model=self.model)
             out["event"] = {"level": "info", "code": "fdne_updated", "text": f"FDNE switched to {u['name']}"}
         return out

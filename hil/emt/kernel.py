@@ -453,7 +453,7 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
             vs_a, vs_amp, vs_phase,
             inj_node, inj_ph0, inj_ph1, inj_val,
             ge_group, ge_ph0, ge_ph1,
-            pt_node, pt_inj, pt_thev, pt_b0, pt_a, pt_b, pt_vh, pt_ih, pt_h,
+            pt_node, pt_inj, pt_thev, pt_b0, pt_b0s, pt_a, pt_b, pt_vh, pt_ih, pt_hs, pt_h,
             mt_node, dft_buf, dft_pos, dft_sum, dft_ph, nwin, frac,
             tb_p, tb_s, tb_in, tb_acc, tb_grp, tb_node, tb_meter):
     """Advance up to n_steps steps. Returns the number of steps done, negated when it stopped (after that
@@ -507,8 +507,10 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
                            vs_a, vs_amp, vs_phase, inj_node, inj_val, pt_node, pt_h, ihw, uw)
         t = (k + 1) * dt
         out_t[s] = t
-        # --- boundary ports: FDNE recursion (N-port, common denominator per port), boundary current i_b
-        order = pt_a.shape[1]
+        # --- boundary ports: FDNE recursion (N-port, S parallel sections per port row, each with its own
+        # denominator and current history; a direct-form model is one section), boundary current i_b
+        S = pt_a.shape[1]
+        order = pt_a.shape[2]
         for pp in range(P):
             for p in range(3):
                 v = x[pt_node[pp, p]]
@@ -524,22 +526,33 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
                     ib += g_j[gq, p]
                 for i in range(order - 1, 0, -1):
                     pt_vh[pp, p, i] = pt_vh[pp, p, i - 1]
-                    pt_ih[pp, p, i] = pt_ih[pp, p, i - 1]
-                pt_vh[pp, p, 0] = v
-                pt_ih[pp, p, 0] = ifd
+                if order > 0:
+                    pt_vh[pp, p, 0] = v
+                for s_ in range(S):
+                    i_s = pt_hs[pp, s_, p]
+                    for q2 in range(P):
+                        i_s += pt_b0s[pp, s_, q2] * x[pt_node[q2, p]]
+                    for i in range(order - 1, 0, -1):
+                        pt_ih[pp, s_, p, i] = pt_ih[pp, s_, p, i - 1]
+                    if order > 0:
+                        pt_ih[pp, s_, p, 0] = i_s
                 out_v[pp, s, p] = v
                 out_i[pp, s, p] = ib
                 sig[pp, p] = v
                 sig[P + pp, p] = ib
         for pp in range(P):
             for p in range(3):
-                h = 0.0
-                for i in range(order):
-                    h -= pt_a[pp, i] * pt_ih[pp, p, i]
-                for q2 in range(P):
+                tot = 0.0
+                for s_ in range(S):
+                    h = 0.0
                     for i in range(order):
-                        h += pt_b[pp, q2, i] * pt_vh[q2, p, i]
-                pt_h[pp, p] = h
+                        h -= pt_a[pp, s_, i] * pt_ih[pp, s_, p, i]
+                    for q2 in range(P):
+                        for i in range(order):
+                            h += pt_b[pp, s_, q2, i] * pt_vh[q2, p, i]
+                    pt_hs[pp, s_, p] = h
+                    tot += h
+                pt_h[pp, p] = tot
         for mm in range(NM):
             for p in range(3):
                 sig[2 * P + mm, p] = x[mt_node[mm, p]]

@@ -15,7 +15,8 @@ from .network import Network, system_matrix
 class Port:
     """Boundary port on a three-phase bus. All SI: fdne a (dimensionless), b/b0 (S), Thevenin r_ohm/l_h and
     EMF phasor (V, phase-to-ground RMS, phase a), Norton phasor (A RMS, DESIGN 2 sign: flows *into the external
-    network*, so the study-area node receives -I_N)."""
+    network*, so the study-area node receives -I_N). FDNE in direct form: a (n,), b (n,) taps 1..n, b0 float;
+    in parallel form (S sections summed): a (S, M), b (S, M), b0 (S,), and the mutual terms likewise."""
 
     def __init__(self, bus: str, mode: str = "thevenin", r_ohm: float = 0.0, l_h: float = 0.0,
                  e_v: complex = 0.0, fdne_a=(), fdne_b=(), fdne_b0: float = 0.0, i_norton_a: complex = 0.0):
@@ -23,18 +24,32 @@ class Port:
             raise ValueError(f"port {bus}: mode={mode!r}; allowed 'thevenin', 'fdne'")
         self.bus, self.mode = bus, mode
         self.r_ohm, self.l_h, self.e_v = float(r_ohm), float(l_h), complex(e_v)
-        self.fdne_a, self.fdne_b, self.fdne_b0 = list(fdne_a), list(fdne_b), float(fdne_b0)
+        self.fdne_a, self.fdne_b, self.fdne_b0 = fdne_a, fdne_b, fdne_b0
         self.i_norton_a = complex(i_norton_a)
         self.b_mutual: dict[int, list] = {}     # FDNE mutual terms {other port index: [b_1..b_n] (S)}
         self.b0_mutual: dict[int, float] = {}
 
 
 def fdne_admittance(a, b, b0, w_rad_s, dt_s) -> complex:
-    """Y(e^{j w dt}) of the recursion I(k) = -sum a_i I(k-i) + b0 V(k) + sum b_i V(k-i)."""
+    """Y(e^{j w dt}) of the recursion I(k) = -sum a_i I(k-i) + b0 V(k) + sum b_i V(k-i); with a leading section
+    axis (a (S, M), b (S, M), b0 (S,)) the sum over the sections."""
     z = np.exp(-1j * w_rad_s * dt_s)
-    num = b0 + sum(bi * z ** (i + 1) for i, bi in enumerate(b))
-    den = 1.0 + sum(ai * z ** (i + 1) for i, ai in enumerate(a))
-    return complex(num / den)
+    a2, b2, b02 = _sections(a, b, b0)
+    tot = 0.0
+    for a_s, b_s, b0_s in zip(a2, b2, b02):
+        num = b0_s + sum(bi * z ** (i + 1) for i, bi in enumerate(b_s))
+        den = 1.0 + sum(ai * z ** (i + 1) for i, ai in enumerate(a_s))
+        tot += num / den
+    return complex(tot)
+
+
+def _sections(a, b, b0):
+    """FDNE row coefficients as (a (S, Ma), b (S, Mb), b0 (S,)) arrays; the direct form is one section."""
+    b0 = np.atleast_1d(np.asarray(b0, dtype=float))
+    S = b0.size
+    a = np.asarray(a, dtype=float).reshape(S, -1) if np.size(a) else np.zeros((S, 0))
+    b = np.asarray(b, dtype=float).reshape(S, -1) if np.size(b) else np.zeros((S, 0))
+    return a, b, b0
 
 
 class Simulator:
@@ -72,15 +87,23 @@ class Simulator:
         self.sw_g = np.zeros(S)
         self.events: list[tuple[int, int, bool]] = []  # (step, switch, closed)
         P = len(self.ports)
-        self.maxo = max([fdne_max_order] + [max(len(p.fdne_a), len(p.fdne_b)) for p in self.ports])
+        self.maxo = fdne_max_order
+        self.maxs = 1
+        for p in self.ports:
+            a_, b_, _ = _sections(p.fdne_a, p.fdne_b, p.fdne_b0)
+            self.maxo = max(self.maxo, a_.shape[1], b_.shape[1])
+            self.maxs = max(self.maxs, a_.shape[0])
         self.pt_node = np.array([net.bus(p.bus) for p in self.ports], np.int64).reshape(P, 3)
         self.pt_inj = np.array(self.port_inj, np.int64)
         self.pt_thev = np.array(self.port_thev, np.int64)
-        self.pt_b0 = np.zeros((P, P))
-        self.pt_a = np.zeros((P, self.maxo))
-        self.pt_b = np.zeros((P, P, self.maxo))
-        self.pt_vh = np.zeros((P, 3, self.maxo))
-        self.pt_ih = np.zeros((P, 3, self.maxo))
+        S, mo = self.maxs, self.maxo
+        self.pt_b0 = np.zeros((P, P))               # total direct term (stamped into the nodal matrix)
+        self.pt_b0s = np.zeros((P, S, P))           # per-section direct terms
+        self.pt_a = np.zeros((P, S, mo))
+        self.pt_b = np.zeros((P, S, P, mo))
+        self.pt_vh = np.zeros((P, 3, mo))
+        self.pt_ih = np.zeros((P, S, 3, mo))        # per-section current histories
+        self.pt_hs = np.zeros((P, S, 3))            # per-section history currents
         self.pt_h = np.zeros((P, 3))
         for i, p in enumerate(self.ports):
             if p.mode == "fdne":
@@ -135,45 +158,77 @@ class Simulator:
     # ----------------------------------------------------------- topology
     def _set_fdne_arrays(self, i, a, b, b0, b_mutual=None, b0_mutual=None):
         b_mutual, b0_mutual = b_mutual or {}, b0_mutual or {}
-        order = max([len(a), len(b)] + [len(v) for v in b_mutual.values()])
-        if order > self.maxo:
-            self._grow_fdne(order)
+        a, b, b0 = _sections(a, b, b0)
+        S = b0.size
+        bm = {q: np.asarray(v, dtype=float).reshape(S, -1) if np.size(v) else np.zeros((S, 0))
+              for q, v in b_mutual.items()}
+        b0m = {q: np.atleast_1d(np.asarray(v, dtype=float)) for q, v in b0_mutual.items()}
+        for q, v in list(bm.items()) + list(b0m.items()):
+            if v.shape[0] != S:
+                raise ValueError(f"FDNE row {i}: mutual term for port {q} has {v.shape[0]} sections, the row has {S}")
+        order = max([a.shape[1], b.shape[1]] + [v.shape[1] for v in bm.values()])
+        if order > self.maxo or S > self.maxs:
+            self._grow_fdne(max(order, self.maxo), max(S, self.maxs))
         self.pt_a[i] = 0.0
         self.pt_b[i] = 0.0
-        self.pt_b0[i] = 0.0
-        self.pt_a[i, :len(a)] = a
-        self.pt_b[i, i, :len(b)] = b
-        self.pt_b0[i, i] = b0
-        for q, bq in b_mutual.items():
+        self.pt_b0s[i] = 0.0
+        self.pt_a[i, :S, :a.shape[1]] = a
+        self.pt_b[i, :S, i, :b.shape[1]] = b
+        self.pt_b0s[i, :S, i] = b0
+        for q, bq in bm.items():
             if q == i:
                 raise ValueError("FDNE b_mutual must name another port")
-            self.pt_b[i, q, :len(bq)] = bq
-        for q, v in b0_mutual.items():
-            self.pt_b0[i, q] = v
+            self.pt_b[i, :S, q, :bq.shape[1]] = bq
+        for q, v in b0m.items():
+            self.pt_b0s[i, :S, q] = v
+        self.pt_b0[i] = self.pt_b0s[i].sum(axis=0)
 
-    def _grow_fdne(self, order: int) -> None:
+    def _grow_fdne(self, order: int, sections: int) -> None:
         """Enlarge the FDNE coefficient/history arrays (histories kept; older samples start at zero)."""
-        P, old = len(self.ports), self.maxo
-        self.maxo = int(order)
-        for name, shape in (("pt_a", (P, order)), ("pt_b", (P, P, order)), ("pt_vh", (P, 3, order)),
-                            ("pt_ih", (P, 3, order))):
+        P, old, olds = len(self.ports), self.maxo, self.maxs
+        self.maxo, self.maxs = int(order), int(sections)
+        S, mo = self.maxs, self.maxo
+        for name, shape in (("pt_a", (P, S, mo)), ("pt_b", (P, S, P, mo)), ("pt_vh", (P, 3, mo)),
+                            ("pt_ih", (P, S, 3, mo)), ("pt_b0s", (P, S, P)), ("pt_hs", (P, S, 3))):
             arr = np.zeros(shape)
-            arr[..., :old] = getattr(self, name)
+            src = getattr(self, name)
+            idx = tuple(slice(0, n) for n in src.shape)
+            arr[idx] = src
             setattr(self, name, arr)
         if hasattr(self, "_args"):
             self._cache.clear()
             self._topology()
 
     def fdne_y(self, p: int, q: int) -> complex:
-        """60 Hz admittance Y_pq (S) of the FDNE recursion (row p, column q)."""
-        return fdne_admittance(self.pt_a[p], self.pt_b[p, q], self.pt_b0[p, q], self.w0, self.dt)
+        """60 Hz admittance Y_pq (S) of the FDNE recursion (row p, column q), summed over the sections."""
+        return sum(self.fdne_y_section(p, q, s) for s in range(self.maxs))
+
+    def fdne_y_section(self, p: int, q: int, s: int) -> complex:
+        return fdne_admittance(self.pt_a[p, s], self.pt_b[p, s, q], self.pt_b0s[p, s, q], self.w0, self.dt)
 
     def _fdne_history(self, i: int) -> None:
         for ph in range(3):
-            h = -self.pt_a[i] @ self.pt_ih[i, ph]
-            for q in range(len(self.ports)):
-                h += self.pt_b[i, q] @ self.pt_vh[q, ph]
-            self.pt_h[i, ph] = float(h)
+            tot = 0.0
+            for s in range(self.maxs):
+                h = -self.pt_a[i, s] @ self.pt_ih[i, s, ph]
+                for q in range(len(self.ports)):
+                    h += self.pt_b[i, s, q] @ self.pt_vh[q, ph]
+                self.pt_hs[i, s, ph] = float(h)
+                tot += float(h)
+            self.pt_h[i, ph] = tot
+
+    def _fdne_section_steady_state(self, i: int, V3=None) -> None:
+        """Section current histories of row i set to the 60 Hz steady state of each section driven by the port
+        voltages (phasors V3[q] (3,), RMS; default: the DFT estimates of the port voltages)."""
+        w, t, P = self.w0, self.k * self.dt, len(self.ports)
+        a = np.exp(2j * np.pi / 3)
+        if V3 is None:
+            V3 = [self.dft_ph[q] * a ** (-np.arange(3)) for q in range(P)]
+        for s in range(self.maxs):
+            I3 = sum(self.fdne_y_section(i, q, s) * V3[q] for q in range(P))
+            for ph in range(3):
+                for h in range(self.maxo):
+                    self.pt_ih[i, s, ph, h] = np.real(np.sqrt(2) * I3[ph] * np.exp(1j * w * (t - h * self.dt)))
 
     def _topology(self):
         key = (tuple(int(v) for v in self.sw_closed), self._fdne_version)
@@ -205,16 +260,24 @@ class Simulator:
                       self.sw_pending, self.sw_iprev, c["vs_a"], c["vs_amp"], c["vs_phase"],
                       c["inj_node"], self.inj_ph0, self.inj_ph1, self.inj_val,
                       self.ge_group, self.ge_ph0, self.ge_ph1,
-                      self.pt_node, self.pt_inj, self.pt_thev, self.pt_b0, self.pt_a, self.pt_b,
-                      self.pt_vh, self.pt_ih, self.pt_h,
+                      self.pt_node, self.pt_inj, self.pt_thev, self.pt_b0, self.pt_b0s, self.pt_a, self.pt_b,
+                      self.pt_vh, self.pt_ih, self.pt_hs, self.pt_h,
                       self.mt_node, self.dft_buf, self.dft_pos, self.dft_sum, self.dft_ph, self.nwin,
                       self.frac, self.tb_p, self.tb_s, self.tb_in, self.tb_acc, self.tb_grp, self.tb_node,
                       self.tb_meter)
 
     def set_fdne(self, port: int, a, b, b0: float = 0.0, b_mutual=None, b0_mutual=None) -> None:
-        """Hot-swap FDNE coefficients (SI: b, b0 in S) of row `port` between steps; histories are kept.
-        b_mutual / b0_mutual: {other port index: coefficients} of the mutual terms (same denominator a)."""
+        """Hot-swap FDNE coefficients (SI: b, b0 in S) of row `port` between steps. b_mutual / b0_mutual: {other
+        port index: coefficients} of the mutual terms (same denominators). The voltage history is kept; a one-section
+        (direct-form) model keeps the physical FDNE current history (the sum of the old sections); a parallel-form
+        model starts its sections from the 60 Hz steady state at the present (DFT) port voltages."""
+        total = self.pt_ih[port].sum(axis=0)
         self._set_fdne_arrays(port, a, b, b0, b_mutual, b0_mutual)
+        if _sections(a, b, b0)[2].size == 1:
+            self.pt_ih[port] = 0.0
+            self.pt_ih[port, 0, :, :total.shape[1]] = total
+        else:
+            self._fdne_section_steady_state(port)
         self._fdne_version += 1
         self._cache = {k: v for k, v in self._cache.items() if k[1] == self._fdne_version}
         self._topology()
@@ -406,11 +469,14 @@ class Simulator:
         for i, p in enumerate(self.ports):
             for ph, nd in enumerate(self.pt_node[i]):
                 V = Xn[nd]
-                Ifd = Ifd_all[i, ph]
                 for h in range(self.maxo):
                     r_h = np.exp(1j * w * (t - h * self.dt))
                     self.pt_vh[i, ph, h] = np.real(np.sqrt(2) * V * r_h)
-                    self.pt_ih[i, ph, h] = np.real(np.sqrt(2) * Ifd * r_h)
+        for i, p in enumerate(self.ports):
+            if p.mode == "fdne":
+                self._fdne_section_steady_state(i, [Xn[self.pt_node[q]] for q in range(P)])
+            else:
+                self.pt_ih[i] = 0.0
         for i in range(P):
             self._fdne_history(i)
         # DFT buffers at the steady-state phasors

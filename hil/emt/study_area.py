@@ -234,7 +234,20 @@ class StudyArea:
         if units not in ("pu", "S"):
             raise ValueError(f"fdne units={units!r}; allowed 'pu' (system base at the boundary kV), 'S'")
         sc = 1.0 / zb if units == "pu" else 1.0
-        return list(fd.get("a", [])), [x * sc for x in fd.get("b", [])], float(fd.get("b0", 0.0)) * sc
+        b0 = fd.get("b0", 0.0)
+        try:
+            a = np.asarray(fd.get("a", []), dtype=float)
+            b = np.asarray(fd.get("b", []), dtype=float) * sc
+            b0 = np.asarray(b0, dtype=float) * sc
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"fdne a/b/b0 must be numbers or lists of numbers ({e})") from None
+        if b0.ndim == 0:        # direct form: a (n,), b (n,), b0 scalar
+            return a.reshape(-1), b.reshape(-1), float(b0)
+        S = b0.size             # parallel form: a (S, M), b (S, M), b0 (S,)
+        if a.ndim != 2 or a.shape[0] != S or b.ndim != 2 or b.shape[0] != S:
+            raise ValueError(f"fdne parallel form: a {a.shape}, b {b.shape}, b0 {b0.shape}; need a (S, M), "
+                             f"b (S, M), b0 (S,)")
+        return a, b, b0
 
     def _fdne_mutual_si(self, i: int, fd: dict):
         """Mutual FDNE terms of row i: {'b_mutual': {port: [...]}, 'b0_mutual': {port: x}} -> SI by index.
@@ -248,7 +261,8 @@ class StudyArea:
                                      f"{sorted(b['name'] for b in self.boundaries if b['mode'] == 'fdne')}")
                 q = self.boundary_index[name]
                 sc = self.boundaries[i]["ib"] / self.boundaries[q]["vb"] if sc_units == "pu" else 1.0
-                dst[q] = [x * sc for x in val] if key == "b_mutual" else float(val) * sc
+                v = np.asarray(val, dtype=float) * sc
+                dst[q] = v if key == "b_mutual" or v.ndim else float(v)
         return bm, b0m
 
     def _initialise(self, warmup_s: float) -> None:

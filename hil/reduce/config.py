@@ -11,7 +11,9 @@
     n_groups = "auto"                # integer, or "auto" (eigen-gap)
     max_groups = 4                   # upper bound for "auto"
     [fdne]
-    order = [12, 16, 20]             # denominator order, or a list: the first meeting the targets is kept
+    form = "direct"                  # "direct" (eq. 7, common denominator) or "sections" (parallel form, hil.reduce.vfit)
+    order = [12, 16, 20]             # number of poles, or a list: the first meeting the targets is kept
+    vf_iters = 12; weight_hz = 300.0; vf_stride = 4   # "sections" only: pole passes, weighting corner, row stride
     dt_s = 50e-6                     # EMT time step
     f_lo_hz = 2.0; f_hi_hz = 3000.0; sweep_s = 2.0; amplitude_pu = 1.0
     forgetting = 1.0                 # RLS forgetting factor gamma (eqs. 29-30), 0 < gamma <= 1
@@ -35,7 +37,8 @@ SECTIONS = {
     "retained": {"buses"},
     "coherency": {"n_groups", "max_groups"},
     "fdne": {"order", "dt_s", "f_lo_hz", "f_hi_hz", "sweep_s", "amplitude_pu", "forgetting", "p0", "prefilter_hz",
-             "band_hz", "target_60hz", "target_band_rms", "distributed_lines", "r_max", "passivity_margin"},
+             "band_hz", "target_60hz", "target_band_rms", "distributed_lines", "r_max", "passivity_margin", "form",
+             "vf_iters", "weight_hz", "vf_stride"},
     "tsa": {"dt_s", "excitation", "pss"},
 }
 
@@ -93,7 +96,15 @@ class ReduceConfig:
             err("fdne.order", f"{order!r}: an integer 1..200 or a non-empty list of them")
         self.orders = orders
         self.distributed_lines = bool(fd.pop("distributed_lines", True))
+        form = fd.get("form", "direct")
+        if form not in ("direct", "sections"):
+            err("fdne.form", f"{form!r}: allowed 'direct' (eq. 7, one denominator), 'sections' (parallel form)")
+        for k in ("vf_iters", "vf_stride"):
+            if k in fd and not (isinstance(fd[k], int) and not isinstance(fd[k], bool) and 1 <= fd[k] <= 100):
+                err(f"fdne.{k}", f"{fd[k]!r}: an integer 1..100")
         for k, v in fd.items():
+            if k == "form":
+                continue
             if k == "band_hz":
                 if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] < v[1]):
                     err("fdne.band_hz", f"{v!r}: need [low, high] with 0 < low < high")

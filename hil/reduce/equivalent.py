@@ -1,13 +1,15 @@
-"""The external-equivalent file (format "hil-equivalent", version 1; docs/reduction.md) and its builder.
+"""The external-equivalent file (format "hil-equivalent", versions 1 and 2; docs/reduction.md) and its builder.
 
 JSON object:
-  format "hil-equivalent", version 1, metadata {case, study_area, boundary_buses, retained_buses, base_mva, f_hz,
+  format "hil-equivalent", version 2, metadata {case, study_area, boundary_buses, retained_buses, base_mva, f_hz,
   created_utc, software {hil, numpy, scipy, numba, python}, groups, fit errors, config},
   tsa {bus_ids (retained order: boundary first, then extra retained, then machine buses), y_red_pu {re, im},
        v0_pu {re, im}, machines [{name, members, bus, machine, exciter, governor, pss, s_pu {re, im}}],
        loads [{bus, p_mw, q_mvar, zip_p, zip_q}], study_voltages_pu {bus: {re, im}}, options {dt_s, excitation, pss}},
-  fdne [{dt_s, ports, a (n,), b (n+1, N, N), order, err_60hz, err_band_rms, band_hz, stable, passive,
-         max_pole_radius, min_re_eig_pu, passivity_added_pu, y_f0_pu {re, im}}].
+  fdne [{dt_s, ports, a, b, order, err_60hz, err_band_rms, band_hz, stable, passive,
+         max_pole_radius, min_re_eig_pu, passivity_added_pu, y_f0_pu {re, im}}]: a (n,), b (n+1, N, N) for the
+         direct form (eq. 7), or a (S, M), b (S, M+1, N, N) for the parallel form (S sections summed; version 2).
+Version 1 files (direct form only) are read as well.
 Complex numbers are {"re": ..., "im": ...} with arrays of equal shape.
 """
 from __future__ import annotations
@@ -21,7 +23,8 @@ import numpy as np
 from .partition import ReductionError
 
 FORMAT = "hil-equivalent"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)
 
 
 class EquivalentError(ValueError):
@@ -49,14 +52,27 @@ def _uncplx(d, where):
 
 
 class Fdne:
-    """One FDNE in the agreed coefficient format (hil.reduce.fdne): dt_s, ports, a (n,), b (n+1, N, N)."""
+    """One FDNE in the agreed coefficient format (hil.reduce.fdne): dt_s, ports, and a (n,), b (n+1, N, N) (direct
+    form) or a (S, M), b (S, M+1, N, N) (parallel form)."""
 
     def __init__(self, dt_s, ports, a, b, info=None):
         self.dt_s = float(dt_s)
         self.ports = [int(p) for p in ports]
-        self.a = np.asarray(a, dtype=float).reshape(-1)
+        a = np.asarray(a, dtype=float)
+        self.a = a if a.ndim == 2 else a.reshape(-1)
         self.b = np.asarray(b, dtype=float)
         self.info = dict(info or {})
+
+    @property
+    def sections(self):
+        """(a (S, M), b (S, M+1, N, N)) in the parallel layout (a direct-form model is one section)."""
+        from .fdne import as_sections
+        return as_sections(self.a, self.b)
+
+    @property
+    def order(self) -> int:
+        from .fdne import model_order
+        return model_order(self.a)
 
     def response(self, f_hz):
         from .fdne import fdne_response
@@ -64,13 +80,22 @@ class Fdne:
 
     def emt_port_coeffs(self, port) -> dict:
         """Row `port` (a boundary bus id) in the hil.emt Port/set_fdne layout (per unit): {"a", "b" (taps 1..n),
-        "b0", "b_mutual" {bus: taps}, "b0_mutual" {bus: b0}, "units": "pu"}."""
+        "b0", "b_mutual" {bus: taps}, "b0_mutual" {bus: b0}, "units": "pu"}; for the parallel form every entry has
+        a leading section axis (a (S, M), b (S, M), b0 (S,))."""
         p = self.ports.index(int(port))
-        out = {"a": self.a.tolist(), "b": self.b[1:, p, p].tolist(), "b0": float(self.b[0, p, p]), "units": "pu"}
+        if self.a.ndim == 2:
+            a, b = self.sections
+            out = {"a": a.tolist(), "b": b[:, 1:, p, p].tolist(), "b0": b[:, 0, p, p].tolist(), "units": "pu"}
+            tap = lambda q: b[:, 1:, p, q].tolist()          # noqa: E731
+            tap0 = lambda q: b[:, 0, p, q].tolist()          # noqa: E731
+        else:
+            out = {"a": self.a.tolist(), "b": self.b[1:, p, p].tolist(), "b0": float(self.b[0, p, p]), "units": "pu"}
+            tap = lambda q: self.b[1:, p, q].tolist()        # noqa: E731
+            tap0 = lambda q: float(self.b[0, p, q])          # noqa: E731
         others = [q for q in range(len(self.ports)) if q != p]
         if others:
-            out["b_mutual"] = {self.ports[q]: self.b[1:, p, q].tolist() for q in others}
-            out["b0_mutual"] = {self.ports[q]: float(self.b[0, p, q]) for q in others}
+            out["b_mutual"] = {self.ports[q]: tap(q) for q in others}
+            out["b0_mutual"] = {self.ports[q]: tap0(q) for q in others}
         return out
 
     def to_dict(self):
@@ -91,10 +116,12 @@ class Fdne:
         except (TypeError, ValueError) as e:
             raise EquivalentError(f"{where}: a, b, dt_s, ports must be numeric ({e})") from e
         N = len(ports)
-        if a.ndim != 1:
-            raise EquivalentError(f"{where}.a: shape {a.shape}, expected (n,)")
-        if b.shape != (a.size + 1, N, N):
-            raise EquivalentError(f"{where}.b: shape {b.shape}, expected (n+1, N, N) = {(a.size + 1, N, N)}")
+        if a.ndim not in (1, 2):
+            raise EquivalentError(f"{where}.a: shape {a.shape}, expected (n,) or (S, M) (parallel form)")
+        want = (a.size + 1, N, N) if a.ndim == 1 else (a.shape[0], a.shape[1] + 1, N, N)
+        if b.shape != want:
+            raise EquivalentError(f"{where}.b: shape {b.shape}, expected "
+                                  f"{'(n+1, N, N)' if a.ndim == 1 else '(S, M+1, N, N)'} = {want}")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))) or not (np.isfinite(dt) and dt > 0):
             raise EquivalentError(f"{where}: coefficients and dt_s must be finite (dt_s > 0)")
         if N < 1 or len(set(ports)) != N:
@@ -172,8 +199,8 @@ class Equivalent:
             raise EquivalentError(f"{where}: top level must be a JSON object")
         if d.get("format") != FORMAT:
             raise EquivalentError(f"{where}: format {d.get('format')!r}, expected {FORMAT!r}")
-        if d.get("version") != VERSION:
-            raise EquivalentError(f"{where}: version {d.get('version')!r} not supported (this reader: {VERSION}); "
+        if d.get("version") not in READS:
+            raise EquivalentError(f"{where}: version {d.get('version')!r} not supported (this reader: {READS}); "
                                   f"rebuild it with `hil reduce CONFIG`")
         for k in ("metadata", "tsa", "fdne"):
             if k not in d:

@@ -17,6 +17,15 @@ network from the boundary bus. Identification (docs/reduction.md):
 5. passivity: if min eig Re Y(e^{jw dt}) < 0 on the unit circle, the numerator is perturbed (poles fixed) by
    constrained least squares (enforce_passivity_ls); if that has not converged, the remaining (small) violation
    is removed by adding a passive term D H(z) (enforce_passivity).
+
+Parallel form (`FitOptions.form = "sections"`, hil.reduce.vfit): the same rational Y(z) as a sum of S low-order
+sections, each of the eq. 7 form,
+
+    Y(z) = sum_s (sum_{m=0..M} b[s, m] z^-m) / (1 + sum_{m=1..M} a[s, m-1] z^-m)    a: (S, M), b: (S, M+1, N, N),
+
+evaluated section by section (each section keeps its own current history). At high order the direct form is
+ill-conditioned in double precision (tens of poles near z = 1 at 50 us); the parallel form is not. A direct-form
+model is the one-section case (`as_sections`).
 """
 from __future__ import annotations
 
@@ -71,6 +80,77 @@ def fdne_push(v_hist, i_hist, v_now, i_now):
             i_hist[0, p] = i_now[p]
 
 
+def as_sections(a, b):
+    """(a (S, M), b (S, M+1, N, N)) of either form; a direct-form model (a (n,), b (n+1, N, N)) is one section."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+        b = b.reshape(-1, 1, 1)[None] if b.ndim == 1 else b[None]
+    return np.ascontiguousarray(a), np.ascontiguousarray(b)
+
+
+def model_poles(a) -> np.ndarray:
+    """All poles of a model in either form (roots of every section's denominator)."""
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    out = [np.roots(np.r_[1.0, np.trim_zeros(row, "b")]) for row in a if np.any(row != 0.0)]
+    return np.concatenate(out) if out else np.zeros(0, complex)
+
+
+def model_order(a) -> int:
+    """Number of poles (the denominator order of the equivalent single transfer function)."""
+    return int(model_poles(a).size)
+
+
+@njit(cache=True)
+def fdne_sections_step(a, b, v_hist, i_hist, v_now, i_sec):
+    """One step of a parallel-form model: a (S, M), b (S, M+1, N, N), v_hist (M, N) (row 0 = k-1), i_hist (S, M, N)
+    section currents, v_now (N,). Writes the section currents into i_sec (S, N), returns their sum (N,)."""
+    S, M = a.shape
+    N = v_now.shape[0]
+    out = np.zeros(N)
+    for s in range(S):
+        for p in range(N):
+            acc = 0.0
+            for i in range(M):
+                acc -= a[s, i] * i_hist[s, i, p]
+                for q in range(N):
+                    acc += b[s, i + 1, p, q] * v_hist[i, q]
+            for q in range(N):
+                acc += b[s, 0, p, q] * v_now[q]
+            i_sec[s, p] = acc
+            out[p] += acc
+    return out
+
+
+@njit(cache=True)
+def fdne_sections_push(v_hist, i_hist, v_now, i_sec):
+    """Shift the voltage history (M, N) and the section current histories (S, M, N) by one sample, in place."""
+    M = v_hist.shape[0]
+    for i in range(M - 1, 0, -1):
+        for p in range(v_hist.shape[1]):
+            v_hist[i, p] = v_hist[i - 1, p]
+            for s in range(i_hist.shape[0]):
+                i_hist[s, i, p] = i_hist[s, i - 1, p]
+    if M > 0:
+        for p in range(v_hist.shape[1]):
+            v_hist[0, p] = v_now[p]
+            for s in range(i_hist.shape[0]):
+                i_hist[s, 0, p] = i_sec[s, p]
+
+
+@njit(cache=True)
+def _run_sections(a, b, v, v_hist, i_hist):
+    """Run a parallel-form model over v (K, N) from the given histories (modified in place); returns (K, N)."""
+    K = v.shape[0]
+    out = np.zeros((K, v.shape[1]))
+    i_sec = np.zeros((a.shape[0], v.shape[1]))
+    for k in range(K):
+        out[k] = fdne_sections_step(a, b, v_hist, i_hist, v[k], i_sec)
+        fdne_sections_push(v_hist, i_hist, v[k], i_sec)
+    return out
+
+
 @njit(cache=True)
 def _run(a, b, v, i0_hist, v0_hist):
     """Run the recursion over v (K, N) from given histories; returns currents (K, N) and final histories."""
@@ -86,82 +166,115 @@ def _run(a, b, v, i0_hist, v0_hist):
 
 
 class FdneState:
-    """Holds the history of one FDNE (N ports, `phases` independent phase copies) and steps it.
+    """Holds the history of one FDNE (N ports, `phases` independent phase copies) and steps it; either form
+    (a one-section direct-form model or a parallel-form model, `as_sections`).
 
     Hot swap: `set_coeffs(a, b)` between steps. The voltage history is physical and is kept (a window of
-    `window` past samples is stored); the current history is made consistent with the new model by replaying the new
-    recursion over that voltage window, started from the physical (old-model) currents at the window's start. With
-    equal coefficients the swap is exact (no change). Orders may differ."""
+    `window` past samples is stored). Direct form: the current history is made consistent with the new model by
+    replaying the new recursion over that voltage window, started from the physical (old-model) currents at the
+    window's start. Parallel form: section currents are model states, not measurements; they are replayed from zero
+    over the window. With equal coefficients the swap changes nothing. Orders may differ."""
 
-    def __init__(self, a, b, phases: int = 3, window: int = 2000):
+    def __init__(self, a, b, phases: int = 3, window: int = 2000, dt_s: float = 50e-6):
         self.phases = int(phases)
         self.window = int(window)
+        self.dt_s = float(dt_s)
         self._set(a, b)
-        n, N = self.n, self.N
-        self.v_hist = np.zeros((self.phases, n, N))
-        self.i_hist = np.zeros((self.phases, n, N))
+        S, M, N = self.S, self.M, self.N
+        self.v_hist = np.zeros((self.phases, M, N))
+        self.i_hist = np.zeros((self.phases, S, M, N))
         self.v_win = np.zeros((self.phases, self.window, N))   # oldest first
         self.i_win = np.zeros((self.phases, self.window, N))
         self.k = 0
 
     def _set(self, a, b):
-        a = np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
-        b = np.ascontiguousarray(np.asarray(b, dtype=float))
-        if b.ndim == 1:
-            b = b.reshape(-1, 1, 1)
-        if b.ndim != 3 or b.shape[0] != a.size + 1 or b.shape[1] != b.shape[2]:
-            raise ValueError(f"FDNE coefficients: a shape {a.shape}, b shape {b.shape}; need a (n,), b (n+1, N, N)")
+        a, b = as_sections(a, b)
+        if a.ndim != 2 or b.ndim != 4 or b.shape[:2] != (a.shape[0], a.shape[1] + 1) or b.shape[2] != b.shape[3]:
+            raise ValueError(f"FDNE coefficients: a shape {a.shape}, b shape {b.shape}; need a (n,), b (n+1, N, N) "
+                             "or a (S, M), b (S, M+1, N, N)")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise ValueError("FDNE coefficients are not finite")
-        if hasattr(self, "N") and b.shape[1] != self.N:
-            raise ValueError(f"hot swap cannot change the port count ({self.N} -> {b.shape[1]})")
+        if hasattr(self, "N") and b.shape[2] != self.N:
+            raise ValueError(f"hot swap cannot change the port count ({self.N} -> {b.shape[2]})")
         self.a, self.b = a, b
-        self.n, self.N = a.size, b.shape[1]
+        self.S, self.M, self.N = a.shape[0], a.shape[1], b.shape[2]
+        self.n = model_order(a)
 
     def step(self, v_now) -> np.ndarray:
         """v_now: (phases, N) or (N,) if phases == 1, pu. Returns the currents (same shape), pu, into the network."""
         v = np.asarray(v_now, dtype=float).reshape(self.phases, self.N)
         out = np.zeros_like(v)
+        i_sec = np.zeros((self.S, self.N))
         for p in range(self.phases):
-            out[p] = fdne_step(self.a, self.b, self.v_hist[p], self.i_hist[p], v[p])
-            fdne_push(self.v_hist[p], self.i_hist[p], v[p], out[p])
+            out[p] = fdne_sections_step(self.a, self.b, self.v_hist[p], self.i_hist[p], v[p], i_sec)
+            fdne_sections_push(self.v_hist[p], self.i_hist[p], v[p], i_sec)
         self.v_win = np.roll(self.v_win, -1, axis=1); self.v_win[:, -1] = v
         self.i_win = np.roll(self.i_win, -1, axis=1); self.i_win[:, -1] = out
         self.k += 1
         return out if self.phases > 1 else out[0]
 
+    def run(self, v_block) -> np.ndarray:
+        """Step over a block v_block (K, N, phases) pu; returns the currents (K, N, phases)."""
+        v = np.asarray(v_block, dtype=float)
+        out = np.zeros_like(v)
+        for p in range(self.phases):
+            out[:, :, p] = _run_sections(self.a, self.b, np.ascontiguousarray(v[:, :, p]), self.v_hist[p],
+                                         self.i_hist[p])
+        K = v.shape[0]
+        for win, new in ((self.v_win, v), (self.i_win, out)):
+            m = min(K, self.window)
+            win[:, :self.window - m] = win[:, m:].copy()
+            win[:, self.window - m:] = np.transpose(new[K - m:], (2, 0, 1))
+        self.k += K
+        return out
+
+    def init_steady_state(self, v_peak, f_hz: float) -> None:
+        """Histories of the sinusoidal steady state at f_hz for port voltages Re(v_peak e^{j w t}), v_peak
+        (phases, N) complex, such that the next sample is at t = 0 (each section at its own response)."""
+        v_peak = np.asarray(v_peak, dtype=complex).reshape(self.phases, self.N)
+        dt = self.dt_s
+        rot = np.exp(-1j * 2 * np.pi * f_hz * dt * (np.arange(self.M) + 1))        # samples k-1 .. k-M
+        ys = [fdne_response(self.a[s:s + 1], self.b[s:s + 1], [f_hz], dt)[0] for s in range(self.S)]
+        for p in range(self.phases):
+            self.v_hist[p] = np.real(rot[:, None] * v_peak[p][None, :])
+            for s in range(self.S):
+                self.i_hist[p, s] = np.real(rot[:, None] * (ys[s] @ v_peak[p])[None, :])
+
     def set_coeffs(self, a, b):
         """Swap coefficients between steps keeping the history consistent (class docstring)."""
-        self._set(a, b)
-        n, N = self.n, self.N
+        a2, b2 = as_sections(a, b)
+        if a2.shape == self.a.shape and b2.shape == self.b.shape and np.array_equal(a2, self.a) \
+                and np.array_equal(b2, self.b):
+            return
+        self._set(a2, b2)
+        S, M, N = self.S, self.M, self.N
         m = min(self.window, self.k)
-        nv = np.zeros((self.phases, n, N)); ni = np.zeros((self.phases, n, N))
+        nv = np.zeros((self.phases, M, N)); ni = np.zeros((self.phases, S, M, N))
         for p in range(self.phases):
             if m == 0:
                 continue
             start = self.window - m
-            # seed histories: physical samples just before the window start (zero if not stored)
-            vh0 = np.zeros((n, N)); ih0 = np.zeros((n, N))
-            for i in range(n):
+            vh = np.zeros((M, N)); ih = np.zeros((S, M, N))
+            for i in range(M):          # seed: physical samples just before the window start (zero if not stored)
                 j = start - 1 - i
                 if j >= 0:
-                    vh0[i] = self.v_win[p, j]; ih0[i] = self.i_win[p, j]
-            cur, vh, ih = _run(self.a, self.b, np.ascontiguousarray(self.v_win[p, start:]), ih0, vh0)
+                    vh[i] = self.v_win[p, j]
+                    if S == 1:
+                        ih[0, i] = self.i_win[p, j]
+            _run_sections(self.a, self.b, np.ascontiguousarray(self.v_win[p, start:]), vh, ih)
             nv[p], ni[p] = vh, ih
         self.v_hist, self.i_hist = nv, ni
 
 
 def fdne_response(a, b, f_hz, dt_s) -> np.ndarray:
-    """Y(e^{j 2 pi f dt}) of the recursion, shape (len(f), N, N)."""
+    """Y(e^{j 2 pi f dt}) of the recursion (either form, summed over sections), shape (len(f), N, N)."""
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
-    b = np.asarray(b, dtype=float)
-    if b.ndim == 1:
-        b = b.reshape(-1, 1, 1)
+    a, b = as_sections(a, b)
     zi = np.exp(-1j * 2 * np.pi * f * dt_s)
-    pw = zi[:, None] ** np.arange(b.shape[0])[None, :]          # (F, n+1)
-    num = np.einsum("fm,mij->fij", pw, b)
-    den = 1.0 + pw[:, 1:] @ np.asarray(a, dtype=float)
-    return num / den[:, None, None]
+    pw = zi[:, None] ** np.arange(b.shape[1])[None, :]          # (F, M+1)
+    num = np.einsum("fm,smij->fsij", pw, b)
+    den = 1.0 + pw[:, 1:] @ a.T                                 # (F, S)
+    return np.sum(num / den[:, :, None, None], axis=1)
 
 
 # ---------------------------------------------------------------------------------------------- identification
@@ -272,7 +385,11 @@ def min_passivity_eig(a, b, dt_s, n_points: int = 20000) -> tuple:
 
 @dataclass
 class FitOptions:
-    order: int = 16                 # n (denominator order); numerator has n + 1 taps (b0 .. bn)
+    order: int = 16                 # n (number of poles); direct form: numerator has n + 1 taps (b0 .. bn)
+    form: str = "direct"            # "direct" (eq. 7, one common denominator) or "sections" (parallel form, vfit)
+    vf_iters: int = 12              # sections: pole-relocation passes
+    weight_hz: float = 300.0        # sections: equation weighting, V and I through s/(s + 2 pi weight_hz)
+    vf_stride: int = 4              # sections: pole passes use every vf_stride-th sample's equation (final RLS: all)
     dt_s: float = 50e-6             # EMT time step
     f_lo_hz: float = 2.0            # sweep start
     f_hi_hz: float = 3000.0         # sweep end
@@ -333,7 +450,7 @@ def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
     f, ev, _ = _min_eig_refined(a, b, dt_s, n_points)
     if ev.min() >= 0:
         return a, b, 0.0, 0.0
-    N = b.shape[1]
+    N = np.asarray(b).shape[-1] if np.asarray(b).ndim > 1 else 1
     fb = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 100)
     Yb = fdne_response(a, b, fb, dt_s)
     best = None
@@ -357,6 +474,20 @@ def enforce_passivity(a, b, dt_s, band_hz, margin=1e-4, n_points=20000):
         if best is None or cost < best[0]:
             best = (cost, fc, D)
     _, fc, D = best
+    if np.asarray(a).ndim == 2:         # parallel form: the passive term is one more section
+        a_s, b_s = as_sections(a, b)
+        M = max(a_s.shape[1], 1)
+        a_s = np.pad(a_s, ((0, 0), (0, M - a_s.shape[1])))
+        b_s = np.pad(b_s, ((0, 0), (0, M - b_s.shape[1] + 1), (0, 0), (0, 0)))
+        a_new = np.zeros((1, M))
+        b_new = np.zeros((1, M + 1, N, N))
+        if fc == 0.0:
+            b_new[0, 0] = D * np.eye(N)
+        else:
+            nh, dh = _highpass(dt_s, fc)
+            a_new[0, 0] = dh[1]
+            b_new[0, 0], b_new[0, 1] = D * nh[0] * np.eye(N), D * nh[1] * np.eye(N)
+        return np.vstack([a_s, a_new]), np.concatenate([b_s, b_new]), D, fc
     n = a.size
     if fc == 0.0:
         b2 = b.copy()
@@ -421,17 +552,36 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
     in-band relative change sum_f ||dY(f)||^2 / ||Y(f)||^2 subject to u^H Re dY(f_v) u >= -lambda_v + margin at the
     violating local minima f_v (u: eigenvector of the smallest eigenvalue lambda_v of Re Y). Constraints accumulate
     over iterations; each iteration is a quadratic programme (SLSQP). The perturbation keeps b[m] symmetric.
+    Either form: the numerator taps that are present (non-zero) in a section are perturbed, with its denominator.
     y_target = (f0_hz, Y0): also make Y(f0) equal Y0 exactly (fundamental-frequency match). Returns (b, passive)."""
-    N = b.shape[1]
-    n1 = b.shape[0]
+    direct = np.asarray(a).ndim == 1
+    a, b = as_sections(a, b)
+    N = b.shape[2]
+    cols = [(s_, m) for s_ in range(b.shape[0]) for m in range(b.shape[1]) if np.any(b[s_, m] != 0.0)]
+    n1 = len(cols)
     pairs = [(p, q) for p in range(N) for q in range(p, N)]
     fb = np.logspace(np.log10(band_hz[0]), np.log10(band_hz[1]), 200)
 
     def basis(f):
         zi = np.exp(-1j * 2 * np.pi * np.asarray(f) * dt_s)
-        pw = zi[:, None] ** np.arange(n1)[None, :]
-        den = 1.0 + pw[:, 1:a.size + 1] @ a
-        return pw / den[:, None]                        # (F, n1): z^-m / A
+        pw = zi[:, None] ** np.arange(b.shape[1])[None, :]
+        den = 1.0 + pw[:, 1:] @ a.T                     # (F, S)
+        return np.stack([pw[:, m] / den[:, s_] for s_, m in cols], axis=1)     # (F, n1): z^-m / A_s
+
+    def perturbed(x):
+        bb = b.copy()
+        for k, (p, q) in enumerate(pairs):
+            for c, (s_, m) in enumerate(cols):
+                bb[s_, m, p, q] += x[k * n1 + c]
+                if p != q:
+                    bb[s_, m, q, p] += x[k * n1 + c]
+        return bb
+
+    def delta(bb):
+        return np.concatenate([np.array([(bb - b)[s_, m, p, q] for s_, m in cols]) for p, q in pairs])
+
+    def out(bb):
+        return bb[0] if direct else bb
 
     # cost frequencies: the band (weight 1) and the whole unit circle (weight 0.1, keeps out-of-band changes small)
     fo = np.linspace(0.0, 0.5 / dt_s, 400)
@@ -465,9 +615,9 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
     for _ in range(max_iter):
         _, _, viol = _violations(a, bb, dt_s, n_points)
         if not viol and not (first and eq_C):
-            return bb, True
+            return out(bb), True
         first = False
-        x_now = np.concatenate([(bb - b)[:, p, q] for p, q in pairs])
+        x_now = delta(bb)
         for fv, lam, u in viol:
             ph = basis([fv])[0]
             row = np.zeros(npar)
@@ -479,30 +629,49 @@ def enforce_passivity_ls(a, b, dt_s, band_hz, margin=1e-4, n_points=20000, max_i
             cons_d.append(float(row @ x_now) - lam + margin)
         x = _qp(M, np.array(cons_C).reshape(-1, npar), np.array(cons_d), np.array(eq_C).reshape(-1, npar),
                 np.array(eq_d), x_now)
-        bb = b.copy()
-        for k, (p, q) in enumerate(pairs):
-            bb[:, p, q] += x[k * n1:(k + 1) * n1]
-            if p != q:
-                bb[:, q, p] += x[k * n1:(k + 1) * n1]
+        bb = perturbed(x)
     _, _, viol = _violations(a, bb, dt_s, n_points)
-    return bb, not viol
+    return out(bb), not viol
 
 
 def _qp(M, C, d, E, e, x0):
-    """min ||M x||^2 subject to C x >= d and E x = e (SLSQP; falls back to weighted least squares)."""
-    from scipy.optimize import minimize
+    """min ||M x||^2 subject to C x >= d and E x = e, as a least-distance programme (Lawson & Hanson, "Solving
+    Least Squares Problems", ch. 23): with Q = M'M = L L', y = L' x the cost is ||y||^2; the equalities are removed
+    by y = y_p + Z w (y_p the minimum-norm particular solution, Z an orthonormal null-space basis); the remaining
+    min ||w|| s.t. G w >= h is solved by NNLS. Falls back to penalised least squares if infeasible."""
+    from scipy.linalg import cholesky, null_space, solve_triangular
+    from scipy.optimize import nnls
+    n = M.shape[1]
     Q = M.T @ M
-    sc = 1.0 / max(np.max(np.abs(np.diag(Q))), 1e-300)
-    Q = Q * sc
-    cons = []
-    if C.size:
-        cons.append({"type": "ineq", "fun": lambda x: C @ x - d, "jac": lambda x: C})
-    if E.size:
-        cons.append({"type": "eq", "fun": lambda x: E @ x - e, "jac": lambda x: E})
-    res = minimize(lambda x: float(x @ Q @ x), x0, jac=lambda x: 2 * Q @ x, constraints=cons, method="SLSQP",
-                   options={"maxiter": 200, "ftol": 1e-12})
-    if res.success or np.all(C @ res.x - d >= -1e-9):
-        return res.x
+    Q = Q + 1e-12 * np.trace(Q) / n * np.eye(n)
+    L = cholesky(Q, lower=True)
+
+    def lt_inv(X):      # X L^-T, row-wise
+        return solve_triangular(L, X.T, lower=True).T if X.size else X.reshape(0, n)
+
+    Cp, Ep = lt_inv(C.reshape(-1, n)), lt_inv(E.reshape(-1, n))
+    if Ep.shape[0]:
+        y_p = np.linalg.lstsq(Ep, e, rcond=None)[0]
+        Z = null_space(Ep)
+    else:
+        y_p, Z = np.zeros(n), np.eye(n)
+    x = None
+    if Cp.shape[0]:
+        G = Cp @ Z
+        h = d - Cp @ y_p
+        sc = np.maximum(np.linalg.norm(G, axis=1), 1e-300)      # row scaling (same feasible set)
+        G, h = G / sc[:, None], h / sc
+        Aug = np.vstack([G.T, h[None, :]])
+        rhs = np.r_[np.zeros(G.shape[1]), 1.0]
+        u, _ = nnls(Aug, rhs, maxiter=50 * Aug.shape[1])
+        r = Aug @ u - rhs
+        if abs(r[-1]) > 1e-12:
+            w = -r[:-1] / r[-1]
+            x = solve_triangular(L.T, y_p + Z @ w, lower=False)
+    else:
+        x = solve_triangular(L.T, y_p, lower=False)
+    if x is not None and (not C.size or np.all(C @ x - d >= -1e-9 * (1 + np.abs(d)))):
+        return x
     A = np.vstack([M, 1e3 * np.vstack([C, E])]) if E.size else np.vstack([M, 1e3 * C])
     rhs = np.r_[np.zeros(M.shape[0]), 1e3 * np.r_[d, e]]
     return np.linalg.lstsq(A, rhs, rcond=None)[0]
@@ -525,6 +694,11 @@ def sweep_data(admittance, N, opts: FitOptions):
 
 def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=None, data=None) -> FdneFit:
     """Identify the FDNE of `admittance(f_hz) -> (F, N, N)` (exact response) from a simulated sweep (module doc)."""
+    if opts.form == "sections":
+        from .vfit import identify_sections
+        return identify_sections(admittance, ports, opts, f0_hz, progress, data)
+    if opts.form != "direct":
+        raise ValueError(f"FDNE form={opts.form!r}; allowed 'direct', 'sections'")
     dt = opts.dt_s
     N = len(ports)
     n = int(opts.order)

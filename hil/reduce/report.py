@@ -16,7 +16,8 @@ def summary(eq, extras) -> dict:
     fd = []
     for f in eq.fdnes:
         i = f.info
-        fd.append({"ports": f.ports, "order": int(f.a.size), "order_per_port": {str(p): int(f.a.size) for p in f.ports},
+        fd.append({"ports": f.ports, "order": f.order, "order_per_port": {str(p): f.order for p in f.ports},
+                   "form": "sections" if f.a.ndim == 2 else "direct", "sections": int(f.sections[0].shape[0]),
                    "dt_s": f.dt_s, "err_60hz": i.get("err_60hz"), "err_band_rms": i.get("err_band_rms"),
                    "band_hz": i.get("band_hz"), "stable": i.get("stable"), "passive": i.get("passive"),
                    "max_pole_radius": i.get("max_pole_radius"), "passivity_added_pu": i.get("passivity_added_pu")})
@@ -52,7 +53,7 @@ def write_report(eq, extras, out_dir: str, progress=None) -> dict:
             fig, ax = plt.subplots(2, len(pairs), figsize=(max(7.5, 5 * len(pairs)), 6.5), squeeze=False, sharex=True)
             for c, (i, j) in enumerate(pairs):
                 ax[0, c].loglog(f, np.abs(Yex[:, i, j]), "k-", lw=1.2, label="exact (distributed lines)")
-                ax[0, c].loglog(f, np.abs(Yf[:, i, j]), "r--", lw=1.0, label=f"FDNE (RLS, n = {fd.a.size})")
+                ax[0, c].loglog(f, np.abs(Yf[:, i, j]), "r--", lw=1.0, label=f"FDNE (RLS, n = {fd.order})")
                 ax[1, c].semilogx(f, np.rad2deg(np.angle(Yex[:, i, j])), "k-", lw=1.2)
                 ax[1, c].semilogx(f, np.rad2deg(np.angle(Yf[:, i, j])), "r--", lw=1.0)
                 ax[0, c].set_title(f"Y[{fd.ports[i]},{fd.ports[j]}]")

@@ -102,9 +102,11 @@ FDNE_STATUS = register(MessageType("fdne_status", {
     "model": Field("str", "", "name of the FDNE model in use"),
     "updated": Field("bool", "", "true: a new model follows in a and b (FDNE `index`); apply it from step k + delay"),
     "index": Field("i64", "", "FDNE index the update is for", lo=0, optional=True),
-    "a": Field("f64[]", "", "denominator a_1..a_n (common to all ports)", shape=(None,), optional=True),
-    "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N); I(k) = -sum a_i I(k-i) + sum b_i V(k-i)",
-               shape=(None, None, None), optional=True),
+    "a": Field("f64[]", "", "denominators a[s, 1..M] of the S sections (common to all ports), shape (S, M)",
+               shape=(None, None), optional=True),
+    "b": Field("f64[]", "pu", "numerators b[s, 0..M], shape (S, M+1, N, N); I(k) = sum over sections s of "
+               "(-sum_i a[s,i] I_s(k-i) + sum_i b[s,i] V(k-i)); a direct-form model is S = 1",
+               shape=(None, None, None, None), optional=True),
 }, "reply of the FDNE node to each vi_block, on hil/<run>/fdne/status"))
 
 FDNE_MODEL = register(MessageType("fdne_model", {
@@ -113,8 +115,10 @@ FDNE_MODEL = register(MessageType("fdne_model", {
     "count": Field("i64", "", "number of FDNEs of the equivalent", lo=1),
     "dt_s": Field("f64", "s", "time step the coefficients are for", lo=1e-7, hi=1e-2),
     "ports": Field("str", "", "comma-separated boundary bus names, the order of the port index"),
-    "a": Field("f64[]", "", "denominator a_1..a_n", shape=(None,)),
-    "b": Field("f64[]", "pu", "numerator b_0..b_n, shape (n+1, N, N)", shape=(None, None, None)),
+    "a": Field("f64[]", "", "denominators of the S sections, shape (S, M) (direct form: S = 1, M = n)",
+               shape=(None, None)),
+    "b": Field("f64[]", "pu", "numerators of the sections, shape (S, M+1, N, N); the model is their sum",
+               shape=(None, None, None, None)),
 }, "the FDNE model, one reply per FDNE, answered by the FDNE node's queryable hil/<run>/fdne/model"))
 
 TSA_MACHINES = register(MessageType("tsa_machines", {

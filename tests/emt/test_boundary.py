@@ -279,3 +279,37 @@ def test_fdne_hot_swap_to_higher_order_than_allocated():
         outs.append(np.array(rec))
     assert sa.sim.maxo == 12
     assert np.array_equal(outs[0], outs[1])
+
+
+@pytest.mark.reference
+def test_parallel_form_fdne_two_branches():
+    """Parallel-form FDNE (S sections summed, each with its own denominator): the external network is a source
+    behind two parallel R-L branches of different X/R, one trapezoidal section each (+ a zero direct-term
+    section). The EMT waveforms equal those of the equivalent direct form (second-order common denominator,
+    polynomial products) to 1e-9, and the 60 Hz state matches the phasor solution (0.5 %).
+    Source: independent phasor solution (_passive_phasor with y_ext, I_N)."""
+    f1, f2 = fdne_rl_trapezoidal(0.01, 0.08), fdne_rl_trapezoidal(0.002, 0.08)
+    sec = {"a": [[0.0], f1["a"], f2["a"]], "b": [[0.0], f1["b"], f2["b"]], "b0": [0.0, f1["b0"], f2["b0"]]}
+    # direct form of the sum: (n1 d2 + n2 d1) / (d1 d2)
+    n1, d1 = np.array([f1["b0"], f1["b"][0]]), np.array([1.0, f1["a"][0]])
+    n2, d2 = np.array([f2["b0"], f2["b"][0]]), np.array([1.0, f2["a"][0]])
+    num, den = np.polyadd(np.polymul(n1[::-1], d2[::-1]), np.polymul(n2[::-1], d1[::-1]))[::-1], \
+        np.polymul(d1[::-1], d2[::-1])[::-1]
+    direct = {"a": list(den[1:]), "b": list(num[1:]), "b0": float(num[0])}
+    y_pu = fdne_admittance(sec["a"], sec["b"], sec["b0"], W, DT)
+    assert abs(y_pu - fdne_admittance(direct["a"], direct["b"], direct["b0"], W, DT)) < 1e-12 * abs(y_pu)
+    E = 1.02 * np.exp(1j * math.radians(5))
+    i_n = -y_pu * E
+    outs = []
+    for fd in (sec, direct):
+        sa = StudyArea(_passive_cfg("fdne", fd, (i_n.real, i_n.imag)))
+        rec = [sa.advance_exchange({})["boundaries"]["B1"]["v_samples_kv"].copy() for _ in range(500)]
+        outs.append((np.array(rec), sa))
+    assert outs[0][1].sim.maxs == 3
+    assert np.max(np.abs(outs[0][0] - outs[1][0])) < 1e-9 * np.max(np.abs(outs[1][0]))
+    m = outs[0][1].advance_exchange({})
+    b = m["boundaries"]["B1"]
+    vb, zb, ib = 230e3 / math.sqrt(3), 230e3 ** 2 / 100e6, 100e6 / (math.sqrt(3) * 230e3)
+    Vx, _ = _passive_phasor(y_pu / zb, i_n * ib)         # SI: y_ext in S, I_N in A
+    assert abs(b["v_pu"] - Vx[0] / vb) / abs(Vx[0] / vb) < 5e-3
+    assert abs(b["i_pu"] - (y_pu * b["v_pu"] + i_n)) / abs(b["i_pu"]) < 5e-3

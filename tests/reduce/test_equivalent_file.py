@@ -21,7 +21,7 @@ def test_round_trip(kundur_built, tmp_path):
     p = tmp_path / "eq.json"
     eq.save(str(p))
     d = json.loads(p.read_text())
-    assert d["format"] == "hil-equivalent" and d["version"] == 1
+    assert d["format"] == "hil-equivalent" and d["version"] == 2
     for k in ("case", "study_area", "boundary_buses", "base_mva", "f_hz", "dt_s", "software", "coherency"):
         assert k in d["metadata"]
     fd = d["fdne"][0]
@@ -48,7 +48,7 @@ def _mutations():
         return f
     return [
         (setp(["format"], "other"), "format"),
-        (setp(["version"], 2), "version 2 not supported"),
+        (setp(["version"], 3), "version 3 not supported"),
         (setp(["tsa"], KeyError), "missing key 'tsa'"),
         (setp(["metadata", "base_mva"], -1), "base_mva"),
         (setp(["tsa", "y_red_pu", "re"], [[1.0]]), "shape"),
