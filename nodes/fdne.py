@@ -4,7 +4,8 @@
   evaluates inside every EMT step;
 - receives the boundary v/i sample blocks every exchange (hil/<run>/<emt>/vi) and monitors the model: the
   one-step-ahead prediction error of the recursion on the measured samples (equation error; a parallel-form model
-  is run on the measured voltages instead, as its section currents are not measured), replying fdne_status
+  is run on the measured voltages instead, as its section currents are not measured) without its fundamental-
+  frequency part (which carries the TSA's Norton current, not modelled by the FDNE), replying fdne_status
   every `reply_every` exchanges (RMS over the blocks since the last reply);
 - publishes updated coefficients when a configured topology change requires them (`updates`: at t_s, switch to the
   FDNE of another equivalent), in the status reply, applied by the EMT node from the next step on.
@@ -77,10 +78,23 @@ class FdneNode(Responder):
         self.size = 0
         self.sim_states = {}        # parallel-form FDNEs: the model run on the measured voltages
 
-    def _simulation_error(self, f, v, i):
+    def _off_fundamental(self, e, dt_s):
+        """The block error e (K, N, 3) without its fundamental-frequency part (least-squares cos/sin fit per port
+        and phase): at f0 the measured boundary current also carries the TSA's Norton current, which the FDNE does
+        not model (DESIGN 2); what is left is the wide-band mismatch the FDNE is responsible for."""
+        K = e.shape[0]
+        if K < 3:
+            return e
+        w = 2 * np.pi * self.eq.f_hz * dt_s * np.arange(K)
+        X = np.stack([np.cos(w), np.sin(w)], axis=1)
+        E = e.reshape(K, -1)
+        return (E - X @ np.linalg.lstsq(X, E, rcond=None)[0]).reshape(e.shape)
+
+    def _simulation_error(self, f, v, i, dt_s):
         """(sum of squared errors, sum of squared currents) of a parallel-form FDNE over a block v, i (K, N, 3):
         its sections are run on the measured voltages, started at the first block from the 60 Hz steady state
-        fitted to that block (least squares on cos/sin)."""
+        fitted to that block (least squares on cos/sin); the error's fundamental part is removed
+        (_off_fundamental)."""
         from hil.reduce.fdne import FdneState
 
         st = self.sim_states.get(f.ports[0])
@@ -92,7 +106,7 @@ class FdneNode(Responder):
             vc = (coef[0] + 1j * coef[1]).reshape(v.shape[1], 3).T                   # (3, N)
             st.init_steady_state(vc, self.eq.f_hz)
         pred = st.run(v)
-        return float(np.sum((i - pred) ** 2)), float(np.sum(i ** 2))
+        return float(np.sum(self._off_fundamental(i - pred, dt_s) ** 2)), float(np.sum(i ** 2))
 
     def _model_bodies(self):
         return [{"model": self.model, "index": j, "count": len(self.fdnes), "dt_s": f.dt_s,
@@ -116,7 +130,7 @@ class FdneNode(Responder):
         for f in self.fdnes:
             cols = [self.port_cols[p] for p in f.ports]
             if f.a.ndim == 2:       # parallel form: section currents are model states, simulate on measured V
-                e2, t2 = self._simulation_error(f, v[:, cols], i[:, cols])
+                e2, t2 = self._simulation_error(f, v[:, cols], i[:, cols], msg.body["dt_s"])
                 err2 += e2
                 tot2 += t2
                 continue
@@ -128,7 +142,7 @@ class FdneNode(Responder):
             if vv.shape[0] > n:
                 pred = prediction_error(f.a, f.b, np.ascontiguousarray(vv), np.ascontiguousarray(ii))
                 meas = ii[n:]
-                err2 += float(np.sum((meas - pred) ** 2))
+                err2 += float(np.sum(self._off_fundamental(meas - pred, msg.body["dt_s"]) ** 2))
                 tot2 += float(np.sum(meas ** 2))
         self.tail_v = {f.ports[0]: v[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
         self.tail_i = {f.ports[0]: i[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}

@@ -97,7 +97,8 @@ VI_BLOCK = register(MessageType("vi_block", {
 }, "per-step boundary samples every exchange, on hil/<run>/emt/vi (request to the FDNE node)"))
 
 FDNE_STATUS = register(MessageType("fdne_status", {
-    "err_rms_pu": Field("f64", "pu", "RMS of (measured - FDNE-predicted) boundary current over the block"),
+    "err_rms_pu": Field("f64", "pu", "RMS of (measured - FDNE-predicted) boundary current over the block, its "
+                        "fundamental-frequency part (the TSA's Norton current) removed"),
     "i_rms_pu": Field("f64", "pu", "RMS of the measured boundary current over the block"),
     "model": Field("str", "", "name of the FDNE model in use"),
     "updated": Field("bool", "", "true: a new model follows in a and b (FDNE `index`); apply it from step k + delay"),
