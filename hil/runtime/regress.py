@@ -34,6 +34,8 @@ def regress_config(recording, controller: str | None = None, overrides: list[str
                 "turbines": ctrl.get("turbines", ["wt1"]), "emt": clock}
         if rec_cfg["nodes"][cname].get("controller") == controller:
             ctrl["params"] = rec_cfg["nodes"][cname].get("params", {})
+        if rec_cfg["nodes"][cname].get("params_by_controller"):     # per-algorithm options apply to whichever runs
+            ctrl["params_by_controller"] = rec_cfg["nodes"][cname]["params_by_controller"]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     run = {k: v for k, v in rec_cfg["run"].items()}

@@ -120,3 +120,24 @@ def test_rerun_of_a_recording_with_another_controller(tmp_path):
     assert meta["config"]["nodes"]["controller"]["controller"] == "pi"
     assert meta["config"]["run"]["seed"] == mcapio.run_metadata(REC)["config"]["run"]["seed"]
     assert mcapio.channel_counts(out)[f"hil/{meta['run_id']}/controller/pitch/wt1"] == 200
+
+
+def test_regress_carries_the_per_algorithm_options(tmp_path):
+    """`hil regress --controller X` keeps the recorded params_by_controller (options of each algorithm, e.g. the
+    STR's rls_offset), so a replay of an STR run with --controller str runs the same STR."""
+    from mcap.writer import Writer
+    from hil.runtime.regress import regress_config
+    meta = mcapio.run_metadata(REC)
+    cfg = meta["config"]
+    cname = next(n for n, p in cfg["nodes"].items() if p["kind"] == "controller")
+    cfg["nodes"][cname]["params_by_controller"] = {"str": {"rls_offset": True}}
+    path = tmp_path / "pbc.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.add_metadata("hil.run", {"run_id": meta["run_id"], "config_json": json.dumps(cfg)})
+        w.finish()
+    for ctl in ("str", "pi"):
+        out = regress_config(str(path), controller=ctl, out_dir=tmp_path / ctl)
+        node = out["nodes"][cname]
+        assert node["controller"] == ctl and node["params_by_controller"] == {"str": {"rls_offset": True}}
