@@ -317,21 +317,59 @@ def rls_identify(I, V, na, nb, gamma, p0):
                 xPx += xv[c2] * Px[idx[c2]]
                 pred += xv[c2] * th[idx[c2]]
             den = g + xPx                       # eq. 29
-            err = I[k, p] - pred
-            for r in range(npar):
-                th[r] += Px[r] / den * err      # eq. 28
-            inv_g = 1.0 / g
-            for r in range(npar):               # eq. 30: P = (I - K x') P / gamma
-                kr = Px[r] / den
-                for c3 in range(npar):
-                    P[r, c3] = (P[r, c3] - kr * Px[c3]) * inv_g
-        if k % 4096 == 0:                       # keep P symmetric
-            for r in range(npar):
-                for c3 in range(r + 1, npar):
-                    s = 0.5 * (P[r, c3] + P[c3, r])
-                    P[r, c3] = s
-                    P[c3, r] = s
+            _rls_update(th, P, Px, den, I[k, p] - pred, g)
+        if k % 4096 == 0:
+            _symmetrise(P)
     return th, P
+
+
+@njit(cache=True)
+def _rls_update(th, P, Px, den, err, gamma):
+    """In place: theta += K err (eq. 28, K = P x / den, den from eq. 29); P = (P - K x' P) / gamma (eq. 30)."""
+    n = th.size
+    inv_g = 1.0 / gamma
+    for r in range(n):
+        kr = Px[r] / den
+        th[r] += kr * err
+        for c in range(n):
+            P[r, c] = (P[r, c] - kr * Px[c]) * inv_g
+
+
+@njit(cache=True)
+def _symmetrise(P):
+    """Keep the covariance symmetric against rounding (every few thousand updates)."""
+    n = P.shape[0]
+    for r in range(n):
+        for c in range(r + 1, n):
+            s = 0.5 * (P[r, c] + P[c, r])
+            P[r, c] = s
+            P[c, r] = s
+
+
+@njit(cache=True)
+def rls_regress(X, y, gamma, p0):
+    """Weighted RLS (paper eqs. 26, 28-30) for y(k) = X[k] . theta with dense regressors X (K, n), one scalar
+    observation per sample (used with fixed poles by hil.reduce.vfit). Returns theta (n,)."""
+    K, n = X.shape
+    th = np.zeros(n)
+    P = np.eye(n) * p0
+    Px = np.zeros(n)
+    for k in range(K):
+        x = X[k]
+        den = gamma
+        pred = 0.0
+        for r in range(n):
+            s = 0.0
+            for c in range(n):
+                s += P[r, c] * x[c]
+            Px[r] = s
+        for r in range(n):
+            den += x[r] * Px[r]                 # eq. 29
+            pred += x[r] * th[r]
+        _rls_update(th, P, Px, den, y[k] - pred, gamma)
+        if k % 4096 == 4095:
+            _symmetrise(P)
+    return th
 
 
 def log_sweep(f_lo_hz: float, f_hi_hz: float, duration_s: float, dt_s: float, amplitude_pu: float = 1.0) -> np.ndarray:

@@ -30,10 +30,9 @@ Result: a (S, 2), b (S, 3, N, N) sections (hil.reduce.fdne.as_sections layout), 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from .fdne import FdneFit, fdne_response, fit_errors, model_poles, enforce_passivity, enforce_passivity_ls, \
-    min_passivity_eig, sweep_data
+from .fdne import FdneFit, enforce_passivity, enforce_passivity_ls, fdne_response, fit_errors, min_passivity_eig, \
+    model_poles, rls_regress, sweep_data
 
 
 # ---------------------------------------------------------------------------------------------- basis
@@ -108,42 +107,6 @@ def _clean_poles(z, r_max) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- least squares
-@njit(cache=True)
-def rls_regress(X, y, gamma, p0):
-    """Weighted RLS (paper eqs. 26, 28-30) for y(k) = X[k] . theta, dense regressors X (K, n).
-    Returns theta (n,)."""
-    K, n = X.shape
-    th = np.zeros(n)
-    P = np.eye(n) * p0
-    Px = np.zeros(n)
-    for k in range(K):
-        x = X[k]
-        for r in range(n):
-            s = 0.0
-            for c in range(n):
-                s += P[r, c] * x[c]
-            Px[r] = s
-        den = gamma
-        pred = 0.0
-        for r in range(n):
-            den += x[r] * Px[r]                 # eq. 29
-            pred += x[r] * th[r]
-        err = y[k] - pred
-        inv_g = 1.0 / gamma
-        for r in range(n):
-            kr = Px[r] / den
-            th[r] += kr * err                   # eq. 28
-            for c in range(n):                  # eq. 30
-                P[r, c] = (P[r, c] - kr * Px[c]) * inv_g
-        if k % 4096 == 4095:                    # keep P symmetric
-            for r in range(n):
-                for c in range(r + 1, n):
-                    s = 0.5 * (P[r, c] + P[c, r])
-                    P[r, c] = s
-                    P[c, r] = s
-    return th
-
-
 def _regressors(XV, V):
     """Output-independent regressor matrix [V (K, N), phi_j V_q (K, nb N)]."""
     nb, K, N = XV.shape

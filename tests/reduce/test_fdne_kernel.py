@@ -180,7 +180,7 @@ def test_vector_fitting_rls_recovers_a_known_parallel_model():
 def test_rls_regress_equals_batch_least_squares():
     """The paper's RLS (eqs. 28-30, gamma = 1) over a fixed record gives the batch least-squares solution (the
     1/p0 regularisation aside): 1e-6 relative. (A very large p0 costs precision: the first updates cancel.)"""
-    from hil.reduce.vfit import rls_regress
+    from hil.reduce.fdne import rls_regress
     rng = np.random.default_rng(3)
     X = rng.normal(size=(3000, 12)) * np.logspace(0, 2, 12)
     y = X @ rng.normal(size=12) + 0.01 * rng.normal(size=3000)
