@@ -117,8 +117,22 @@ class Launcher:
         if msg.body["final"]:
             self.final_stats[node] = msg.body
 
+    def _prebuild_equivalents(self) -> None:
+        """Build (or find in the cache) the external equivalents the nodes will load, before starting them: a first
+        build takes from seconds to minutes, longer than the nodes' start timeout (run.start_timeout_s)."""
+        from nodes import equivalent_cache
+        for name, spec in self.cfg["nodes"].items():
+            if "reduce_config" not in spec or spec.get("equivalent"):
+                continue
+            full = {k: v.default for k, v in equivalent_cache.PARAMS.items()} | spec
+            if not equivalent_cache.cache_path(full).exists():
+                print(f"hil run: building the external equivalent for node '{name}' from {full['reduce_config']} "
+                      f"(once; cached in {full['cache_dir']})", file=sys.stderr)
+                equivalent_cache.load(full, lambda m: print(f"  {m}", file=sys.stderr))
+
     def run(self) -> int:
         env = self._env()
+        self._prebuild_equivalents()
         if not busmod.connect_endpoints(self.cfg["bus"]):
             self._start_router(env)
         try:
