@@ -97,8 +97,8 @@ class EmtNode(ClockNode):
             sa = load_study_area(params)
         except (OSError, ValueError) as e:
             raise ConfigError(f"{source}: [{section}] study_area_file: {e}") from None
-        if not sa.get("turbines"):
-            raise ConfigError(f"{source}: [{section}] study_area has no turbines; see docs/emt.md")
+        if not sa.get("turbines") and not sa.get("sources"):
+            raise ConfigError(f"{source}: [{section}] study_area has no turbines and no sources; see docs/emt.md")
         bnames = [b["name"] for b in sa.get("boundaries", [])]
         if params["boundary_model"] == "fdne" and sorted(params["ports"]) != sorted(bnames):
             raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: name every boundary {bnames} with "
@@ -123,6 +123,7 @@ class EmtNode(ClockNode):
         from hil.wind import WindSource
 
         self.sa_cfg = load_study_area(params)
+        self.sa_cfg.setdefault("turbines", [])     # a study area of fixed injections only (sources) has none
         self.wtgs = [t["name"] for t in self.sa_cfg["turbines"]]
         self.bnames = [b["name"] for b in self.sa_cfg["boundaries"]]
         steps = int(round(ctx.exchange_period_s / self.sa_cfg.get("dt_s", 50e-6)))

@@ -2,7 +2,9 @@
 
 Topology per turbine: DFIG (LV bus) -> transformer chain -> PCC bus -> connection R + jX -> boundary bus.
 Boundary buses carry the external-network equivalent: Thevenin (EMF behind R + jX, default) or FDNE
-(paper eq. 7) plus the Norton current phasor from the TSA node. Optional loads, lines and fault switches.
+(paper eq. 7) plus the Norton current phasor from the TSA node. Optional loads, lines, transformers, fault switches
+and fixed power injections (`sources`: a three-phase current source whose phasor is set each exchange from the bus
+voltage phasor so that the injected S = P + jQ is constant, the TSA's constant-power load with negative P).
 Sign convention (DESIGN 2): i_b = y_ext * v_b + I_N is the current from the study area *into* the external
 network; phasors are RMS, phase-a, referred to the synchronous frame w0 t (t = 0 at the end of warm-up).
 """
@@ -20,7 +22,7 @@ from .network import Network
 from .solver import Port, Simulator
 
 TOP_KEYS = {"dt_s", "f0_hz", "exchange_steps", "s_base_mva", "warmup_s", "boundaries", "turbines", "loads",
-            "faults", "lines", "transformers", "fdne_max_order", "name", "initialise", "meters"}
+            "faults", "lines", "transformers", "fdne_max_order", "name", "initialise", "meters", "sources"}
 INPUT_KEYS = {"i_norton_pu", "e_thevenin_pu", "pitch_cmd_deg", "wind_mps", "q_ref_mvar", "v_ref_pu"}
 XFMR_KEYS = {"name", "from", "to", "s_mva", "v1_kv", "v2_kv", "r_pu", "x_pu", "conn"}
 BOUNDARY_KEYS = {"name", "kv", "equivalent", "thevenin", "fdne", "i_norton_pu"}
@@ -28,6 +30,7 @@ TURBINE_KEYS = {"name", "boundary", "pcc_bus", "pcc_kv", "connection", "transfor
                 "dfig"}
 FAULT_KEYS = {"name", "bus", "kind", "phase", "r_ohm", "t_on_s", "t_off_s", "switch"}
 LOAD_KEYS = {"name", "bus", "p_mw", "q_mvar"}
+SOURCE_KEYS = {"name", "bus", "p_mw", "q_mvar", "v_brk_pu"}
 LINE_KEYS = {"name", "from", "to", "length_km", "r1_ohm_km", "x1_ohm_km", "b1_us_km", "r0_ohm_km", "x0_ohm_km",
              "b0_us_km", "sections", "exact_at_f0"}
 
@@ -189,6 +192,27 @@ class StudyArea:
                 raise ValueError(f"load {ld.get('name')}: bus={ld['bus']!r}; allowed {sorted(self.bus_kv)}")
             net.add_shunt_rlc3(ld["bus"], ld["p_mw"] * 1e6, ld.get("q_mvar", 0.0) * 1e6, kv * 1e3,
                                name=ld.get("name", "load"))
+        # --- fixed power injections (constant P + jQ into the bus; phasor from the bus voltage each exchange)
+        self.sources = []
+        for i, sc in enumerate(cfg.get("sources", [])):
+            _check(sc, SOURCE_KEYS, f"source {sc.get('name', i)}")
+            sname = sc.get("name", f"src{i}")
+            kv = self.bus_kv.get(sc.get("bus"))
+            if kv is None:
+                raise ValueError(f"source {sname}: bus={sc.get('bus')!r}; allowed {sorted(self.bus_kv)}")
+            try:
+                p_mw, q_mvar = float(sc.get("p_mw", 0.0)), float(sc.get("q_mvar", 0.0))
+                v_brk = float(sc.get("v_brk_pu", 0.7))
+            except (TypeError, ValueError):
+                raise ValueError(f"source {sname}: p_mw, q_mvar, v_brk_pu must be numbers") from None
+            if not (math.isfinite(p_mw) and math.isfinite(q_mvar) and 0.0 < v_brk <= 1.5):
+                raise ValueError(f"source {sname}: p_mw, q_mvar finite and 0 < v_brk_pu <= 1.5 required")
+            self.sources.append({"name": sname, "bus": sc["bus"], "s_pu": complex(p_mw, q_mvar) * 1e6 / self.s_base_va,
+                                 "v_brk": v_brk, "vb": kv * 1e3 / math.sqrt(3),
+                                 "ib": self.s_base_va / (math.sqrt(3) * kv * 1e3),
+                                 "inj": net.add_injection3(sc["bus"])})
+            if sc["bus"] not in meters:
+                meters.append(sc["bus"])
         # --- faults
         self.faults = {}
         for f in cfg.get("faults", []):
@@ -214,6 +238,8 @@ class StudyArea:
             info["pcc_vb"] = self.bus_kv[info["pcc"]] * 1e3 / math.sqrt(3)
             info["bidx"] = self.boundary_index[info["boundary"]]
             info["bnd_vb"] = self.boundaries[info["bidx"]]["vb"]
+        for src in self.sources:
+            src["meter"] = 2 * len(self.boundaries) + self.sim.meters.index(src["bus"])
         for f in cfg.get("faults", []):
             if f.get("t_on_s") is not None:
                 self.schedule_fault(f["name"], f["t_on_s"], f.get("t_off_s"))
@@ -224,8 +250,8 @@ class StudyArea:
         if init == "phasor":
             self._initialise(float(cfg.get("warmup_s", 0.1)))
         else:
-            if self.turbines:
-                raise ValueError("study area: initialise='flat' is for passive study areas (no turbines)")
+            if self.turbines or self.sources:
+                raise ValueError("study area: initialise='flat' is for passive study areas (no turbines, no sources)")
             self.init_phasors = None
 
     # ---------------------------------------------------------------- helpers
@@ -265,6 +291,21 @@ class StudyArea:
                 dst[q] = v if key == "b_mutual" or v.ndim else float(v)
         return bm, b0m
 
+    @staticmethod
+    def source_current_pu(src: dict, v_pu: complex) -> complex:
+        """Current phasor (pu, into the bus) of a fixed power injection at bus voltage v_pu: I = conj(S / V) with
+        S = P + jQ, below v_brk_pu faded to constant impedance, S (|V| / v_brk)^2 (as hil.grid's ZIP loads)."""
+        vm = abs(v_pu)
+        if vm < 1e-8:
+            return 0j
+        s = src["s_pu"] if vm >= src["v_brk"] else src["s_pu"] * (vm / src["v_brk"]) ** 2
+        return (s / v_pu).conjugate()
+
+    def _set_sources(self, v_pu: list[complex]) -> None:
+        """Target phasors of the source injections (ramped over the next exchange) from bus voltages (pu)."""
+        for src, v in zip(self.sources, v_pu):
+            self.sim.inj_ph1[src["inj"]] = self.source_current_pu(src, v) * src["ib"]
+
     def _initialise(self, warmup_s: float) -> None:
         """Phasor steady state with the turbines as PQ sources, EMT states set from it, then a short
         speed-locked warm-up over negative time so that t = 0 at its end."""
@@ -273,6 +314,7 @@ class StudyArea:
         sim.k = -n_w
         a = np.exp(2j * np.pi / 3)
         vlv = [1.0 + 0j for _ in self.turbines]
+        vsrc = [1.0 + 0j for _ in self.sources]
         skip = set()
         for t in self.turbines:
             skip |= {t.g_machine, t.g_gsc}
@@ -286,12 +328,20 @@ class StudyArea:
                 I = -(isv + jg) * t.ib_rms
                 for ph, nd in enumerate(net.bus(t.bus_lv)):
                     inj[nd] = inj.get(nd, 0) + I * a ** (-ph)
+            for src, v in zip(self.sources, vsrc):
+                I = self.source_current_pu(src, v) * src["ib"]
+                for ph, nd in enumerate(net.bus(src["bus"])):
+                    inj[nd] = inj.get(nd, 0) + I * a ** (-ph)
             X = sim.phasor_solution(inj, skip_groups=skip)
             new = [Simulator.pos_seq(X[list(net.bus(t.bus_lv))]) / t.vb_rms for t in self.turbines]
-            err = max([abs(x - y) for x, y in zip(new, vlv)] + [0.0])
-            vlv = new
+            new_s = [Simulator.pos_seq(X[list(net.bus(s["bus"]))]) / s["vb"] for s in self.sources]
+            err = max([abs(x - y) for x, y in zip(new + new_s, vlv + vsrc)] + [0.0])
+            vlv, vsrc = new, new_s
             if err < 1e-11:
                 break
+        if self.sources:    # the injection phasors of the converged solution (held over the warm-up)
+            self._set_sources(vsrc)
+            sim.inj_ph0[:] = sim.inj_ph1
         emf = {}
         for i, t in enumerate(self.turbines):
             s, isv, jg, em, eg = res[i]
@@ -374,6 +424,8 @@ class StudyArea:
         for name, v in inputs.get("q_ref_mvar", {}).items():
             i = self.turbine_index[name]
             sim.tb_in[i, K.I_QREF] = float(v) * 1e6 / self.turbines[i].s_va
+        if self.sources:     # fixed power injections from the bus voltage phasors (DFT) of the last exchange
+            self._set_sources([complex(sim.dft_ph[s["meter"]]) / s["vb"] for s in self.sources])
         sim.tb_acc[:] = 0.0
         n = self.exchange_steps
         sim.run(n)
@@ -397,6 +449,12 @@ class StudyArea:
                 "v_samples_kv": sim._last_v[i] * 1e-3, "i_samples_ka": sim._last_i[i] * 1e-3,
             }
         out["buses"] = {b: ph[2 * P + i] / self._meter_vb[i] for i, b in enumerate(sim.meters)}
+        if self.sources:
+            out["sources"] = {}
+            for src in self.sources:
+                v, i_ = ph[src["meter"]] / src["vb"], complex(sim.inj_ph1[src["inj"]]) / src["ib"]
+                s_mva = v * i_.conjugate() * self.s_base_va * 1e-6
+                out["sources"][src["name"]] = {"v_pu": v, "i_pu": i_, "p_mw": s_mva.real, "q_mvar": s_mva.imag}
         tb_s, tb_acc, tb_in = sim.tb_s.tolist(), sim.tb_acc.tolist(), sim.tb_in.tolist()
         for i, t in enumerate(self.turbines):
             info = self.turbine_info[i]

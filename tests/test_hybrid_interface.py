@@ -1,0 +1,283 @@
+"""Hybrid-interface validation (issue 7, item 5): the Kundur co-simulation with the wind farm replaced by a fixed power
+injection (configs/validation/kundur_fixed_injection.toml: 200 MW, 0 Mvar at the PCC, bus 12; all node processes over
+the bus, lockstep, recorded to MCAP) against the full-system TSA run of the same case and event (hil.grid, the farm as
+a constant-power injection of the same value, 1 ms, exciters as in the case, PSS on as configs/reduce/kundur.toml).
+Event: three-phase bolted fault at bus 8 at 1.0 s for 0.1 s, 10 s (docs/reduction.md section 4's event, at 1.0 s).
+
+Tolerances, stated before the measurement (docs/results.md, "Hybrid-interface validation"): the TSA-only
+reduced-vs-full criteria of docs/reduction.md section 4 (2 % voltage, 10 % COI relative speed, 5 % mode frequency;
+measured there 0.62 %, 4.4 %, 1.5 %) plus an allowance for the interface. The interface delays the TSA's view of the
+boundary voltage by one exchange (1 ms) plus the EMT phasor DFT (group delay half a cycle, 8.3 ms; settled one cycle,
+16.7 ms, after a step): on the 0.61 Hz inter-area swing ~9.3 ms is 2 pi 0.61 0.0093 = 3.6 % of its amplitude.
+  (a) bus 7, 8, 9 RMS voltage: max error <= 3 % of pre-fault (2 % + 1 %), outside the 20 ms after the fault's
+      application and clearing (one DFT cycle + the exchange + the ramp), where the TSA by construction still sees
+      the boundary voltage of before the event; the max over the whole run is reported too.
+  (b) relative speed of the two aggregates vs the full model's group COI speeds: max error <= 15 % of the full
+      model's peak (10 % + 5 %).
+  (c) inter-area mode (damped sinusoid fitted to the relative speed from 1.5 s to 10 s, the same fit on both):
+      frequency within 5 %, damping ratio within 0.03 (3 x the reduction's own difference, 0.009).
+Measured: (c) frequency passes; (a), (b) and (c) damping do not (strict xfails below, with the cause measured on a
+phasor-domain emulation of the same interface: the boundary voltage the TSA imposes lags the fault by the DFT).
+"""
+import json
+import os
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from hil.runtime import mcapio
+from tests.runtime.conftest import hil
+
+pytestmark = [pytest.mark.integration, pytest.mark.reference]
+
+CONFIG = "configs/validation/kundur_fixed_injection.toml"
+T_END, T_FAULT, T_CLEAR, DT = 10.0, 1.0, 1.1, 0.001
+EVENT = [{"t_s": T_FAULT, "type": "fault", "bus": 8}, {"t_s": T_CLEAR, "type": "clear_fault", "bus": 8}]
+H = {"G1": 6.5, "G2": 6.5, "G3": 6.175, "G4": 6.175}
+SETTLE_S = 0.020           # interface settling after a switching event: one DFT cycle (16.7 ms) + exchange + ramp
+TOL_V, TOL_REL, TOL_F, TOL_ZETA = 0.03, 0.15, 0.05, 0.03
+FIT_FROM_S = 1.5
+FARM = {"bus": 12, "p_mw": 200.0, "q_mvar": 0.0}
+
+
+# ----------------------------------------------------------------------------------------------- reference, metrics
+def full_reference(t_end_s=T_END):
+    """Full-system TSA run: Kundur with the farm at bus 12 as a constant-power injection of its power-flow value."""
+    from hil.grid.case import load_case
+    from hil.grid.powerflow import solve_powerflow
+    from hil.grid.tsa import TransientSimulator
+    from hil.reduce.config import ReduceConfig
+
+    o = ReduceConfig.load("configs/reduce/kundur.toml").tsa_options
+    case = load_case("kundur", wind=True)
+    (w,) = case.wind_farms
+    assert (w.bus, w.p_mw, w.q_mvar) == (FARM["bus"], FARM["p_mw"], FARM["q_mvar"])
+    w.zip = (0.0, 0.0, 1.0)                      # constant power (the case's default is constant current)
+    pf = solve_powerflow(case)
+    sim = TransientSimulator.from_case(case, pf=pf, dt_s=o["dt_s"], excitation=o["excitation"], pss=o["pss"])
+    tr = sim.simulate(t_end_s, EVENT)
+    assert sim.failed_steps == 0
+    return sim, tr
+
+
+def _at(tr_t, x, tq):
+    """Value at the end of the step ending at tq (where an event shares the time stamp, the row before the event:
+    an event at t_e acts on the steps after t_e, as in the TSA node)."""
+    return x[np.searchsorted(tr_t, tq - 1e-9, side="left")]
+
+
+def coi_rel(tr, tq):
+    coi = lambda ns: sum(H[n] * tr.state(n, "omega_pu") for n in ns) / sum(H[n] for n in ns)
+    return _at(tr.t_s, coi(["G3", "G4"]) - coi(["G1", "G2"]), tq)
+
+
+def fit_mode(t, y):
+    """Damped sinusoid a e^{-s t} cos(2 pi f t + phi) + c by least squares: (f_hz, damping ratio)."""
+    t = t - t[0]
+    r = lambda p: p[0] * np.exp(-p[1] * t) * np.cos(2 * np.pi * p[2] * t + p[3]) + p[4] - y
+    best = min((least_squares(r, [np.abs(y).max(), 0.5, 0.6, ph, 0.0]) for ph in np.linspace(-3, 3, 7)),
+               key=lambda s: s.cost)
+    s, f = best.x[1], best.x[2]
+    return float(f), float(s / np.hypot(s, 2 * np.pi * f))
+
+
+def compare(t, v, rel, tr):
+    """Figures of a run (t: end of each exchange; v {bus: |V| (n,)}; rel: aggregate relative speed) vs the full TSA."""
+    out = {"v_err_pct": {}, "v_err_all_pct": {}}
+    quiet = ~(((t >= T_FAULT) & (t < T_FAULT + SETTLE_S)) | ((t >= T_CLEAR) & (t < T_CLEAR + SETTLE_S)))
+    for b, vb in v.items():
+        vf = _at(tr.t_s, tr.vm(b), t)
+        e = np.abs(vb - vf) / vf[0]
+        out["v_err_pct"][b] = 100 * float(e[quiet].max())
+        out["v_err_all_pct"][b] = 100 * float(e.max())
+    fr = coi_rel(tr, t)
+    out["rel_peak_full"], out["rel_peak_cosim"] = float(np.abs(fr).max()), float(np.abs(rel).max())
+    out["rel_err_pct"] = 100 * float(np.abs(rel - fr).max() / max(np.abs(fr).max(), 1e-12))
+    m = t >= FIT_FROM_S
+    if m.sum() > 200:
+        out["mode_full"], out["mode_cosim"] = fit_mode(t[m], fr[m]), fit_mode(t[m], rel[m])
+    return out
+
+
+# ------------------------------------------------------------------------------------------------- the real run
+@pytest.fixture(scope="module")
+def cosim(tmp_path_factory):
+    rec = tmp_path_factory.mktemp("hybrid") / "kundur_fixed.mcap"
+    run_id = f"hyb{os.getpid()}"
+    r = hil("run", CONFIG, "--duration", str(T_END), "--record", str(rec), "--run-id", run_id, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    buses = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")]
+    machines = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/machines")]
+    # the TSA node's reply to exchange k (stamped t_k) is its state at t_k + 1 exchange
+    t = np.array([m.t_s for m in buses]) + DT
+    names = buses[0].body["names"].split(",")
+    v = {b: np.array([m.body["v_mag_pu"][names.index(str(b))] for m in buses]) for b in (7, 8, 9)}
+    mn = machines[0].body["names"].split(",")
+    sp = np.array([m.body["speed_pu"] for m in machines])
+    rel = sp[:, mn.index("G3+G4")] - sp[:, mn.index("G1+G2")]
+    sim, tr = full_reference()
+    from hil.grid.smallsignal import analyse
+
+    inter = min(analyse(sim)[1], key=lambda x: x.freq_hz)
+    figs = compare(t, v, rel, tr)
+    figs["mode_full_eig"] = (float(inter.freq_hz), float(inter.damping_ratio))
+    figs["t_end_s"] = float(t[-1])
+    print(json.dumps(figs, indent=1))
+    if os.environ.get("HIL_HYBRID_FIGURE"):
+        _figure(os.environ["HIL_HYBRID_FIGURE"], t, v, rel, tr, figs)
+    return t, v, rel, tr, figs
+
+
+def test_cosim_covers_the_run_and_starts_at_the_power_flow(cosim):
+    t, v, rel, tr, figs = cosim
+    assert figs["t_end_s"] == pytest.approx(T_END, abs=0.02) and t.size >= 990
+    for b in (7, 8, 9):                                     # same starting point as the full model
+        assert abs(v[b][0] - tr.vm(b)[0]) < 1e-6
+        pre = t < T_FAULT
+        assert np.max(np.abs(v[b][pre] - tr.vm(b)[0])) < 1e-4
+    assert np.max(np.abs(rel[t < T_FAULT])) < 1e-6
+
+
+@pytest.mark.xfail(strict=True, reason="the interface needs ~2-3 DFT cycles, not one, to settle after the fault's "
+                   "application and clearing (each TSA-EMT iteration waits for the DFT): measured 2.7 / 5.1 / 6.0 % at "
+                   "buses 7 / 8 / 9 outside the 20 ms windows (docs/results.md)")
+def test_retained_bus_voltages_follow_the_full_tsa(cosim):
+    """(a) Source: full-system TSA run (hil.grid). Bus 7, 8, 9 |V| error <= 3 % of pre-fault outside the 20 ms
+    interface settling after the fault's application and clearing."""
+    figs = cosim[4]
+    for b in (7, 8, 9):
+        assert figs["v_err_pct"][b] <= 100 * TOL_V, (b, figs["v_err_pct"])
+
+
+def test_retained_bus_voltages_after_the_interface_transient(cosim):
+    """Regression guard, chosen after the measurement (not the acceptance criterion (a)): from 0.1 s after the
+    clearing on, and before the fault, bus 7, 8, 9 |V| within 2 % of pre-fault of the full TSA run (measured
+    ~1.3 %)."""
+    t, v, rel, tr, figs = cosim
+    m = (t < T_FAULT) | (t >= T_CLEAR + 0.1)
+    for b in (7, 8, 9):
+        vf = _at(tr.t_s, tr.vm(b), t)
+        assert np.max(np.abs(v[b] - vf)[m]) / vf[0] <= 0.02, b
+
+
+@pytest.mark.xfail(strict=True, reason="the TSA node imposes the boundary voltage it gets from the EMT's one-cycle "
+                   "DFT: for ~17 ms after the fault's application (and clearing) it sees the pre-fault (faulted) "
+                   "V_b as a stiff source at bus 10; measured 39 % of peak (phasor emulation: 35 % with the DFT, "
+                   "7.9 % without it; docs/results.md)")
+def test_relative_speed_follows_the_full_tsa_coi(cosim):
+    """(b) Source: full-system TSA run, group COI speeds {G1, G2}, {G3, G4}. Error <= 15 % of the full peak."""
+    figs = cosim[4]
+    assert figs["rel_err_pct"] <= 100 * TOL_REL, figs["rel_err_pct"]
+
+
+def test_inter_area_mode_frequency(cosim):
+    """(c) Source: the same damped-sinusoid fit on the full TSA run's COI relative speed. Within 5 %."""
+    figs = cosim[4]
+    (ff, _), (fc, _) = figs["mode_full"], figs["mode_cosim"]
+    assert fc == pytest.approx(ff, rel=TOL_F)
+    assert ff == pytest.approx(figs["mode_full_eig"][0], rel=0.02)     # the fit finds the eigenvalue's mode
+
+
+@pytest.mark.xfail(strict=True, reason="the DFT-delayed imposed boundary voltage adds damping to the inter-area "
+                   "mode: zeta 0.176 vs 0.143 (phasor emulation: +0.023 from the DFT; docs/results.md)")
+def test_inter_area_mode_damping(cosim):
+    """(c) Source: the same fit on the full TSA run. Damping ratio within 0.03."""
+    figs = cosim[4]
+    (_, zf), (_, zc) = figs["mode_full"], figs["mode_cosim"]
+    assert abs(zc - zf) <= TOL_ZETA
+
+
+# ---------------------------------------------------------- the comparison can fail: a phasor-domain interface
+def emulate(t_end_s=2.0, norton="ok", dft_cycles=0.0):
+    """The co-simulation's interface in the phasor domain (no EMT): the TSA node's object (TsaEquivalent) advanced
+    each 1 ms with V_b imposed, its I_N returned to a 60 Hz study area (FDNE Y_fdne(60 Hz) at bus 10, the case's
+    j0.15/200 MVA transformer, the fixed injection of hil.emt.StudyArea.source_current_pu at the PCC), one exchange
+    of latency; optionally V_b averaged over `dft_cycles` cycles (the EMT DFT). norton: 'ok'; 'dropped' (I_N = 0);
+    'double' (I_N = the TSA's whole boundary current: the passive part counted twice)."""
+    from hil.emt.study_area import StudyArea
+    from hil.reduce.config import ReduceConfig
+    from hil.reduce.tsa_equivalent import TsaEquivalent
+    from nodes import equivalent_cache
+
+    eq = equivalent_cache.load({"equivalent": "", "reduce_config": "configs/reduce/kundur.toml",
+                                "cache_dir": "recordings/cache"}, lambda *_: None)
+    assert list(ReduceConfig.load("configs/reduce/kundur.toml").study_buses) == [FARM["bus"]]
+    y60 = complex(eq.fdnes[0].response([eq.f_hz])[0][0, 0])
+    src = {"s_pu": complex(FARM["p_mw"], FARM["q_mvar"]) / 100.0, "v_brk": 0.7}
+    zt = 0.15j / 2.0
+    te = TsaEquivalent(eq)
+    vb = complex(te.vb0[0])
+    nwin = max(1, int(round(dft_cycles * 1 / (60.0 * DT))))
+    hist = [vb] * nwin
+    rel, vr = [], {7: [], 8: [], 9: []}
+    for k in range(int(round(t_end_s / DT))):
+        for ev in EVENT:
+            if abs(k * DT - ev["t_s"]) < 1e-9:
+                te.apply_event(ev)
+        r = te.advance(np.array([np.mean(hist[-nwin:])]), DT)
+        i_n = {"ok": r.i_norton_pu[10], "dropped": 0j, "double": r.i_boundary_pu[10]}[norton]
+        for _ in range(200):                     # study area at 60 Hz: Y_fdne V_b + I_N = i_src, V_pcc = V_b + Zt i
+            vp = vb
+            for _ in range(60):
+                vp = vb + zt * StudyArea.source_current_pu(src, vp)
+            vb_new = (StudyArea.source_current_pu(src, vp) - i_n) / y60
+            if abs(vb_new - vb) < 1e-12:
+                break
+            vb = 0.5 * (vb + vb_new)
+        vb = vb_new
+        hist.append(vb)
+        rel.append(r.speed_pu["G3+G4"] - r.speed_pu["G1+G2"])
+        for b in vr:
+            vr[b].append(abs(r.v_retained_pu[b]))
+    t = (np.arange(len(rel)) + 1) * DT
+    return t, {b: np.array(x) for b, x in vr.items()}, np.array(rel)
+
+
+@pytest.fixture(scope="module")
+def reference_2s():
+    return full_reference(2.0)[1]
+
+
+def test_emulated_interface_meets_the_tolerances_without_the_dft_delay(reference_2s):
+    """The same comparison on the phasor-domain interface with the exchange latency only: it meets (a) and (b), so
+    the (b) shortfall of the real run is the DFT delay (with a one-cycle average it exceeds 15 %)."""
+    f = compare(*emulate(2.0, "ok", 0.0), reference_2s)
+    assert max(f["v_err_pct"].values()) <= 100 * TOL_V and f["rel_err_pct"] <= 100 * TOL_REL, f
+    f_dft = compare(*emulate(2.0, "ok", 1.0), reference_2s)
+    assert f_dft["rel_err_pct"] > 100 * TOL_REL, f_dft
+
+
+@pytest.mark.parametrize("norton", ["dropped", "double"])
+def test_broken_interface_fails_the_voltage_criterion(reference_2s, norton):
+    """Dropping the Norton current, or counting the passive part twice, breaks criterion (a) grossly."""
+    t, v, rel = emulate(0.5, norton, 1.0)
+    f = compare(t, v, rel, reference_2s)
+    assert min(f["v_err_pct"].values()) > 100 * TOL_V * 3, f
+
+
+# ---------------------------------------------------------------------------------------------------- figure
+def _figure(path, t, v, rel, tr, figs):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(9, 10))
+    ax[0].plot(t, 1e3 * rel, label="co-simulation: aggregate G3+G4 - aggregate G1+G2")
+    ax[0].plot(t, 1e3 * coi_rel(tr, t), "--", label="full TSA: COI{G3,G4} - COI{G1,G2}")
+    ax[0].set_ylabel("relative speed [1e-3 pu]")
+    ax[0].set_title(f"Kundur, farm as fixed 200 MW injection; 3ph fault bus 8, 1.0-1.1 s; max error "
+                    f"{figs['rel_err_pct']:.1f} % of peak")
+    for a, (lo, hi) in ((ax[1], (0, T_END)), (ax[2], (0.95, 1.5))):
+        m = (t >= lo) & (t <= hi)
+        for b, c in ((7, "C0"), (8, "C1"), (9, "C2")):
+            a.plot(t[m], v[b][m], c, label=f"bus {b} co-simulation")
+            a.plot(t[m], _at(tr.t_s, tr.vm(b), t)[m], c + "--", label=f"bus {b} full TSA")
+        a.set_ylabel("|V| [pu]")
+    ax[2].set_xlabel("t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
