@@ -154,7 +154,7 @@ def test_retained_bus_voltages_after_the_interface_transient(cosim):
     """Regression guard, chosen after the measurement (not the acceptance criterion (a)): from 0.1 s after the
     clearing on, and before the fault, bus 7, 8, 9 |V| within 2 % of pre-fault of the full TSA run (measured
     ~1.3 %)."""
-    t, v, rel, tr, figs = cosim
+    t, v, _, tr, _ = cosim
     m = (t < T_FAULT) | (t >= T_CLEAR + 0.1)
     for b in (7, 8, 9):
         vf = _at(tr.t_s, tr.vm(b), t)
@@ -208,10 +208,10 @@ def emulate(t_end_s=2.0, norton="ok", dft_cycles=0.0):
     zt = 0.15j / 2.0
     te = TsaEquivalent(eq)
     vb = complex(te.vb0[0])
-    nwin = max(1, int(round(dft_cycles * 1 / (60.0 * DT))))
+    nwin = max(1, round(dft_cycles / (60.0 * DT)))
     hist = [vb] * nwin
     rel, vr = [], {7: [], 8: [], 9: []}
-    for k in range(int(round(t_end_s / DT))):
+    for k in range(round(t_end_s / DT)):
         for ev in EVENT:
             if abs(k * DT - ev["t_s"]) < 1e-9:
                 te.apply_event(ev)
@@ -228,8 +228,8 @@ def emulate(t_end_s=2.0, norton="ok", dft_cycles=0.0):
         vb = vb_new
         hist.append(vb)
         rel.append(r.speed_pu["G3+G4"] - r.speed_pu["G1+G2"])
-        for b in vr:
-            vr[b].append(abs(r.v_retained_pu[b]))
+        for b, trace in vr.items():
+            trace.append(abs(r.v_retained_pu[b]))
     t = (np.arange(len(rel)) + 1) * DT
     return t, {b: np.array(x) for b, x in vr.items()}, np.array(rel)
 
