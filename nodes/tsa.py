@@ -1,8 +1,9 @@
 """TSA node: the reduced external grid (aggregated machines on the Kron-reduced network), a thin adapter over
 hil.reduce.TsaEquivalent.
 
-Each exchange: receives the boundary voltage phasors (hil/<run>/<emt>/boundary), integrates one exchange interval
-with them imposed, replies with the Norton source currents I_N (hil/<run>/tsa/norton, same k). Applies the external
+Each exchange: receives the boundary phasors (hil/<run>/<emt>/boundary), integrates one exchange interval with the
+voltages imposed (interface "voltage") or the currents injected (interface "current"), replies with the Norton
+source currents I_N (hil/<run>/tsa/norton, same k). Applies the external
 events (faults on retained buses) at their times; publishes machine states and retained-bus voltages at the
 controller rate. Serves `initial` (I_N and V_b at the power-flow point) so the EMT node starts in steady state.
 """
@@ -31,6 +32,8 @@ class TsaNode(Responder):
         "events": Spec(list, [], "external events: {t_s, type = 'fault' | 'clear_fault' | 'load_step', bus, r_pu, "
                        "x_pu, duration_s}; a fault with duration_s is cleared after it", item=dict),
         "publish_every": Spec(int, 10, "machine/bus states every this many exchanges", lo=1, hi=100000),
+        "interface": Spec(str, "current", "how the EMT boundary enters the TSA: 'current' (i_b injected, V_b solved "
+                          "by the TSA) or 'voltage' (V_b imposed); docs/cosim.md", choices=("current", "voltage")),
     }
 
     @classmethod
@@ -46,7 +49,8 @@ class TsaNode(Responder):
         from hil.reduce.tsa_equivalent import TsaEquivalent
 
         self.eq = equivalent_cache.load(params, log.info)
-        self.tsa = TsaEquivalent(self.eq, dt_s=min(params["dt_s"], ctx.exchange_period_s))
+        self.tsa = TsaEquivalent(self.eq, dt_s=min(params["dt_s"], ctx.exchange_period_s),
+                                 interface=params["interface"])
         self.boundary = list(self.tsa.boundary)
         self.events = []
         for ev in params["events"]:
@@ -87,7 +91,10 @@ class TsaNode(Responder):
             texts.append(f"{ev['type']} at bus {ev.get('bus')} (t = {msg.t_s:.4f} s)")
             code = {"fault": "fault_applied", "clear_fault": "fault_cleared"}.get(ev["type"], ev["type"])
             out["event"] = {"level": "info", "code": code, "text": "; ".join(texts)}
-        res = self.tsa.advance(vb, self.ctx.exchange_period_s)
+        ib = cplx(msg.body["i_pu"]) if self.params["interface"] == "current" else None
+        if ib is not None and ib.size != len(self.boundary):
+            raise ValueError(f"{ib.size} boundary currents, the equivalent has {len(self.boundary)} ({self.boundary})")
+        res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib)
         out["norton"] = {"i_norton_pu": rows([res.i_norton_pu[b] for b in self.boundary])}
         self.n += 1
         if msg.k % self.params["publish_every"] == 0:

@@ -16,8 +16,11 @@ boundary voltage by one exchange (1 ms) plus the EMT phasor DFT (group delay hal
       model's peak (10 % + 5 %).
   (c) inter-area mode (damped sinusoid fitted to the relative speed from 1.5 s to 10 s, the same fit on both):
       frequency within 5 %, damping ratio within 0.03 (3 x the reduction's own difference, 0.009).
-Measured: (c) frequency passes; (a), (b) and (c) damping do not (strict xfails below, with the cause measured on a
-phasor-domain emulation of the same interface: the boundary voltage the TSA imposes lags the fault by the DFT).
+Measured with the TSA node's default interface "current" (the EMT boundary current injected, V_b solved by the TSA):
+all pass (bus 7/8/9 0.60/0.27/1.25 %, relative speed 8.2 %, mode 0.624 vs 0.615 Hz, damping 0.152 vs 0.143). With
+interface "voltage" (V_b imposed; set HIL_HYBRID_INTERFACE=voltage) (a), (b) and the damping fail (2.7/5.1/6.0 %,
+39 %, 0.176): the imposed, DFT-delayed boundary voltage acts as a stiff source for ~17 ms after each switching
+event; the phasor-domain emulation below attributes it.
 """
 import json
 import os
@@ -105,7 +108,9 @@ def compare(t, v, rel, tr):
 def cosim(tmp_path_factory):
     rec = tmp_path_factory.mktemp("hybrid") / "kundur_fixed.mcap"
     run_id = f"hyb{os.getpid()}"
-    r = hil("run", CONFIG, "--duration", str(T_END), "--record", str(rec), "--run-id", run_id, timeout=600)
+    extra = ["--set", f"nodes.tsa.interface={os.environ['HIL_HYBRID_INTERFACE']}"] \
+        if os.environ.get("HIL_HYBRID_INTERFACE") else []
+    r = hil("run", CONFIG, "--duration", str(T_END), "--record", str(rec), "--run-id", run_id, *extra, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     buses = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")]
     machines = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/machines")]
@@ -139,9 +144,6 @@ def test_cosim_covers_the_run_and_starts_at_the_power_flow(cosim):
     assert np.max(np.abs(rel[t < T_FAULT])) < 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="the interface needs ~2-3 DFT cycles, not one, to settle after the fault's "
-                   "application and clearing (each TSA-EMT iteration waits for the DFT): measured 2.7 / 5.1 / 6.0 % at "
-                   "buses 7 / 8 / 9 outside the 20 ms windows (docs/results.md)")
 def test_retained_bus_voltages_follow_the_full_tsa(cosim):
     """(a) Source: full-system TSA run (hil.grid). Bus 7, 8, 9 |V| error <= 3 % of pre-fault outside the 20 ms
     interface settling after the fault's application and clearing."""
@@ -161,10 +163,6 @@ def test_retained_bus_voltages_after_the_interface_transient(cosim):
         assert np.max(np.abs(v[b] - vf)[m]) / vf[0] <= 0.02, b
 
 
-@pytest.mark.xfail(strict=True, reason="the TSA node imposes the boundary voltage it gets from the EMT's one-cycle "
-                   "DFT: for ~17 ms after the fault's application (and clearing) it sees the pre-fault (faulted) "
-                   "V_b as a stiff source at bus 10; measured 39 % of peak (phasor emulation: 35 % with the DFT, "
-                   "7.9 % without it; docs/results.md)")
 def test_relative_speed_follows_the_full_tsa_coi(cosim):
     """(b) Source: full-system TSA run, group COI speeds {G1, G2}, {G3, G4}. Error <= 15 % of the full peak."""
     figs = cosim[4]
@@ -179,8 +177,6 @@ def test_inter_area_mode_frequency(cosim):
     assert ff == pytest.approx(figs["mode_full_eig"][0], rel=0.02)     # the fit finds the eigenvalue's mode
 
 
-@pytest.mark.xfail(strict=True, reason="the DFT-delayed imposed boundary voltage adds damping to the inter-area "
-                   "mode: zeta 0.176 vs 0.143 (phasor emulation: +0.023 from the DFT; docs/results.md)")
 def test_inter_area_mode_damping(cosim):
     """(c) Source: the same fit on the full TSA run. Damping ratio within 0.03."""
     figs = cosim[4]

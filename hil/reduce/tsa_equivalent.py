@@ -7,6 +7,12 @@ exchange interval. The boundary current into the external area is i_b = Y_bb V_b
 current returned to EMT is I_N = i_b - Y_fdne(f0) V_b, so that EMT's FDNE (which carries Y_fdne) plus I_N gives the
 TSA's i_b at fundamental frequency: the passive part is counted once (docs/reduction.md).
 
+Interface "current" (`TsaEquivalent(eq, interface="current")`): the boundary buses are TSA unknowns (the engine's
+network is the whole Y_red) and the EMT boundary current phasors i_b are injected there instead; the TSA solves
+V_b itself and returns I_N = i_b - Y_fdne(f0) V_b. In the steady state both interfaces agree; during an external
+event they differ in what a stale (DFT-delayed) input does: an imposed V_b acts as a stiff source at the boundary
+for the input's delay, an injected i_b does not (docs/results.md, hybrid-interface validation).
+
 `reduced_simulator(eq)` builds the reduced model with the study area modelled in the TSA too (for validation against
 the full case in the same engine).
 """
@@ -50,8 +56,12 @@ class TsaEquivalent:
     eq: Equivalent (hil.reduce.equivalent). dt_s: TSA integration step. excitation/pss/load_model: as
     hil.grid.tsa.TransientSimulator (defaults from the equivalent's options)."""
 
-    def __init__(self, eq, dt_s: float | None = None, excitation: str | None = None, pss: str | None = None):
+    def __init__(self, eq, dt_s: float | None = None, excitation: str | None = None, pss: str | None = None,
+                 interface: str = "voltage"):
+        if interface not in ("voltage", "current"):
+            raise ReductionError(f"interface={interface!r}; allowed 'voltage' (V_b imposed), 'current' (i_b injected)")
         self.eq = eq
+        self.interface = interface
         ids = list(eq.retained)
         nb = len(eq.boundary)
         self.boundary = list(eq.boundary)
@@ -60,16 +70,28 @@ class TsaEquivalent:
         self.y_bb, self.y_br = Y[:nb, :nb], Y[:nb, nb:]
         self.y_rb = Y[nb:, :nb]
         opts = eq.tsa_options
-        net = Network(Y[nb:, nb:], self.inner, eq.base_mva, eq.f_hz)
-        ms, s = _machines(eq)
         v0 = np.asarray(eq.v0, dtype=complex)
         self.vb0 = v0[:nb].copy()
-        self.sim = TransientSimulator(net, ms, _loads(eq), v0[nb:], s, dt_s=dt_s or opts.get("dt_s", 0.001),
+        if interface == "voltage":
+            net, v_start = Network(Y[nb:, nb:], self.inner, eq.base_mva, eq.f_hz), v0[nb:]
+        else:
+            net, v_start = Network(Y, ids, eq.base_mva, eq.f_hz), v0
+        ms, s = _machines(eq)
+        self.sim = TransientSimulator(net, ms, _loads(eq), v_start, s, dt_s=dt_s or opts.get("dt_s", 0.001),
                                       excitation=excitation or opts.get("excitation", "case"),
                                       pss=pss or opts.get("pss", "case"))
         self.y_fdne0 = eq.y_fdne_f0()
         self._vb = self.vb0.copy()
-        self.sim.set_injections(self._inj(self.vb0))
+        self.ib0 = self.y_bb @ self.vb0 + self.y_br @ v0[nb:]      # power-flow boundary current
+        self._ib = self.ib0.copy()
+        self.sim.set_injections(self._inj(self.vb0) if interface == "voltage" else self._inj_current(self.ib0))
+
+    def _inj_current(self, ib):
+        return {b: complex(x) for b, x in zip(self.boundary, ib)}
+
+    def _inner_voltages(self) -> np.ndarray:
+        V = self.sim.bus_voltages()
+        return V if self.interface == "voltage" else V[len(self.boundary):]
 
     def _inj(self, vb):
         c = -self.y_rb @ vb
@@ -89,26 +111,36 @@ class TsaEquivalent:
     def boundary_current(self, v_boundary=None) -> np.ndarray:
         """i_b = Y_bb V_b + Y_br V_r (system pu, into the external area) at the present state."""
         vb = self._vb if v_boundary is None else self._vb_array(v_boundary)
-        return self.y_bb @ vb + self.y_br @ self.sim.bus_voltages()
+        return self.y_bb @ vb + self.y_br @ self._inner_voltages()
 
     def norton_current(self, v_boundary=None) -> np.ndarray:
         """I_N = i_b - Y_fdne(f0) V_b (system pu)."""
         vb = self._vb if v_boundary is None else self._vb_array(v_boundary)
         return self.boundary_current(vb) - self.y_fdne0 @ vb
 
-    def advance(self, v_boundary, dt_s: float) -> ExchangeResult:
-        """Impose boundary voltages (dict bus -> complex pu, or array in boundary order) over the next dt_s seconds
-        and integrate; returns the state at the end of the interval."""
-        vb = self._vb_array(v_boundary)
-        self._vb = vb
-        self.sim.set_injections(self._inj(vb))
+    def advance(self, v_boundary, dt_s: float, i_boundary=None) -> ExchangeResult:
+        """Over the next dt_s seconds: interface "voltage": impose the boundary voltages (dict bus -> complex pu, or
+        array in boundary order); "current": inject the boundary currents i_boundary (same forms; current from the
+        study area into the external network; v_boundary is then not used). Integrate; returns the state at the end
+        of the interval."""
+        if self.interface == "voltage":
+            vb = self._vb_array(v_boundary)
+            self._vb = vb
+            self.sim.set_injections(self._inj(vb))
+        else:
+            if i_boundary is None:
+                raise ReductionError("interface 'current' needs the boundary currents (i_boundary)")
+            self._ib = self._vb_array(i_boundary)
+            self.sim.set_injections(self._inj_current(self._ib))
         self.sim.advance(dt_s=dt_s)
+        if self.interface == "current":
+            self._vb = self.sim.bus_voltages()[:len(self.boundary)].copy()
         return self.result()
 
     def result(self) -> ExchangeResult:
-        ib = self.boundary_current()
+        ib = self.boundary_current() if self.interface == "voltage" else self._ib
         iN = ib - self.y_fdne0 @ self._vb
-        V = self.sim.bus_voltages()
+        V = self._inner_voltages()
         ms = self.sim.x.reshape(-1, 16)
         names = self.sim.names
         return ExchangeResult(self.sim.t_s, dict(zip(self.boundary, map(complex, iN))),
