@@ -3,7 +3,7 @@
 Per exchange k: applies the inputs due (Norton currents from the TSA node, FDNE updates, pitch commands through the
 turbine servo), advances one exchange, publishes
   hil/<run>/emt/boundary        boundary phasors (request to the TSA node, loop QoS)
-  hil/<run>/emt/vi              boundary v/i sample blocks (request to the FDNE node)
+  hil/<run>/emt/vi              boundary v/i samples of the last `fdne_reply_every` exchanges (request to the FDNE node)
   hil/<run>/emt/turbine/<wtg>   turbine measurements every `controller_period_steps` (request to the controller)
   hil/<run>/emt/wind/<wtg>      the wind applied (recorded, never given to a controller)
 At start it fetches the FDNE model (hil/<run>/fdne/model) and the TSA's initial Norton currents (hil/<run>/tsa/initial)
@@ -69,7 +69,12 @@ class EmtNode(ClockNode):
                                        "answering the measurement of step m acts from step m + this (<= the "
                                        "controller period; the pitch servo's 0.3 s makes a few ms immaterial)",
                                        lo=1, hi=100000),
-        "fdne_reply_every": Spec(int, 10, "the FDNE node's status period [exchange steps] (its reply_every)",
+        "fdne_reply_every": Spec(int, 10, "the FDNE node's status period [exchange steps] (its reply_every); the v/i "
+                                 "samples go to it in one message per period", lo=1, hi=100000),
+        "fdne_delay_steps": Spec(int, 5, "declared latency of the FDNE status replies [exchange steps]: the status "
+                                 "answering the samples up to step m (and a model update in it) is used from step "
+                                 "m + this, at most fdne_reply_every (the FDNE monitors, it is not in the exchange "
+                                 "loop)",
                                  lo=1, hi=100000),
         "controller_period_steps": Spec(int, 10, "controller period [exchange steps] (10 = 100 Hz at 1 kHz)",
                                         lo=1, hi=100000),
@@ -156,13 +161,15 @@ class EmtNode(ClockNode):
                                          float(t.get("dfig", {}).get("pitch_max_deg", DFIG_DEFAULTS.get("pitch_max_deg", 45.0))))
                              for t in self.sa_cfg["turbines"]}
         self.clamped_commands, self._last_clamp_event_t = 0, -1e9
+        self._vi_v, self._vi_i, self._vi_base = [], [], None   # v/i samples not yet sent to the FDNE node
 
     # --- bus wiring
     def inputs(self):
         ins = []
         if self.fdne_on:
             ins += [Input(f"{self.params['tsa']}/norton", "norton"),
-                    Input(f"{self.params['fdne']}/status", "fdne_status", period=self.params["fdne_reply_every"])]
+                    Input(f"{self.params['fdne']}/status", "fdne_status", period=self.params["fdne_reply_every"],
+                          delay=min(self.params["fdne_delay_steps"], self.params["fdne_reply_every"]))]
         if self.params["controller"]:
             ins += [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period,
                           delay=self.params["controller_delay_steps"]) for w in self.wtgs]
@@ -171,7 +178,7 @@ class EmtNode(ClockNode):
     def outputs(self):
         out = {"boundary": Output("boundary", "loop"), "event": Output("event")}
         if self.fdne_on:
-            out["vi"] = Output("vi_block", "record")   # monitored, not waited for each step: no express flush
+            out["vi"] = Output("vi_block", "loop")   # every fdne_reply_every exchanges; its reply is waited for
         for w in self.wtgs:
             out[f"turbine/{w}"] = Output("turbine", "loop")
             out[f"wind/{w}"] = Output("wind")
@@ -313,13 +320,19 @@ class EmtNode(ClockNode):
         bres = [res["boundaries"][b] for b in self.port_order]
         out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}
         if self.fdne_on:
-            kvs = [next(bb["kv"] for bb in self.sa_cfg["boundaries"] if bb["name"] == b) for b in self.port_order]
-            s_base = self.sa_cfg.get("s_base_mva", 100.0)
-            vb = np.array([kv / math.sqrt(3) for kv in kvs])                 # phase base [kV]
-            ib = np.array([s_base / (math.sqrt(3) * kv) for kv in kvs])       # [kA]
-            v = np.stack([b["v_samples_kv"] for b in bres], axis=1) / vb[None, :, None]
-            i = np.stack([b["i_samples_ka"] for b in bres], axis=1) / ib[None, :, None]
-            out["vi"] = {"v_pu": v, "i_pu": i, "dt_s": self.sa.dt_s}
+            if self._vi_base is None:
+                kvs = [next(bb["kv"] for bb in self.sa_cfg["boundaries"] if bb["name"] == b) for b in self.port_order]
+                s_base = self.sa_cfg.get("s_base_mva", 100.0)
+                vb = np.array([kv / math.sqrt(3) for kv in kvs])                 # phase base [kV]
+                ib = np.array([s_base / (math.sqrt(3) * kv) for kv in kvs])       # [kA]
+                self._vi_base = (vb[None, :, None], ib[None, :, None])
+            vb, ib = self._vi_base
+            self._vi_v.append(np.stack([b["v_samples_kv"] for b in bres], axis=1) / vb)
+            self._vi_i.append(np.stack([b["i_samples_ka"] for b in bres], axis=1) / ib)
+            if k % p["fdne_reply_every"] == 0:   # the samples of the exchanges since the last block, in one message
+                out["vi"] = {"v_pu": np.concatenate(self._vi_v), "i_pu": np.concatenate(self._vi_i),
+                             "dt_s": self.sa.dt_s}
+                self._vi_v, self._vi_i = [], []
         if k % self.period == 0:
             for w in self.wtgs:
                 t = res["turbines"][w]

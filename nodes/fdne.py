@@ -2,13 +2,13 @@
 
 - serves the model (queryable hil/<run>/fdne/model, one reply per FDNE) that the EMT node fetches at start and then
   evaluates inside every EMT step;
-- receives the boundary v/i sample blocks every exchange (hil/<run>/<emt>/vi) and monitors the model: the
-  one-step-ahead prediction error of the recursion on the measured samples (equation error; a parallel-form model
+- receives the boundary v/i samples of every exchange (hil/<run>/<emt>/vi, one message per reply) and monitors
+  the model: the one-step-ahead prediction error of the recursion on the measured samples (equation error; a parallel-form model
   is run on the measured voltages instead, as its section currents are not measured) without its fundamental-
   frequency part (which carries the TSA's Norton current, not modelled by the FDNE), replying fdne_status
   every `reply_every` exchanges (RMS over the blocks since the last reply);
 - publishes updated coefficients when a configured topology change requires them (`updates`: at t_s, switch to the
-  FDNE of another equivalent), in the status reply, applied by the EMT node from the next step on.
+  FDNE of another equivalent), in the status reply, applied by the EMT node from step k + its fdne_delay_steps on.
 """
 from __future__ import annotations
 
@@ -122,15 +122,13 @@ class FdneNode(Responder):
     def outputs(self):
         return {"status": Output("fdne_status", "loop"), "event": Output("event")}
 
-    def handle(self, key, msg):
-        v, i = msg.body["v_pu"], msg.body["i_pu"]
-        if v.shape != i.shape or v.shape[1] != len(self.port_cols):
-            raise ValueError(f"vi_block shapes {v.shape}/{i.shape}; expected (steps, {len(self.port_cols)}, 3)")
+    def _monitor_block(self, v, i, dt_s):
+        """Accumulate the prediction error of one exchange's block v, i (steps, N, 3)."""
         err2 = tot2 = 0.0
         for f in self.fdnes:
             cols = [self.port_cols[p] for p in f.ports]
             if f.a.ndim == 2:       # parallel form: section currents are model states, simulate on measured V
-                e2, t2 = self._simulation_error(f, v[:, cols], i[:, cols], msg.body["dt_s"])
+                e2, t2 = self._simulation_error(f, v[:, cols], i[:, cols], dt_s)
                 err2 += e2
                 tot2 += t2
                 continue
@@ -142,12 +140,23 @@ class FdneNode(Responder):
             if vv.shape[0] > n:
                 pred = prediction_error(f.a, f.b, np.ascontiguousarray(vv), np.ascontiguousarray(ii))
                 meas = ii[n:]
-                err2 += float(np.sum(self._off_fundamental(meas - pred, msg.body["dt_s"]) ** 2))
+                err2 += float(np.sum(self._off_fundamental(meas - pred, dt_s) ** 2))
                 tot2 += float(np.sum(meas ** 2))
         self.tail_v = {f.ports[0]: v[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
         self.tail_i = {f.ports[0]: i[-f.a.shape[-1]:, [self.port_cols[p] for p in f.ports]] for f in self.fdnes}
         self.err2 += err2
         self.tot2 += tot2
+
+    def handle(self, key, msg):
+        v, i = msg.body["v_pu"], msg.body["i_pu"]
+        if v.shape != i.shape or v.shape[1] != len(self.port_cols):
+            raise ValueError(f"vi_block shapes {v.shape}/{i.shape}; expected (steps, {len(self.port_cols)}, 3)")
+        dt_s = msg.body["dt_s"]
+        # the EMT node sends the samples of the exchanges since its last block in one message (one message per
+        # reply, not per exchange): they are monitored exchange by exchange, the blocks they were before
+        n_ex = max(1, int(round(self.ctx.exchange_period_s / dt_s)))
+        for j in range(0, v.shape[0], n_ex):
+            self._monitor_block(v[j:j + n_ex], i[j:j + n_ex], dt_s)
         self.size += v.size
         if msg.k % self.params["reply_every"]:
             return {}

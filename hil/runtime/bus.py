@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import socket
 import threading
 import time
@@ -17,6 +18,7 @@ import zenoh
 from hil.runtime import wire
 
 ENV_CONNECT = "HIL_ZENOH_CONNECT"
+ENV_LOWLATENCY = "HIL_ZENOH_LOWLATENCY"   # "1": [bus] lowlatency for this process (docker, external nodes)
 DEFAULT_ROUTER_PORT = 7447
 
 
@@ -37,6 +39,14 @@ def connect_endpoints(bus_cfg: dict) -> list[str]:
     return list(bus_cfg.get("connect", []))
 
 
+LOWLATENCY_MAX_PAYLOAD = 60000
+
+
+def lowlatency(bus_cfg: dict) -> bool:
+    """[bus] lowlatency, or HIL_ZENOH_LOWLATENCY=1 in the environment."""
+    return bool(bus_cfg.get("lowlatency", False)) or os.environ.get(ENV_LOWLATENCY, "") == "1"
+
+
 def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None) -> zenoh.Config:
     """Build a zenoh config: mode, endpoints, multicast scouting (off by default), a short lease."""
     conf = zenoh.Config()
@@ -53,6 +63,11 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     user, pw = credentials(bus_cfg, bus_cfg.get("_node"))
     if user:
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": pw}))
+    if lowlatency(bus_cfg):
+        # frames are written by the publishing thread itself (no queue, no transmission thread); needs QoS off on
+        # every session of the run (zenoh refuses links between sessions that disagree)
+        conf.insert_json5("transport/unicast/lowlatency", "true")
+        conf.insert_json5("transport/unicast/qos/enabled", "false")
     lease = int(bus_cfg.get("lease_ms", 1000))
     conf.insert_json5("transport/link/tx/lease", str(lease))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
@@ -134,10 +149,14 @@ class Publisher:
 
     def send(self, body: dict, k: int, t_s: float) -> None:
         self.seq += 1
-        msg = wire.Message(type=self.type, body=body, run=self.bus.run, src=self.bus.node, k=k, t_s=t_s,
-                           wall_ns=time.time_ns(), seq=self.seq)
-        self._pub.put(wire.encode(msg))
-        self.bus.count_published(self.signal)
+        data = wire.encode_parts(self.type, body, self.bus.run, self.bus.node, k, t_s, time.time_ns(), self.seq)
+        if len(data) > self.bus.max_payload:
+            raise ValueError(f"{self.key}: a {len(data)} B message does not fit zenoh's low-latency transport "
+                             f"(at most {self.bus.max_payload} B, no fragmentation); fix: [bus] lowlatency = false, "
+                             "or smaller messages")
+        self._pub.put(data)
+        pub = self.bus.published
+        pub[self.signal] = pub.get(self.signal, 0) + 1
 
 
 class Bus:
@@ -155,6 +174,9 @@ class Bus:
         self._token = None
         self._lock = threading.Lock()
         self.impair_rules = list(bus_cfg.get("impair", []))
+        # zenoh's low-latency transport does not fragment: a message larger than one batch (64 KiB) would break the
+        # link, so publishing refuses it
+        self.max_payload = LOWLATENCY_MAX_PAYLOAD if lowlatency(bus_cfg) else 1 << 62
         self.impaired: dict[str, int] = {}
 
     # --- publishing
@@ -191,6 +213,15 @@ class Bus:
             self._subs.append(self.session.declare_subscriber(keyexpr, lambda s: imp(_on_sample, s)))
             return
         self._subs.append(self.session.declare_subscriber(keyexpr, _on_sample))
+
+    def inbox(self, keyexpr: str, expect_type: str | None = None, capacity: int = 4096) -> "Inbox":
+        """A validated subscription read by the thread that uses it (Inbox.get): no Python callback thread and no
+        GIL hand-off per sample on the exchange path."""
+        return Inbox(self, keyexpr, expect_type, capacity)
+
+    def raw_inbox(self, keyexpr: str, capacity: int = 1 << 16) -> "RawInbox":
+        """An undecoded subscription read by the thread that uses it (the recorder)."""
+        return RawInbox(self, keyexpr, capacity)
 
     def subscribe_raw(self, keyexpr: str, callback) -> None:
         """Call callback(sample) for every sample, undecoded (the recorder)."""
@@ -273,6 +304,104 @@ class Bus:
             self.session.close()
         except Exception:
             pass
+
+
+WAKE = b"hil-wake"   # attachment of the session-local sample that wakes a thread blocked on an inbox
+
+
+class RawInbox:
+    """Samples of one subscription, queued in zenoh's own bounded FIFO channel until the consuming thread takes them.
+
+    Taking blocks inside zenoh with the GIL released and is woken by zenoh's receiving thread directly: one thread
+    wake-up per sample instead of two (callback thread, then the consumer) and no GIL hand-off between them. A full
+    channel blocks zenoh's receiving thread, which pushes back to the publishers (BLOCK): nothing is dropped.
+    wake() makes a blocked get() return None (a session-local sample that never leaves the process)."""
+
+    def __init__(self, bus: "Bus", keyexpr: str, capacity: int):
+        self.bus, self.keyexpr = bus, keyexpr
+        self._sub = bus.session.declare_subscriber(keyexpr, zenoh.handlers.FifoChannel(capacity))
+        bus._subs.append(self._sub)
+        self._wake_key = keyexpr.replace("**", "_wake").replace("*", "_wake")
+
+    def wake(self) -> None:
+        try:
+            self.bus.session.put(self._wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception:  # the session is closing: nobody is waiting any more
+            pass
+
+    def _sample(self, block: bool):
+        """The next sample; None when woken (block) or when the channel is empty (not block: wake samples left in
+        the channel are skipped)."""
+        while True:
+            try:
+                s = self._sub.recv() if block else self._sub.try_recv()
+            except Exception:  # the subscriber was undeclared (session closed)
+                return None
+            if s is None:
+                return None
+            att = s.attachment
+            if att is not None and att.to_bytes() == WAKE:
+                if block:
+                    return None
+                continue
+            return s
+
+    def get(self, block: bool = True):
+        """(key, payload bytes, recv_ns) of the next sample; None when woken (or, with block=False, when empty)."""
+        s = self._sample(block)
+        if s is None:
+            return None
+        return str(s.key_expr), s.payload.to_bytes(), time.time_ns()
+
+
+class Inbox(RawInbox):
+    """A validated subscription (see RawInbox): get() returns (key, Message, recv_ns); invalid samples are counted
+    as rejections and skipped, as Bus.subscribe does. An impaired link (robustness tests) goes through the
+    impairment's callback and a Python queue instead."""
+
+    def __init__(self, bus: "Bus", keyexpr: str, expect_type: str | None, capacity: int):
+        from hil.runtime import impair
+
+        self.expect_type = expect_type
+        rule = impair.matching(bus.impair_rules, bus.run, keyexpr)
+        self._q = None
+        if rule is None:
+            super().__init__(bus, keyexpr, capacity)
+            return
+        self.bus, self.keyexpr = bus, keyexpr
+        self._q = queue.SimpleQueue()
+        imp = impair.Impairment(rule, bus.impaired, bus._lock)
+        bus._subs.append(bus.session.declare_subscriber(keyexpr, lambda s: imp(self._q.put, s)))
+
+    def wake(self) -> None:
+        if self._q is not None:
+            self._q.put(None)
+        else:
+            super().wake()
+
+    def get(self, block: bool = True):
+        while True:
+            if self._q is not None:
+                try:
+                    s = self._q.get(block)
+                except queue.Empty:
+                    return None
+                if s is None and not block:   # a wake left in the queue
+                    continue
+            else:
+                s = self._sample(block)
+            if s is None:
+                return None
+            recv_ns = time.time_ns()
+            k = str(s.key_expr)
+            try:
+                msg = wire.decode(s.payload.to_bytes(), expect_type=self.expect_type, run=self.bus.run)
+            except wire.WireError as e:
+                self.bus.rejects.reject(e, k)
+                continue
+            with self.bus._lock:
+                self.bus.received[k] = self.bus.received.get(k, 0) + 1
+            return k, msg, recv_ns
 
 
 def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.Event | None = None,

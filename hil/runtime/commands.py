@@ -66,7 +66,7 @@ def cmd_router(args) -> int:
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
-    bus.run_router(args.listen, {"lease_ms": args.lease_ms}, stop, users_file=args.users or "", acl_file=args.acl or "")
+    bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop, users_file=args.users or "", acl_file=args.acl or "")
     return 0
 
 
@@ -171,6 +171,8 @@ def register(sub):
     p.add_argument("--lease-ms", type=int, default=1000, help="link lease [ms]")
     p.add_argument("--users", metavar="FILE", help="authenticate sessions: `user:password` lines (zenoh usrpwd)")
     p.add_argument("--acl", metavar="FILE.json5", help="enforce this zenoh access_control config")
+    p.add_argument("--lowlatency", action="store_true", help="zenoh's low-latency transport, QoS off ([bus] lowlatency: "
+                   "every session of the run must use it)")
     p.set_defaults(func=lambda a: cmd_router(_default_listen(a)))
 
     p = sub.add_parser("protocol", help="print the message types (fields, kinds, units) as Markdown")

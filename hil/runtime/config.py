@@ -65,6 +65,8 @@ BUS_SPEC = {
                        "(configs/security/users.txt)"),
     "acl_file": Spec(str, "", "zenoh access control (JSON5) enforced by the launcher's router; nodes then run as "
                      "clients (configs/security/acl.json5)"),
+    "lowlatency": Spec(bool, False, "zenoh's low-latency unicast transport (no transmission queue, QoS off) on every "
+                       "session of the run, the embedded router included; all sessions of a run must agree"),
     "impair": Spec(list, [], "robustness tests: [{link, delay_ms, jitter_ms, drop, dup, reorder, seed}] on received "
                    "links (hil/runtime/impair.py)", item=dict),
 }

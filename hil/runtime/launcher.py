@@ -106,6 +106,8 @@ class Launcher:
             argv += ["--users", self.cfg["bus"]["users_file"]]
         if self.cfg["bus"]["acl_file"]:
             argv += ["--acl", self.cfg["bus"]["acl_file"]]
+        if self.cfg["bus"]["lowlatency"]:
+            argv += ["--lowlatency"]
         self.router = NodeProcess("router", argv, self.log_dir, env, self.echo)
         self.cfg["bus"]["connect"] = [listen]
         if not busmod.wait_listening(listen, 20.0) or self.router.proc.poll() is not None:

@@ -94,7 +94,8 @@ VI_BLOCK = register(MessageType("vi_block", {
     "i_pu": Field("f64[]", "pu", "instantaneous boundary currents into the external network, (steps, N, 3)",
                   shape=(None, None, 3)),
     "dt_s": Field("f64", "s", "EMT time step", lo=1e-7, hi=1e-2),
-}, "per-step boundary samples every exchange, on hil/<run>/emt/vi (request to the FDNE node)"))
+}, "per-step boundary samples of the exchanges since the last block, every fdne_reply_every exchanges (10), on "
+   "hil/<run>/emt/vi (request to the FDNE node)"))
 
 FDNE_STATUS = register(MessageType("fdne_status", {
     "err_rms_pu": Field("f64", "pu", "RMS of (measured - FDNE-predicted) boundary current over the block, its "

@@ -161,10 +161,12 @@ class NodeBase:
 
 
 class _Mailbox:
-    """Replies on one input key, by step index; the clock takes the newest with k <= the due step."""
+    """Replies on one input key, by step index; the clock takes the newest with k <= the due step.
 
-    def __init__(self):
-        self.cond = threading.Condition()
+    Only the clock's thread touches it: it moves samples from the input's inbox (zenoh's channel) into `msgs`."""
+
+    def __init__(self, inbox):
+        self.inbox = inbox
         self.msgs: dict[int, object] = {}
         self.max_k = -1
         self.taken_k = -1      # newest step already used: anything at or before it is stale
@@ -172,38 +174,23 @@ class _Mailbox:
 
     def put(self, msg) -> bool:
         """Store a reply; False (and nothing stored) for a step already used or not yet requested."""
-        with self.cond:
-            if msg.k <= self.taken_k or msg.k > self.current_k:
-                return False
-            self.msgs[msg.k] = msg
-            self.max_k = max(self.max_k, msg.k)
-            self.cond.notify_all()
-            return True
-
-    def wait_for(self, m: int, timeout_s: float, stop: threading.Event, alive=lambda: True) -> bool:
-        """Wait for a reply with k >= m; False on timeout, stop, or when the source is no longer alive."""
-        deadline = time.monotonic() + timeout_s
-        with self.cond:
-            while self.max_k < m:
-                if stop.is_set() or not alive():
-                    return False
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self.cond.wait(min(left, 0.05))
-            return True
+        if msg.k <= self.taken_k or msg.k > self.current_k:
+            return False
+        self.msgs[msg.k] = msg
+        if msg.k > self.max_k:
+            self.max_k = msg.k
+        return True
 
     def take_upto(self, m: int):
-        with self.cond:
-            ks = [k for k in self.msgs if k <= m]
-            if not ks:
-                return None
-            top = max(ks)
-            msg = self.msgs[top]
-            for k in ks:
-                del self.msgs[k]
-            self.taken_k = top
-            return msg
+        ks = [k for k in self.msgs if k <= m]
+        if not ks:
+            return None
+        top = max(ks)
+        msg = self.msgs[top]
+        for k in ks:
+            del self.msgs[k]
+        self.taken_k = top
+        return msg
 
 
 class ClockNode(NodeBase):
@@ -223,24 +210,61 @@ class ClockNode(NodeBase):
     def run(self, rt: "Runtime") -> None:
         ctx = self.ctx
         ins = self.inputs()
-        boxes = {i.key: _Mailbox() for i in ins}
+        # every input is read from zenoh's channel by this thread: while it waits for a reply it blocks inside zenoh
+        # (GIL released) and zenoh's receiving thread wakes it directly
+        boxes = {i.key: _Mailbox(rt.bus.inbox(f"hil/{ctx.run_id}/{i.key}", expect_type=i.mtype)) for i in ins}
         held: dict[str, object] = {i.key: None for i in ins}
         from hil.runtime.wire import WireError
 
-        def _on_reply(key, msg, recv_ns, box):
-            rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
+        latency_add = rt.stats.latency_us.add
+
+        def _accept(box, item):
+            key, msg, recv_ns = item
+            latency_add((recv_ns - msg.wall_ns) / 1e3)
             if not box.put(msg):  # duplicate, out of order, or for a future step
                 rt.bus.rejects.reject(WireError("bad_step", f"k={msg.k}, clock at step {box.current_k}, last used "
                                                             f"{box.taken_k}"), key)
 
-        for inp in ins:
-            rt.bus.subscribe(f"hil/{ctx.run_id}/{inp.key}",
-                             lambda key, msg, recv_ns, b=boxes[inp.key]: _on_reply(key, msg, recv_ns, b),
-                             expect_type=inp.mtype)
-        pubs = rt.publishers(self.outputs())
+        def _drain(box):
+            get = box.inbox.get
+            while (item := get(False)) is not None:
+                _accept(box, item)
+
+        waiting: list = [None]   # (inbox, since) while this thread blocks on an inbox
+
+        def _wait_for(box, m, timeout_s, src) -> bool:
+            """Wait for a reply with k >= m; False on timeout, stop, or when the source is no longer alive."""
+            deadline = time.monotonic() + timeout_s
+            _drain(box)
+            while box.max_k < m:
+                if rt.stop.is_set() or src in self.lost or time.monotonic() > deadline:
+                    return False
+                waiting[0] = (box.inbox, time.monotonic())
+                item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
+                waiting[0] = None
+                if item is not None:
+                    _accept(box, item)
+            return True
+
+        watchdog_done = threading.Event()
+
+        def _watchdog():
+            # a wait that lasts is woken every 50 ms to check its timeout, a lost node and signals (Python runs
+            # signal handlers only when this thread is back in the interpreter)
+            while not watchdog_done.wait(0.05):
+                w = waiting[0]
+                if w is not None and time.monotonic() - w[1] > 0.04:
+                    w[0].wake()
+
+        self._pubs = rt.publishers(self.outputs())
         self.setup(rt)
         self.alive: set[str] = set()   # nodes whose liveliness token is present (updated by zenoh's thread)
         self.lost: set[str] = set()    # required nodes that were alive and are gone (read by step())
+
+        def _wake_waiting():
+            w = waiting[0]
+            if w is not None:
+                w[0].wake()
 
         def _on_alive(name, up):
             if up:
@@ -248,17 +272,13 @@ class ClockNode(NodeBase):
                 if name in self.lost:
                     self.lost.discard(name)
                     rt.event("warning", "node_back", f"node '{name}' is alive again")
-                    for b in boxes.values():  # wake a waiting step
-                        with b.cond:
-                            b.cond.notify_all()
+                    _wake_waiting()
             else:
                 self.alive.discard(name)
                 if rt.stats.state == "run" and name in others:
                     self.lost.add(name)
                     rt.event("error", "node_lost", f"node '{name}' lost its liveliness token")
-                    for b in boxes.values():
-                        with b.cond:
-                            b.cond.notify_all()
+                    _wake_waiting()
 
         others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
         rt.bus.watch_alive(_on_alive)
@@ -278,66 +298,79 @@ class ClockNode(NodeBase):
             clock.lower_timer_slack()
             if ctx.cfg["run"]["sched_fifo"]:
                 rt.fifo = clock.try_sched_fifo()
+        wd = threading.Thread(target=_watchdog, name="clock-watchdog", daemon=True)
+        wd.start()
+        try:
+            reason = self._loop(rt, ins, boxes, held, pacer, realtime, _drain, _wait_for)
+        finally:
+            watchdog_done.set()
+        rt.send_control("stop", reason)
+
+    def _loop(self, rt, ins, boxes, held, pacer, realtime, _drain, _wait_for) -> str:
+        ctx = self.ctx
         dly = {i.key: (i.delay if i.delay is not None else ctx.delay_steps) for i in ins}
+        src_of = {i.key: i.key.split("/")[0] for i in ins}
         reply_timeout = ctx.cfg["run"]["reply_timeout_s"]
+        max_timeouts = ctx.cfg["run"]["max_reply_timeouts"]
         misses: dict[str, int] = {}
         dt = ctx.exchange_period_s
+        stats = rt.stats
+        blist = list(boxes.values())
+        perf_ns, mono_ns = time.perf_counter_ns, time.monotonic_ns
         pacer.start(0.001)
-        reason = "duration reached"
         for k in range(ctx.n_steps):
             if rt.stop.is_set():
-                reason = "interrupted"
-                break
+                return "interrupted"
             if realtime:
-                rt.stats.lateness_us.add(pacer.wait(k) / 1e3)
-            for box in boxes.values():
+                stats.lateness_us.add(pacer.wait(k) / 1e3)
+            for box in blist:
                 box.current_k = k
+                _drain(box)
             for inp in ins:
                 m = k - dly[inp.key]
                 if m < 0:
                     continue
                 due = m % inp.period == 0
                 box = boxes[inp.key]
-                src = inp.key.split("/")[0]
-                if due and not realtime and src not in self.lost and not box.wait_for(
-                        m, reply_timeout, rt.stop, lambda s=src: s not in self.lost):
+                src = src_of[inp.key]
+                if due and not realtime and box.max_k < m and src not in self.lost and not _wait_for(
+                        box, m, reply_timeout, src):
                     if rt.stop.is_set():
                         break
                     if src in self.lost:  # a lost node's inputs are held, not waited for
-                        rt.stats.stale_inputs += 1
+                        stats.stale_inputs += 1
                         continue
                     # alive but silent (it refused the request, or hangs): hold the input, count it, go on; a node
                     # that stays silent for max_reply_timeouts steps in a row ends the run
                     misses[inp.key] = misses.get(inp.key, 0) + 1
-                    rt.stats.stale_inputs += 1
+                    stats.stale_inputs += 1
                     rt.event("warning", "reply_timeout", f"no reply on {inp.key} for step {m} within {reply_timeout} s")
-                    if misses[inp.key] >= ctx.cfg["run"]["max_reply_timeouts"]:
+                    if misses[inp.key] >= max_timeouts:
                         raise NodeError(f"lockstep: no reply on {inp.key} for {misses[inp.key]} steps in a row "
                                         f"(each waited {reply_timeout} s); is node '{src}' alive and subscribed? "
                                         "(run.reply_timeout_s, run.max_reply_timeouts)")
                     continue
                 misses[inp.key] = 0
-                msg = box.take_upto(m)
+                msg = box.take_upto(m) if box.msgs else None
                 if msg is not None:
                     held[inp.key] = msg
                 elif due and inp.required:
-                    rt.stats.stale_inputs += 1
+                    stats.stale_inputs += 1
             if rt.stop.is_set():
-                reason = "interrupted"
-                break
-            t0 = time.perf_counter_ns()
+                return "interrupted"
+            t0 = perf_ns()
             out = self.step(k, k * dt, held)
-            rt.publish(pubs, out, k, k * dt)
-            t1 = time.perf_counter_ns()
-            rt.stats.compute_us.add((t1 - t0) / 1e3)
-            rt.stats.steps += 1
-            rt.stats.t_s = k * dt
-            rt.stats.run_end_ns = time.monotonic_ns()
+            rt.publish(self._pubs, out, k, k * dt)
+            t1 = perf_ns()
+            stats.compute_us.add((t1 - t0) / 1e3)
+            stats.steps += 1
+            stats.t_s = k * dt
+            stats.run_end_ns = mono_ns()
             if k == 0:
-                rt.stats.run_start_ns = rt.stats.run_end_ns
-            if realtime and time.monotonic_ns() > pacer.deadline_ns(k + 1):
-                rt.stats.deadline_misses += 1
-        rt.send_control("stop", reason)
+                stats.run_start_ns = stats.run_end_ns
+            if realtime and mono_ns() > pacer.deadline_ns(k + 1):
+                stats.deadline_misses += 1
+        return "duration reached"
 
 
 class Responder(NodeBase):
@@ -351,33 +384,50 @@ class Responder(NodeBase):
         raise NotImplementedError
 
     def run(self, rt: "Runtime") -> None:
-        """Handle each message in the subscriber's callback (no thread hand-off on the exchange path), one at a
-        time; the main thread only waits for the end of the run."""
+        """Handle each message in the thread that takes it from zenoh's channel (one thread per subscription, blocked
+        inside zenoh with the GIL released until zenoh's receiving thread hands it a sample), one at a time; the main
+        thread only waits for the end of the run."""
+        from hil.runtime.wire import WireError
+
         prefix = f"hil/{self.ctx.run_id}/"
+        n_prefix = len(prefix)
         lock = threading.Lock()
         pubs: dict = {}
+        stats = rt.stats
 
         def _on(key, msg, recv_ns):
             with lock:
                 if rt.stop.is_set():
                     return
-                rt.stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
+                stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
                 t0 = time.perf_counter_ns()
                 try:
-                    out = self.handle(key[len(prefix):], msg)
+                    out = self.handle(key[n_prefix:], msg)
                 except (ValueError, ArithmeticError) as e:  # bad content that passed the wire checks: count, go on
-                    from hil.runtime.wire import WireError
-
                     rt.bus.rejects.reject(WireError("handler", f"{type(e).__name__}: {e}"), key)
                     return
                 rt.publish(pubs, out, msg.k, msg.t_s)
-                rt.stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)
-                rt.stats.steps += 1
-                rt.stats.t_s = msg.t_s
+                stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)
+                stats.steps += 1
+                stats.t_s = msg.t_s
+
+        def _worker(inbox):
+            get = inbox.get
+            while not rt.stop.is_set():
+                item = get(True)
+                if item is None:   # woken: the run is over
+                    continue
+                try:
+                    _on(*item)
+                except Exception as e:  # a handler bug must not end the thread silently
+                    rt.bus.rejects.reject(WireError("handler", f"handler raised {type(e).__name__}: {e}"), item[0])
 
         pubs.update(rt.publishers(self.outputs()))
-        for rel, mtype in self.subscriptions().items():
-            rt.bus.subscribe(prefix + rel, _on, expect_type=mtype)
+        inboxes = [rt.bus.inbox(prefix + rel, expect_type=mtype) for rel, mtype in self.subscriptions().items()]
+        workers = [threading.Thread(target=_worker, args=(ib,), name=f"inbox-{j}", daemon=True)
+                   for j, ib in enumerate(inboxes)]
+        for th in workers:
+            th.start()
         self.setup(rt)
         rt.declare_ready()
         rt.stats.state = "run"
@@ -385,6 +435,10 @@ class Responder(NodeBase):
             pass
         with lock:  # a handler in progress finishes before the node reports and closes
             rt.stop.set()
+        for ib in inboxes:
+            ib.wake()
+        for th in workers:
+            th.join(timeout=1.0)
 
 
 class Runtime:

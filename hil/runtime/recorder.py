@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import queue
 import subprocess
 import threading
 import time
@@ -123,6 +122,8 @@ class RecorderNode(NodeBase):
         "compression": Spec(str, "zstd", "chunk compression", choices=("zstd", "lz4", "none")),
         "chunk_size": Spec(int, 256 << 10, "MCAP chunk size [bytes]: what a killed recorder can lose at most",
                            lo=1024, hi=1 << 30),
+        "queue_capacity": Spec(int, 1 << 16, "samples received and not yet written that the recorder holds; when "
+                               "full, the publishers wait (BLOCK), nothing is dropped", lo=16, hi=1 << 24),
         "drain_s": Spec(float, 0.5, "after the run is over, keep recording this long for messages in flight [s]",
                         lo=0.0, hi=60.0),
     }
@@ -150,9 +151,9 @@ class RecorderNode(NodeBase):
             path = cont
         self.path = path
         self.rec = McapRecorder(path, meta, self.params["compression"], self.params["chunk_size"])
-        q: queue.SimpleQueue = queue.SimpleQueue()
-        rt.bus.subscribe_raw(f"hil/{self.ctx.run_id}/**",
-                             lambda s: q.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
+        # samples wait in zenoh's channel until this thread takes them (no callback thread, no GIL hand-off per
+        # sample); a full channel pushes back to the publishers (BLOCK), so nothing is lost
+        inbox = rt.bus.raw_inbox(f"hil/{self.ctx.run_id}/**", capacity=self.params["queue_capacity"])
         alive: set[str] = set()
         lock = threading.Lock()
 
@@ -161,33 +162,43 @@ class RecorderNode(NodeBase):
                 (alive.add if up else alive.discard)(name)
 
         rt.bus.watch_alive(_alive)
+        waker_done = threading.Event()
+
+        def _waker():  # the main thread blocks on the channel: wake it to check the end of the run
+            while not waker_done.wait(0.02):
+                inbox.wake()
+
+        th = threading.Thread(target=_waker, name="recorder-waker", daemon=True)
+        th.start()
         rt.declare_ready()
         rt.stats.state = "run"
         end_at = None
-        while True:
-            try:
-                key, payload, recv_ns = q.get(timeout=0.02)
-                self.rec.write(key, payload, recv_ns)
-                rt.stats.steps += 1
-                rt.stats.t_s = self.rec.last_t_s
-                continue
-            except queue.Empty:
-                pass
-            now = time.monotonic()
-            if end_at is None:
-                if rt.stop.is_set():
-                    end_at = now + self.params["drain_s"]
-                elif rt.run_over.is_set():
-                    with lock:
-                        others = alive - {self.name}
-                    if not others:
+        write, get, stats = self.rec.write, inbox.get, rt.stats
+        try:
+            while True:
+                item = get(False) or get(True)
+                if item is not None:
+                    write(*item)
+                    stats.steps += 1
+                    stats.t_s = self.rec.last_t_s
+                    continue
+                now = time.monotonic()
+                if end_at is None:
+                    if rt.stop.is_set():
                         end_at = now + self.params["drain_s"]
-                    elif not hasattr(self, "_wait_others"):
-                        self._wait_others = now + 10.0
-                    elif now > self._wait_others:
-                        end_at = now
-            elif now >= end_at:
-                break
+                    elif rt.run_over.is_set():
+                        with lock:
+                            others = alive - {self.name}
+                        if not others:
+                            end_at = now + self.params["drain_s"]
+                        elif not hasattr(self, "_wait_others"):
+                            self._wait_others = now + 10.0
+                        elif now > self._wait_others:
+                            end_at = now
+                elif now >= end_at:
+                    break
+        finally:
+            waker_done.set()
 
     def close(self) -> None:
         rec = getattr(self, "rec", None)

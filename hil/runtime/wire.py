@@ -166,10 +166,20 @@ def _default(obj):
 
 def encode(msg: Message) -> bytes:
     """Encode a message (no validation: senders are trusted to use the declared fields; receivers validate)."""
-    return msgpack.packb(
-        {"v": msg.v, "type": msg.type, "run": msg.run, "src": msg.src, "k": int(msg.k), "t_s": float(msg.t_s),
-         "wall_ns": int(msg.wall_ns), "seq": int(msg.seq), "body": msg.body},
-        default=_default, use_bin_type=True)
+    return encode_parts(msg.type, msg.body, msg.run, msg.src, msg.k, msg.t_s, msg.wall_ns, msg.seq, msg.v)
+
+
+_packer = threading.local()
+
+
+def encode_parts(mtype: str, body: dict, run: str, src: str, k: int, t_s: float, wall_ns: int, seq: int,
+                 v: int = SCHEMA_VERSION) -> bytes:
+    """encode() without building a Message first (the publishers' path); same bytes."""
+    pk = getattr(_packer, "p", None)
+    if pk is None:
+        pk = _packer.p = msgpack.Packer(default=_default, use_bin_type=True)
+    return pk.pack({"v": v, "type": mtype, "run": run, "src": src, "k": int(k), "t_s": float(t_s),
+                    "wall_ns": int(wall_ns), "seq": int(seq), "body": body})
 
 
 def _is_int(x) -> bool:
@@ -180,17 +190,25 @@ def _is_num(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+# msgpack decodes to exactly these types (never subclasses), so exact type tests are the same checks, cheaper
+_NUM = (int, float)
+
+
 def _decode_array(name: str, raw, f: Field) -> np.ndarray:
     if isinstance(raw, dict):
-        if raw.get("dtype") != "<f8" or not isinstance(raw.get("shape"), list) or not isinstance(raw.get("data"), bytes):
+        shape, data = raw.get("shape"), raw.get("data")
+        if raw.get("dtype") != "<f8" or not isinstance(shape, list) or not isinstance(data, bytes):
             raise WireError("bad_shape", f"{name}: array map needs dtype '<f8', shape list and data bytes")
-        shape = raw["shape"]
-        if not all(_is_int(s) and 0 <= s < 1 << 24 for s in shape) or len(shape) > 4:
+        if len(shape) > 4:
             raise WireError("bad_shape", f"{name}: bad shape {shape!r}")
-        n = int(np.prod(shape)) if shape else 1
-        if len(raw["data"]) != 8 * n:
-            raise WireError("bad_shape", f"{name}: {len(raw['data'])} data bytes for shape {shape}")
-        arr = np.frombuffer(raw["data"], dtype="<f8").reshape(shape).astype(np.float64)
+        n = 1
+        for d in shape:
+            if type(d) is not int or not 0 <= d < 1 << 24:
+                raise WireError("bad_shape", f"{name}: bad shape {shape!r}")
+            n *= d
+        if len(data) != 8 * n:
+            raise WireError("bad_shape", f"{name}: {len(data)} data bytes for shape {shape}")
+        arr = np.frombuffer(data, dtype="<f8").reshape(shape).astype(np.float64)
     elif isinstance(raw, list):
         try:
             arr = np.array(raw, dtype=np.float64)
@@ -200,10 +218,12 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
             raise WireError("bad_type", f"{name}: list holds non-numbers")
     else:
         raise WireError("bad_type", f"{name}: expected an array, got {type(raw).__name__}")
-    if f.shape is not None:
-        if arr.ndim != len(f.shape) or any(s is not None and s != a for s, a in zip(f.shape, arr.shape)):
+    fs = f.shape
+    if fs is not None:
+        ash = arr.shape
+        if len(ash) != len(fs) or any(s is not None and s != a for s, a in zip(fs, ash)):
             raise WireError("bad_shape", f"{name}: shape {arr.shape} does not match {f.shape}")
-    if f.finite and not np.all(np.isfinite(arr)):
+    if f.finite and not np.isfinite(arr).all():
         raise WireError("non_finite", f"{name}: NaN or infinity in array")
     return arr
 
@@ -219,13 +239,13 @@ def _flatten(x):
 def _check_value(name: str, raw, f: Field):
     k = f.kind
     if k == "f64":
-        if not _is_num(raw):
+        if type(raw) not in _NUM:
             raise WireError("bad_type", f"{name}: expected a number, got {type(raw).__name__}")
         v = float(raw)
         if f.finite and not math.isfinite(v):
             raise WireError("non_finite", f"{name} = {v}")
     elif k == "i64":
-        if not _is_int(raw):
+        if type(raw) is not int:
             raise WireError("bad_type", f"{name}: expected an integer, got {type(raw).__name__}")
         v = raw
     elif k == "str":
@@ -259,24 +279,26 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
         raise WireError("not_msgpack", type(e).__name__) from None
     if not isinstance(obj, dict):
         raise WireError("not_a_map", type(obj).__name__)
-    if obj.get("v") != SCHEMA_VERSION or not _is_int(obj.get("v")):
-        raise WireError("version", f"v={obj.get('v')!r}, this build speaks v={SCHEMA_VERSION}")
-    for key, ok in (("type", isinstance(obj.get("type"), str)), ("run", isinstance(obj.get("run"), str)),
-                    ("src", isinstance(obj.get("src"), str)), ("k", _is_int(obj.get("k"))),
-                    ("t_s", _is_num(obj.get("t_s"))), ("wall_ns", _is_int(obj.get("wall_ns"))),
-                    ("seq", _is_int(obj.get("seq"))), ("body", isinstance(obj.get("body"), dict))):
+    g = obj.get
+    v = g("v")
+    if v != SCHEMA_VERSION or type(v) is not int:
+        raise WireError("version", f"v={v!r}, this build speaks v={SCHEMA_VERSION}")
+    mtype, mrun, src, k, t_s, wall_ns, seq, raw_body = (g("type"), g("run"), g("src"), g("k"), g("t_s"), g("wall_ns"),
+                                                       g("seq"), g("body"))
+    for key, ok in (("type", type(mtype) is str), ("run", type(mrun) is str), ("src", type(src) is str),
+                    ("k", type(k) is int), ("t_s", type(t_s) in _NUM), ("wall_ns", type(wall_ns) is int),
+                    ("seq", type(seq) is int), ("body", type(raw_body) is dict)):
         if not ok:
             raise WireError("header", f"{key} missing or of the wrong type")
-    if not math.isfinite(obj["t_s"]):
-        raise WireError("non_finite", f"t_s = {obj['t_s']}")
-    mt = MESSAGE_TYPES.get(obj["type"])
+    if not math.isfinite(t_s):
+        raise WireError("non_finite", f"t_s = {t_s}")
+    mt = MESSAGE_TYPES.get(mtype)
     if mt is None:
-        raise WireError("unknown_type", repr(obj["type"])[:60])
-    if expect_type is not None and obj["type"] != expect_type:
-        raise WireError("wrong_type", f"got {obj['type']!r}, expected {expect_type!r}")
-    if run is not None and obj["run"] != run:
-        raise WireError("wrong_run", f"run {obj['run']!r}, this run is {run!r}")
-    raw_body = obj["body"]
+        raise WireError("unknown_type", repr(mtype)[:60])
+    if expect_type is not None and mtype != expect_type:
+        raise WireError("wrong_type", f"got {mtype!r}, expected {expect_type!r}")
+    if run is not None and mrun != run:
+        raise WireError("wrong_run", f"run {mrun!r}, this run is {run!r}")
     body = {}
     for name, f in mt.fields.items():
         if name not in raw_body:
@@ -284,8 +306,7 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
                 continue
             raise WireError("missing_field", f"{mt.name}.{name}")
         body[name] = _check_value(name, raw_body[name], f)
-    return Message(type=obj["type"], body=body, run=obj["run"], src=obj["src"], k=obj["k"], t_s=float(obj["t_s"]),
-                   wall_ns=obj["wall_ns"], seq=obj["seq"], v=obj["v"])
+    return Message(type=mtype, body=body, run=mrun, src=src, k=k, t_s=float(t_s), wall_ns=wall_ns, seq=seq, v=v)
 
 
 def decode_unchecked(payload: bytes) -> Message:
