@@ -37,6 +37,7 @@ _F64 = [n for n, f in TELEMETRY.fields.items() if f.kind == "f64"]
 
 class ControllerNode(Responder):
     KIND = "controller"
+    FIFO_PRIORITY = 5      # realtime: replies due within a declared latency (5 exchanges); below TSA and clock
     PARAMS = {
         "controller": Spec(str, "str", "pitch control algorithm", choices=tuple(sorted(CONTROLLERS))),
         "turbines": Spec(list, ["wt1"], "wind-turbine names (the <wtg> of the key expressions)", item=str),

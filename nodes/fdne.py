@@ -46,6 +46,7 @@ def prediction_error(a, b, v, i):
 
 class FdneNode(Responder):
     KIND = "fdne"
+    FIFO_PRIORITY = 5      # realtime: replies due within a declared latency (5 exchanges); below TSA and clock
     PARAMS = {
         **equivalent_cache.PARAMS,
         "emt": Spec(str, "emt", "node publishing the boundary v/i blocks"),

@@ -25,6 +25,7 @@ log = logging.getLogger("hil.tsa")
 
 class TsaNode(Responder):
     KIND = "tsa"
+    FIFO_PRIORITY = 10     # realtime: its reply is due at the next exchange (the clock runs at 20)
     PARAMS = {
         **equivalent_cache.PARAMS,
         "emt": Spec(str, "emt", "node publishing the boundary phasors"),

@@ -21,13 +21,22 @@ def lower_timer_slack(ns: int = 1000) -> bool:
         return False
 
 
-def try_sched_fifo(priority: int = 10) -> bool:
-    """Ask for SCHED_FIFO on the calling thread; False (and no change) where not permitted."""
+def try_sched_fifo(priority: int = 10, all_threads: bool = False) -> bool:
+    """Ask for SCHED_FIFO on the calling thread (all_threads: on every thread of the process, zenoh's receiving and
+    transmitting threads included, which are on the exchange path too); False (and no change) where not permitted."""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return True
-    except (PermissionError, OSError, AttributeError):
-        return False
+        tids = [int(t) for t in os.listdir("/proc/self/task")] if all_threads else [0]
+    except OSError:
+        tids = [0]
+    ok = False
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            ok = True
+        except (PermissionError, OSError, AttributeError):
+            if tid == 0 or not ok:
+                return False
+    return ok
 
 
 class Pacer:

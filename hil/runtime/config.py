@@ -50,7 +50,8 @@ RUN_SPEC = {
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
     "keep_going": Spec(bool, False, "a node other than the clock that dies does not end the run (the clock holds its "
                        "inputs, the EMT node falls back); the launcher still names it and exits non-zero at the end"),
-    "sched_fifo": Spec(bool, True, "realtime: request SCHED_FIFO for the clock node's loop when permitted"),
+    "sched_fifo": Spec(bool, True, "realtime: SCHED_FIFO when permitted for every thread of the clock node (priority "
+                       "20) and of the nodes it waits for every exchange (TSA, 10)"),
 }
 
 BUS_SPEC = {
@@ -74,6 +75,8 @@ BUS_SPEC = {
 NODE_COMMON = {
     "kind": Spec(str, None, "node kind (see `hil kinds`) or 'module:Class' for your own", required=True),
     "required": Spec(bool, True, "the clock node waits for this node to be alive before starting"),
+    "nice": Spec(int, 0, "lower this node's CPU priority by this much (os.nice): for nodes outside the exchange loop "
+                 "on a small machine", lo=0, hi=19),
 }
 
 
@@ -208,7 +211,9 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         raise ConfigError(f"{source}: [nodes] needs at least one node, e.g. [nodes.emt] kind = 'emt'")
     nodes = dict(nodes)
     if cfg["run"]["record"] and not any(isinstance(t, dict) and t.get("kind") == "recorder" for t in nodes.values()):
-        nodes["recorder"] = {"kind": "recorder", "path": cfg["run"]["record"]}  # --record adds the recorder node
+        # --record adds the recorder node (with the options given as --set nodes.recorder.KEY=VALUE, if any)
+        extra = nodes.get("recorder") if isinstance(nodes.get("recorder"), dict) and "kind" not in nodes["recorder"] else {}
+        nodes["recorder"] = {"kind": "recorder", "path": cfg["run"]["record"], **extra}
     clocks = []
     for name, table in nodes.items():
         section = f"nodes.{name}"

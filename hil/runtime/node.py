@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import array
 import logging
+import os
 import signal
 import sys
 import threading
@@ -137,6 +138,9 @@ class NodeBase:
     CLOCK = False
     EXTERNAL = False     # True: the launcher does not start it (someone else's process takes the name)
     PARAMS: dict[str, Spec] = {}
+    # realtime runs with run.sched_fifo: SCHED_FIFO priority of every thread of the process (0: normal scheduling);
+    # the clock above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
+    FIFO_PRIORITY = 0
 
     def __init__(self, name: str, params: dict, ctx: Context):
         self.name, self.params, self.ctx = name, params, ctx
@@ -197,6 +201,7 @@ class ClockNode(NodeBase):
     """The clock node. Subclasses define inputs(), outputs() and step(k, t_s, inputs) -> {signal: body or None}."""
 
     CLOCK = True
+    FIFO_PRIORITY = 20
 
     def inputs(self) -> list[Input]:
         return []
@@ -296,8 +301,8 @@ class ClockNode(NodeBase):
         pacer = clock.Pacer(ctx.exchange_period_s)
         if realtime:
             clock.lower_timer_slack()
-            if ctx.cfg["run"]["sched_fifo"]:
-                rt.fifo = clock.try_sched_fifo()
+            if ctx.cfg["run"]["sched_fifo"]:   # every thread: zenoh's receiving thread is on the exchange path too
+                rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
         wd = threading.Thread(target=_watchdog, name="clock-watchdog", daemon=True)
         wd.start()
         try:
@@ -429,6 +434,10 @@ class Responder(NodeBase):
         for th in workers:
             th.start()
         self.setup(rt)
+        if self.ctx.mode == "realtime" and self.ctx.cfg["run"]["sched_fifo"] and self.FIFO_PRIORITY > 0:
+            # a node the clock waits for every exchange (TSA) is on the exchange path: real-time priority for its
+            # reader threads and zenoh's, below the clock's (DESIGN 3: SCHED_FIFO when permitted)
+            rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
         rt.declare_ready()
         rt.stats.state = "run"
         while not (rt.stop.wait(0.05) or rt.run_over.is_set()):
@@ -499,6 +508,11 @@ def run_node(name: str, cfg: dict) -> int:
         name = of_kind[0]
     ctx = Context.from_config(cfg)
     params = cfg["nodes"][name]
+    if params.get("nice", 0) > 0:   # a node outside the exchange loop yields the CPU to it
+        try:
+            os.nice(params["nice"])
+        except OSError:
+            pass
     cls = registry.resolve(params["kind"])
     node = cls(name, params, ctx)                      # configure
     rt = Runtime(node, ctx)

@@ -176,7 +176,8 @@ class RecorderNode(NodeBase):
         write, get, stats = self.rec.write, inbox.get, rt.stats
         try:
             while True:
-                item = get(False) or get(True)
+                # the end of the run is checked only with the channel empty (wake samples queue behind a backlog)
+                item = get(False) or get(True) or get(False)
                 if item is not None:
                     write(*item)
                     stats.steps += 1
