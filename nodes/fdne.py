@@ -78,6 +78,7 @@ class FdneNode(Responder):
         self.err2 = self.tot2 = 0.0
         self.size = 0
         self.sim_states = {}        # parallel-form FDNEs: the model run on the measured voltages
+        self._proj = {}             # (block length, dt) -> fundamental-frequency projector
 
     def _off_fundamental(self, e, dt_s):
         """The block error e (K, N, 3) without its fundamental-frequency part (least-squares cos/sin fit per port
@@ -86,10 +87,14 @@ class FdneNode(Responder):
         K = e.shape[0]
         if K < 3:
             return e
-        w = 2 * np.pi * self.eq.f_hz * dt_s * np.arange(K)
-        X = np.stack([np.cos(w), np.sin(w)], axis=1)
+        key = (K, dt_s)
+        if key not in self._proj:           # the projector onto the cos/sin columns, once per block length
+            w = 2 * np.pi * self.eq.f_hz * dt_s * np.arange(K)
+            X = np.stack([np.cos(w), np.sin(w)], axis=1)
+            self._proj[key] = (X, np.linalg.pinv(X))
+        X, Xp = self._proj[key]
         E = e.reshape(K, -1)
-        return (E - X @ np.linalg.lstsq(X, E, rcond=None)[0]).reshape(e.shape)
+        return (E - X @ (Xp @ E)).reshape(e.shape)
 
     def _simulation_error(self, f, v, i, dt_s):
         """(sum of squared errors, sum of squared currents) of a parallel-form FDNE over a block v, i (K, N, 3):
