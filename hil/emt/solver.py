@@ -185,7 +185,7 @@ class Simulator:
 
     def _grow_fdne(self, order: int, sections: int) -> None:
         """Enlarge the FDNE coefficient/history arrays (histories kept; older samples start at zero)."""
-        P, old, olds = len(self.ports), self.maxo, self.maxs
+        P = len(self.ports)
         self.maxo, self.maxs = int(order), int(sections)
         S, mo = self.maxs, self.maxo
         for name, shape in (("pt_a", (P, S, mo)), ("pt_b", (P, S, P, mo)), ("pt_vh", (P, 3, mo)),

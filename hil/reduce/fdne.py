@@ -771,6 +771,14 @@ def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=
         Vo = np.ascontiguousarray(lfilter([1.0], np.r_[1.0, a], Vf, axis=0))
         th, _ = rls_identify(np.ascontiguousarray(If[sl]), Vo[sl], 0, n, opts.forgetting, opts.p0)
         b = th.reshape(n + 1, N, N) * scale
+    return finish_fit(a, b, admittance, ports, opts, f0_hz, raw_rms, moved)
+
+
+def finish_fit(a, b, admittance, ports, opts: FitOptions, f0_hz, raw_rms, poles_moved=0) -> FdneFit:
+    """Either form: passivity and the 60 Hz match by numerator perturbation (then the small D H(z) term if that has
+    not converged), and the figures of the result against the exact admittance."""
+    dt = opts.dt_s
+    fb = np.logspace(np.log10(opts.band_hz[0]), np.log10(opts.band_hz[1]), 200)
     added = 0.0
     y0 = admittance(np.array([f0_hz]))[0]
     if opts.match_f0 or min_passivity_eig(a, b, dt)[0] < 0:
@@ -782,13 +790,14 @@ def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=
             a, b, d_add, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
             added = max(added, d_add)
     mn, _ = min_passivity_eig(a, b, dt)
-    _, rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
-    r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), admittance(np.array([f0_hz])))
-    rad = float(np.max(np.abs(np.roots(np.r_[1.0, a])))) if a.size else 0.0
-    return FdneFit(a=a, b=b, dt_s=dt, ports=list(ports), order=int(a.size), err_60hz=float(r60[0]),
+    _, rms = fit_errors(fdne_response(a, b, fb, dt), admittance(fb))
+    r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), y0[None])
+    poles = model_poles(a)
+    rad = float(np.max(np.abs(poles))) if poles.size else 0.0
+    return FdneFit(a=a, b=b, dt_s=dt, ports=list(ports), order=int(poles.size), err_60hz=float(r60[0]),
                    err_band_rms=rms, band_hz=tuple(opts.band_hz), stable=rad < 1.0, passive=mn >= -1e-9,
-                   max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=moved,
-                   raw_err_band_rms=raw_rms)
+                   max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=poles_moved,
+                   raw_err_band_rms=float(raw_rms))
 
 
 def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60.0, progress=None) -> FdneFit:

@@ -31,8 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fdne import FdneFit, enforce_passivity, enforce_passivity_ls, fdne_response, fit_errors, min_passivity_eig, \
-    model_poles, rls_regress, sweep_data
+from .fdne import FdneFit, finish_fit, fit_errors, rls_regress, sweep_data
 
 
 # ---------------------------------------------------------------------------------------------- basis
@@ -119,8 +118,7 @@ def _relocate(q, basis, Vw, Iw, H, stride=1):
     XV = periodic_filter(Vw, H)[:, ::stride]           # (nb, K, N)
     XI = periodic_filter(Iw, H)[:, ::stride]
     Vw, Iw = Vw[::stride], Iw[::stride]
-    K, N = Vw.shape
-    nb = len(basis)
+    N = Vw.shape[1]
     A_v = _regressors(XV, Vw)
     rows, rhs = [], []
     for p in range(N):
@@ -222,22 +220,4 @@ def identify_sections(admittance, ports, opts, f0_hz: float = 60.0, progress=Non
         progress(f"FDNE sections: weighted RLS for the residues ({N * (N + len(basis) * N)} parameters)")
     D, R = _residues(basis, Vw, Iw, H, rls=True, gamma=opts.forgetting, p0=opts.p0)
     a, b = sections_from_residues(q, D * scale, R * scale)
-    added = 0.0
-    y0 = admittance(np.array([f0_hz]))[0]
-    if opts.match_f0 or min_passivity_eig(a, b, dt)[0] < 0:
-        b_ls, ok = enforce_passivity_ls(a, b, dt, opts.band_hz, opts.passivity_margin,
-                                        y_target=(f0_hz, y0) if opts.match_f0 else None)
-        added = float(np.max(np.abs(b_ls - b)))
-        b = b_ls
-        if not ok:
-            a, b, d_add, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
-            added = max(added, d_add)
-    mn, _ = min_passivity_eig(a, b, dt)
-    _, rms = fit_errors(fdne_response(a, b, fb, dt), Yex)
-    r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), y0[None])
-    poles = model_poles(a)
-    rad = float(np.max(np.abs(poles))) if poles.size else 0.0
-    return FdneFit(a=a, b=b, dt_s=dt, ports=list(ports), order=int(poles.size), err_60hz=float(r60[0]),
-                   err_band_rms=rms, band_hz=tuple(opts.band_hz), stable=rad < 1.0, passive=mn >= -1e-9,
-                   max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=0,
-                   raw_err_band_rms=float(raw_rms))
+    return finish_fit(a, b, admittance, ports, opts, f0_hz, raw_rms)
