@@ -18,7 +18,9 @@ def _load(args):
     view = getattr(args, "view", None)
     if view:
         sink, path = ("save", view[5:]) if view.startswith("save:") else (view, "")
-        overrides.append(f'nodes.viewer={{kind="viewer", required=false, sink="{sink}", path="{path}"}}')
+        # saving to a file: the clock waits for the viewer (the .rrd holds the whole run); a window may come late
+        req = "true" if sink == "save" else "false"
+        overrides.append(f'nodes.viewer={{kind="viewer", required={req}, sink="{sink}", path="{path}"}}')
     ctrl = getattr(args, "controller", None)
     if ctrl is None and hasattr(args, "controller"):
         ctrl = os.environ.get("HIL_CONTROLLER") or None   # docker-compose passes the choice to every service

@@ -239,6 +239,7 @@ def cmd_view(args) -> int:
     from hil.runtime import config, node
 
     sink = "save" if args.save else ("web" if args.web else "spawn")
-    over = [f'nodes.viewer={{kind="viewer", required=false, sink="{sink}", path="{args.save or ""}"}}']
+    req = "true" if sink == "save" else "false"       # an .rrd file holds the whole run: the clock waits for it
+    over = [f'nodes.viewer={{kind="viewer", required={req}, sink="{sink}", path="{args.save or ""}"}}']
     cfg = config.load(args.config, over + (["run.id=" + repr(args.run_id)] if args.run_id else []))
     return node.run_node("viewer", cfg)
