@@ -201,21 +201,19 @@ def identify_sections(admittance, ports, opts, f0_hz: float = 60.0, progress=Non
     Yex = admittance(fb)
     q = initial_poles(n, max(opts.f_lo_hz, 1.0), opts.f_hi_hz, dt)
     best = None
+    basis = pole_basis(q)
+    H = basis_response(basis, fk, dt)
     for it in range(int(opts.vf_iters)):
-        basis = pole_basis(q)
-        H = basis_response(basis, fk, dt)
         q = _clean_poles(_relocate(q, basis, Vw, Iw, H, opts.vf_stride), opts.r_max)
         basis = pole_basis(q)
-        H = basis_response(basis, fk, dt)
+        H = basis_response(basis, fk, dt)          # the new poles' basis: this pass's fit, the next pass's start
         D, R = _residues(basis, Vw, Iw, H, stride=opts.vf_stride)
         _, rms = fit_errors(_model_response(q, D, R, fb, dt) * scale, Yex)
         if progress:
             progress(f"FDNE sections: pass {it + 1}/{opts.vf_iters}, {n} poles, band RMS {rms:.2%}")
         if best is None or rms < best[0]:
-            best = (rms, q)
-    raw_rms, q = best
-    basis = pole_basis(q)
-    H = basis_response(basis, fk, dt)
+            best = (rms, q, basis, H)
+    raw_rms, q, basis, H = best
     if progress:
         progress(f"FDNE sections: weighted RLS for the residues ({N * (N + len(basis) * N)} parameters)")
     D, R = _residues(basis, Vw, Iw, H, rls=True, gamma=opts.forgetting, p0=opts.p0)

@@ -160,8 +160,8 @@ def test_parallel_form_response_kernel_and_steady_state_start():
     ref = np.real(np.exp(2j * np.pi * 60 * DT * k)[:, None] * ip[None])
     assert np.max(np.abs(out - ref)) < 1e-9 * np.max(np.abs(ref))
     st2 = FdneState(a, b, phases=1, dt_s=DT)                   # step() and run() agree
-    assert np.allclose(np.array([st2.step(x) for x in v[:50]]), out[:50] * 0 + np.array(
-        [x for x in FdneState(a, b, phases=1).run(v[:50, :, None])[:, :, 0]]), atol=1e-14)
+    blk = FdneState(a, b, phases=1, dt_s=DT).run(v[:50, :, None])[:, :, 0]
+    assert np.allclose(np.array([st2.step(x) for x in v[:50]]), blk, atol=1e-14)
 
 
 def test_vector_fitting_rls_recovers_a_known_parallel_model():
