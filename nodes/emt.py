@@ -315,7 +315,7 @@ class EmtNode(ClockNode):
                 if fresh and not self.safety_on[w]:
                     self.pitch_cmd[w] = self._clamp_pitch(w, m.body["pitch_cmd_deg"], t_s)
         sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
-        res = self.sa.advance_exchange(sa_in)
+        res = self.sa.advance_exchange(sa_in, turbines=k % self.period == 0)
         out = {}
         bres = [res["boundaries"][b] for b in self.port_order]
         out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}
@@ -327,11 +327,14 @@ class EmtNode(ClockNode):
                 ib = np.array([s_base / (math.sqrt(3) * kv) for kv in kvs])       # [kA]
                 self._vi_base = (vb[None, :, None], ib[None, :, None])
             vb, ib = self._vi_base
-            self._vi_v.append(np.stack([b["v_samples_kv"] for b in bres], axis=1) / vb)
-            self._vi_i.append(np.stack([b["i_samples_ka"] for b in bres], axis=1) / ib)
+            self._vi_v += [b["v_samples_kv"] for b in bres]   # (steps, 3) per port, stacked when sent
+            self._vi_i += [b["i_samples_ka"] for b in bres]
             if k % p["fdne_reply_every"] == 0:   # the samples of the exchanges since the last block, in one message
-                out["vi"] = {"v_pu": np.concatenate(self._vi_v), "i_pu": np.concatenate(self._vi_i),
-                             "dt_s": self.sa.dt_s}
+                P = len(bres)
+                v = np.stack(self._vi_v).reshape(-1, P, *self._vi_v[0].shape)     # (exchanges, P, steps, 3)
+                i = np.stack(self._vi_i).reshape(v.shape)
+                out["vi"] = {"v_pu": v.transpose(0, 2, 1, 3).reshape(-1, P, 3) / vb,
+                             "i_pu": i.transpose(0, 2, 1, 3).reshape(-1, P, 3) / ib, "dt_s": self.sa.dt_s}
                 self._vi_v, self._vi_i = [], []
         if k % self.period == 0:
             for w in self.wtgs:

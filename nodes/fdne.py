@@ -129,7 +129,7 @@ class FdneNode(Responder):
         return {"status": Output("fdne_status", "loop"), "event": Output("event")}
 
     def _monitor_block(self, v, i, dt_s):
-        """Accumulate the prediction error of one exchange's block v, i (steps, N, 3)."""
+        """Accumulate the prediction error of one block v, i (steps, N, 3)."""
         err2 = tot2 = 0.0
         for f in self.fdnes:
             cols = [self.port_cols[p] for p in f.ports]
@@ -159,10 +159,9 @@ class FdneNode(Responder):
             raise ValueError(f"vi_block shapes {v.shape}/{i.shape}; expected (steps, {len(self.port_cols)}, 3)")
         dt_s = msg.body["dt_s"]
         # the EMT node sends the samples of the exchanges since its last block in one message (one message per
-        # reply, not per exchange): they are monitored exchange by exchange, the blocks they were before
-        n_ex = max(1, int(round(self.ctx.exchange_period_s / dt_s)))
-        for j in range(0, v.shape[0], n_ex):
-            self._monitor_block(v[j:j + n_ex], i[j:j + n_ex], dt_s)
+        # reply, not per exchange), monitored in one pass: the model recursions carry their state from block to
+        # block, and the fundamental is fitted over the whole block (10 ms, not 1 ms)
+        self._monitor_block(v, i, dt_s)
         self.size += v.size
         if msg.k % self.params["reply_every"]:
             return {}

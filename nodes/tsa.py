@@ -25,7 +25,7 @@ log = logging.getLogger("hil.tsa")
 
 class TsaNode(Responder):
     KIND = "tsa"
-    FIFO_PRIORITY = 10     # realtime: its reply is due at the next exchange (the clock runs at 20)
+    FIFO_PRIORITY = 10     # its reply is due at the next exchange (the clock runs at 20)
     PARAMS = {
         **equivalent_cache.PARAMS,
         "emt": Spec(str, "emt", "node publishing the boundary phasors"),
@@ -95,10 +95,11 @@ class TsaNode(Responder):
         ib = cplx(msg.body["i_pu"]) if self.params["interface"] == "current" else None
         if ib is not None and ib.size != len(self.boundary):
             raise ValueError(f"{ib.size} boundary currents, the equivalent has {len(self.boundary)} ({self.boundary})")
-        res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib)
-        out["norton"] = {"i_norton_pu": rows([res.i_norton_pu[b] for b in self.boundary])}
+        publish = msg.k % self.params["publish_every"] == 0   # machine and bus states: only then
+        res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib, result=publish)
+        out["norton"] = {"i_norton_pu": rows(self.tsa.norton_now())}
         self.n += 1
-        if msg.k % self.params["publish_every"] == 0:
+        if publish:
             names = list(res.speed_pu)
             out["machines"] = {"names": ",".join(names), "speed_pu": np.array([res.speed_pu[n] for n in names]),
                                "delta_rad": np.array([res.delta_rad[n] for n in names]),

@@ -396,10 +396,11 @@ class StudyArea:
         return self.sim.k * self.dt_s
 
     # --------------------------------------------------------------- exchange
-    def advance_exchange(self, inputs: dict | None = None) -> dict:
+    def advance_exchange(self, inputs: dict | None = None, turbines: bool = True) -> dict:
         """Advance one exchange interval. inputs (all optional, keyed by boundary / turbine name):
         i_norton_pu {b: complex | [re, im]}, e_thevenin_pu {b: ...}, pitch_cmd_deg {t: deg}, wind_mps {t: m/s},
-        q_ref_mvar {t: Mvar}, v_ref_pu {t: pu}. Phasor inputs ramp linearly over the interval."""
+        q_ref_mvar {t: Mvar}, v_ref_pu {t: pu}. Phasor inputs ramp linearly over the interval. turbines=False leaves
+        the turbine measurements out (an exchange at which nobody reads them)."""
         inputs = inputs or {}
         sim = self.sim
         bad = set(inputs) - INPUT_KEYS
@@ -430,10 +431,11 @@ class StudyArea:
         n = self.exchange_steps
         sim.run(n)
         self.exchange_count += 1
-        return self.measurements()
+        return self.measurements(turbines)
 
-    def measurements(self) -> dict:
-        """Measurements of the last exchange (pu on s_base_mva unless the key says otherwise)."""
+    def measurements(self, turbines: bool = True) -> dict:
+        """Measurements of the last exchange (pu on s_base_mva unless the key says otherwise); turbines=False: without
+        the turbines' ("turbines" is empty)."""
         sim = self.sim
         P = len(self.boundaries)
         ph = sim.dft_ph.tolist()
@@ -455,6 +457,8 @@ class StudyArea:
                 v, i_ = ph[src["meter"]] / src["vb"], complex(sim.inj_ph1[src["inj"]]) / src["ib"]
                 s_mva = v * i_.conjugate() * self.s_base_va * 1e-6
                 out["sources"][src["name"]] = {"v_pu": v, "i_pu": i_, "p_mw": s_mva.real, "q_mvar": s_mva.imag}
+        if not turbines:
+            return out
         tb_s, tb_acc, tb_in = sim.tb_s.tolist(), sim.tb_acc.tolist(), sim.tb_in.tolist()
         for i, t in enumerate(self.turbines):
             info = self.turbine_info[i]

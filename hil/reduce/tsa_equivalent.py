@@ -118,11 +118,11 @@ class TsaEquivalent:
         vb = self._vb if v_boundary is None else self._vb_array(v_boundary)
         return self.boundary_current(vb) - self.y_fdne0 @ vb
 
-    def advance(self, v_boundary, dt_s: float, i_boundary=None) -> ExchangeResult:
+    def advance(self, v_boundary, dt_s: float, i_boundary=None, result: bool = True) -> ExchangeResult | None:
         """Over the next dt_s seconds: interface "voltage": impose the boundary voltages (dict bus -> complex pu, or
         array in boundary order); "current": inject the boundary currents i_boundary (same forms; current from the
         study area into the external network; v_boundary is then not used). Integrate; returns the state at the end
-        of the interval."""
+        of the interval (result=False: nothing; norton_now() is what the exchange needs)."""
         if self.interface == "voltage":
             vb = self._vb_array(v_boundary)
             self._vb = vb
@@ -135,7 +135,12 @@ class TsaEquivalent:
         self.sim.advance(dt_s=dt_s)
         if self.interface == "current":
             self._vb = self.sim.bus_voltages()[:len(self.boundary)].copy()
-        return self.result()
+        return self.result() if result else None
+
+    def norton_now(self) -> np.ndarray:
+        """I_N at the present state, in boundary order (system pu): what result().i_norton_pu holds, without the rest."""
+        ib = self.boundary_current() if self.interface == "voltage" else self._ib
+        return ib - self.y_fdne0 @ self._vb
 
     def result(self) -> ExchangeResult:
         ib = self.boundary_current() if self.interface == "voltage" else self._ib

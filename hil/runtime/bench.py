@@ -261,7 +261,7 @@ def run_soak(config_path: str, duration_s: float, overrides: list[str]) -> dict:
     dropped = 0
     for node, st in final.items():
         for sig, n in st["published"].items():
-            if sig in ("stats",):
+            if sig in ("stats", "tap"):   # tap: its contents are recorded on their own keys
                 continue
             dropped += max(0, n - counts.get(f"hil/{cfg['run']['id']}/{node}/{sig}", 0))
     clock = cfg["clock"]

@@ -27,6 +27,36 @@ def key(run: str, node: str, signal: str) -> str:
     return f"hil/{run}/{node}/{signal}"
 
 
+EXCHANGE_CHUNK = "@x"   # verbatim chunk of the exchange messages' keys: no wildcard (*, **) matches it
+TAP_MAX = 64            # exchange messages per tap batch (a killed node loses at most these from the recording)
+TAP_MAX_S = 0.05        # and at most this old [s]
+
+
+def is_exchange(mtype: str) -> bool:
+    """True for a message type sent every exchange between two loop nodes (wire.MessageType.exchange)."""
+    mt = wire.MESSAGE_TYPES.get(mtype)
+    return bool(mt is not None and mt.exchange)
+
+
+def wire_key(run: str, node: str, signal: str, mtype: str) -> str:
+    """The key a signal travels on: hil/<run>/<node>/<signal>, or hil/<run>/<node>/@x/<signal> for an exchange type
+    (its consumer subscribes to exactly that key; the recorder gets it from the publisher's tap)."""
+    return f"hil/{run}/{node}/{EXCHANGE_CHUNK}/{signal}" if is_exchange(mtype) else key(run, node, signal)
+
+
+def sub_key(run: str, rel: str, mtype: str | None) -> str:
+    """Subscription key of '<node>/<signal>' (wildcards allowed) for messages of type mtype."""
+    if mtype is not None and is_exchange(mtype):
+        node, signal = rel.split("/", 1)
+        return f"hil/{run}/{node}/{EXCHANGE_CHUNK}/{signal}"
+    return f"hil/{run}/{rel}"
+
+
+def logical_key(k: str) -> str:
+    """hil/<run>/<node>/@x/<signal> -> hil/<run>/<node>/<signal> (the name the recording and the stats use)."""
+    return k.replace(f"/{EXCHANGE_CHUNK}/", "/", 1) if f"/{EXCHANGE_CHUNK}/" in k else k
+
+
 def alive_key(run: str, node: str = "*") -> str:
     """Liveliness token key of a node (or the wildcard for all nodes of a run)."""
     return f"hil/{run}/alive/{node}"
@@ -135,8 +165,12 @@ class Publisher:
 
     def __init__(self, bus: "Bus", signal: str, mtype: str, qos: str):
         self.bus, self.signal, self.type = bus, signal, mtype
-        self.key = key(bus.run, bus.node, signal)
+        self.key = wire_key(bus.run, bus.node, signal, mtype)
         self.seq = 0
+        # an exchange message goes to its one consumer only (one link per put: with the recorder as a second
+        # destination every exchange paid a second socket write and a wake-up of the recorder, measured in
+        # docs/performance.md); its copy reaches the recorder in the node's tap batches
+        self._tap = bus.tap_add if is_exchange(mtype) else None
         if qos == "loop":  # boundary exchange and commands: low latency, never queued behind bulk data
             self._pub = bus.session.declare_publisher(
                 self.key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.REAL_TIME,
@@ -157,6 +191,8 @@ class Publisher:
         self._pub.put(data)
         pub = self.bus.published
         pub[self.signal] = pub.get(self.signal, 0) + 1
+        if self._tap is not None:
+            self._tap(self.signal, data, k, t_s)
 
 
 class Bus:
@@ -178,6 +214,36 @@ class Bus:
         # link, so publishing refuses it
         self.max_payload = LOWLATENCY_MAX_PAYLOAD if lowlatency(bus_cfg) else 1 << 62
         self.impaired: dict[str, int] = {}
+        self._tap_sig: list[str] = []
+        self._tap_data: list[bytes] = []
+        self._tap_t0 = 0.0
+        self._tap_last = (0, 0.0)
+        self._tap_pub = None
+        self._tap_lock = threading.Lock()
+
+    # --- the tap: copies of this node's exchange messages, in batches, for the recorder
+    def tap_add(self, signal: str, data: bytes, k: int, t_s: float) -> None:
+        with self._tap_lock:
+            if not self._tap_data:
+                self._tap_t0 = time.monotonic()
+            self._tap_sig.append(signal)
+            self._tap_data.append(data)
+            self._tap_last = (k, t_s)
+            if len(self._tap_data) >= TAP_MAX or time.monotonic() - self._tap_t0 >= TAP_MAX_S:
+                self._tap_flush(k, t_s)
+
+    def tap_flush(self) -> None:
+        """Send what the tap holds (at the end of the node, before its session closes)."""
+        with self._tap_lock:
+            if self._tap_data:
+                self._tap_flush(*self._tap_last)
+
+    def _tap_flush(self, k: int, t_s: float) -> None:
+        if self._tap_pub is None:
+            self._tap_pub = Publisher(self, "tap", "tap", "record")
+        body = {"signals": ",".join(self._tap_sig), "payloads": self._tap_data}
+        self._tap_sig, self._tap_data = [], []
+        self._tap_pub.send(body, k, t_s)
 
     # --- publishing
     def publisher(self, signal: str, mtype: str, qos: str = "record") -> Publisher:
@@ -192,7 +258,7 @@ class Bus:
 
         def _on_sample(sample):
             recv_ns = time.time_ns()
-            k = str(sample.key_expr)
+            k = logical_key(str(sample.key_expr))
             try:
                 msg = wire.decode(sample.payload.to_bytes(), expect_type=expect_type, run=self.run)
             except wire.WireError as e:
@@ -299,6 +365,10 @@ class Bus:
 
     def close(self) -> None:
         try:
+            self.tap_flush()
+        except Exception:
+            pass
+        try:
             if self._token is not None:
                 self._token.undeclare()
             self.session.close()
@@ -393,7 +463,7 @@ class Inbox(RawInbox):
             if s is None:
                 return None
             recv_ns = time.time_ns()
-            k = str(s.key_expr)
+            k = logical_key(str(s.key_expr))
             try:
                 msg = wire.decode(s.payload.to_bytes(), expect_type=self.expect_type, run=self.bus.run)
             except wire.WireError as e:

@@ -50,8 +50,9 @@ RUN_SPEC = {
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
     "keep_going": Spec(bool, False, "a node other than the clock that dies does not end the run (the clock holds its "
                        "inputs, the EMT node falls back); the launcher still names it and exits non-zero at the end"),
-    "sched_fifo": Spec(bool, True, "realtime: SCHED_FIFO when permitted for every thread of the clock node (priority "
-                       "20) and of the nodes it waits for every exchange (TSA, 10)"),
+    "sched_fifo": Spec(bool, True, "both modes: SCHED_FIFO when permitted for every thread of the clock node "
+                       "(priority 20), of the node it waits for every exchange (TSA, 10) and of the FDNE and "
+                       "controller nodes (5); recorder and viewer stay normal (docs/architecture.md)"),
 }
 
 BUS_SPEC = {

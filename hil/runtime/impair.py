@@ -96,7 +96,9 @@ class Impairment:
 
 def matching(rules: list, run: str, keyexpr: str) -> dict | None:
     """The first rule whose link matches a subscription's key expression hil/<run>/<link>."""
-    rel = keyexpr.split(f"hil/{run}/", 1)[-1]
+    from hil.runtime.bus import logical_key
+
+    rel = logical_key(keyexpr).split(f"hil/{run}/", 1)[-1]
     for r in rules or []:
         if fnmatch.fnmatch(rel, r["link"]) or fnmatch.fnmatch(r["link"], rel):
             return r

@@ -10,15 +10,17 @@ from hil.runtime.wire import Field, MessageType, register
 
 
 def phasor_rows(z) -> np.ndarray:
-    """Complex phasors -> the wire's (N, 2) rows [re, im]."""
-    z = np.asarray(z, dtype=complex).reshape(-1)
-    return np.stack([z.real, z.imag], axis=1)
+    """Complex phasors -> the wire's (N, 2) rows [re, im] (a complex128 array is pairs of float64 in memory: a view,
+    copied once)."""
+    return np.array(z, dtype=np.complex128).reshape(-1).view(np.float64).reshape(-1, 2)
 
 
 def rows_phasor(r) -> np.ndarray:
     """The wire's (N, 2) rows [re, im] -> complex phasors."""
-    r = np.asarray(r, dtype=float)
-    return r[:, 0] + 1j * r[:, 1]
+    r = np.asarray(r, dtype=np.float64)
+    if r.ndim != 2 or r.shape[1] != 2:
+        raise ValueError(f"phasor rows must have shape (N, 2), got {r.shape}")
+    return np.ascontiguousarray(r).view(np.complex128).reshape(-1)
 
 STATS = register(MessageType("stats", {
     "state": Field("str", "", "lifecycle state: configure | ready | run | stop"),
@@ -81,12 +83,20 @@ BOUNDARY = register(MessageType("boundary", {
                   "synchronous frame), one row per boundary bus", shape=(None, 2)),
     "i_pu": Field("f64[]", "pu", "positive-sequence current from the study area into the external network, rows "
                   "[re, im]", shape=(None, 2)),
-}, "boundary phasors every exchange, on hil/<run>/emt/boundary (request to the TSA node)"))
+}, "boundary phasors every exchange, on hil/<run>/emt/@x/boundary (request to the TSA node; recorded as "
+   "hil/<run>/emt/boundary)", exchange=True))
 
 NORTON = register(MessageType("norton", {
     "i_norton_pu": Field("f64[]", "pu", "Norton source current phasors I_N of the external equivalent, rows [re, im]; "
                          "i_b = Y_fdne V_b + I_N", shape=(None, 2)),
-}, "reply of the TSA node to each boundary message, on hil/<run>/tsa/norton"))
+}, "reply of the TSA node to each boundary message, on hil/<run>/tsa/@x/norton (recorded as hil/<run>/tsa/norton)",
+   exchange=True))
+
+TAP = register(MessageType("tap", {
+    "signals": Field("str", "", "comma-separated signal names, one per payload (e.g. 'boundary,boundary,...')"),
+    "payloads": Field("bin[]", "", "the exchange messages this node published since its last tap, as sent"),
+}, "copies of a node's exchange messages (types with exchange = true) in batches, for the recorder, on "
+   "hil/<run>/<node>/tap; the recorder writes each payload on hil/<run>/<node>/<signal>"))
 
 VI_BLOCK = register(MessageType("vi_block", {
     "v_pu": Field("f64[]", "pu", "instantaneous phase-to-ground boundary voltages of the exchange, shape "

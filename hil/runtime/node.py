@@ -138,9 +138,10 @@ class NodeBase:
     CLOCK = False
     EXTERNAL = False     # True: the launcher does not start it (someone else's process takes the name)
     PARAMS: dict[str, Spec] = {}
-    # realtime runs with run.sched_fifo: SCHED_FIFO priority of every thread of the process (0: normal scheduling);
-    # the clock above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
+    # runs with run.sched_fifo: SCHED_FIFO priority of every thread of the process (0: normal scheduling); the clock
+    # above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
     FIFO_PRIORITY = 0
+
 
     def __init__(self, name: str, params: dict, ctx: Context):
         self.name, self.params, self.ctx = name, params, ctx
@@ -217,7 +218,8 @@ class ClockNode(NodeBase):
         ins = self.inputs()
         # every input is read from zenoh's channel by this thread: while it waits for a reply it blocks inside zenoh
         # (GIL released) and zenoh's receiving thread wakes it directly
-        boxes = {i.key: _Mailbox(rt.bus.inbox(f"hil/{ctx.run_id}/{i.key}", expect_type=i.mtype)) for i in ins}
+        boxes = {i.key: _Mailbox(rt.bus.inbox(busmod.sub_key(ctx.run_id, i.key, i.mtype), expect_type=i.mtype))
+                 for i in ins}
         held: dict[str, object] = {i.key: None for i in ins}
         from hil.runtime.wire import WireError
 
@@ -301,8 +303,11 @@ class ClockNode(NodeBase):
         pacer = clock.Pacer(ctx.exchange_period_s)
         if realtime:
             clock.lower_timer_slack()
-            if ctx.cfg["run"]["sched_fifo"]:   # every thread: zenoh's receiving thread is on the exchange path too
-                rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
+        if ctx.cfg["run"]["sched_fifo"]:
+            # every thread: zenoh's receiving thread is on the exchange path too. Lockstep as well: the exchange is a
+            # serial chain clock -> TSA -> clock, and at normal priority the recorder and the off-loop nodes, which
+            # wake on the same messages, delay each link of it (docs/performance.md)
+            rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
         wd = threading.Thread(target=_watchdog, name="clock-watchdog", daemon=True)
         wd.start()
         try:
@@ -428,15 +433,16 @@ class Responder(NodeBase):
                     rt.bus.rejects.reject(WireError("handler", f"handler raised {type(e).__name__}: {e}"), item[0])
 
         pubs.update(rt.publishers(self.outputs()))
-        inboxes = [rt.bus.inbox(prefix + rel, expect_type=mtype) for rel, mtype in self.subscriptions().items()]
+        inboxes = [rt.bus.inbox(busmod.sub_key(self.ctx.run_id, rel, mtype), expect_type=mtype)
+                   for rel, mtype in self.subscriptions().items()]
         workers = [threading.Thread(target=_worker, args=(ib,), name=f"inbox-{j}", daemon=True)
                    for j, ib in enumerate(inboxes)]
         for th in workers:
             th.start()
         self.setup(rt)
-        if self.ctx.mode == "realtime" and self.ctx.cfg["run"]["sched_fifo"] and self.FIFO_PRIORITY > 0:
+        if self.ctx.cfg["run"]["sched_fifo"] and self.FIFO_PRIORITY > 0:
             # a node the clock waits for every exchange (TSA) is on the exchange path: real-time priority for its
-            # reader threads and zenoh's, below the clock's (DESIGN 3: SCHED_FIFO when permitted)
+            # reader threads and zenoh's, below the clock's (DESIGN 3: SCHED_FIFO when permitted), in both modes
             rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
         rt.declare_ready()
         rt.stats.state = "run"
@@ -500,6 +506,12 @@ def run_node(name: str, cfg: dict) -> int:
     from hil.runtime import registry
 
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
+    try:   # zenoh's own warnings (a link closed, a lease expired) into the node's log; RUST_LOG overrides the level
+        import zenoh
+
+        zenoh.init_log_from_env_or("warn")
+    except Exception:
+        pass
     if name not in cfg["nodes"]:  # a kind names its node when exactly one node has that kind (docker services)
         of_kind = [n for n, p in cfg["nodes"].items() if p["kind"] == name]
         if len(of_kind) != 1:
@@ -541,6 +553,7 @@ def run_node(name: str, cfg: dict) -> int:
         th.join(timeout=1.0)
         rt.stats.state = "stop"
         try:
+            rt.bus.tap_flush()   # the last exchange copies, before the final stats count them
             rt.publish_stats(final=True)
         except Exception:
             pass

@@ -26,7 +26,9 @@ def markdown() -> str:
     for name, mt in sorted(load_all_types().items()):
         if name.startswith("fixture_"):
             continue
-        lines += [f"### `{name}`", "", mt.doc.replace("|", "/"), "", "| field | kind | unit | range | required | meaning |",
+        doc = mt.doc.replace("|", "/") + (" **Exchange message** (key `.../@x/<signal>`, recorded from the tap)."
+                                           if mt.exchange else "")
+        lines += [f"### `{name}`", "", doc, "", "| field | kind | unit | range | required | meaning |",
                   "|---|---|---|---|---|---|"]
         for fname, f in mt.fields.items():
             kind = f.kind + (" shape [" + ", ".join("n" if d is None else str(d) for d in f.shape) + "]" if f.shape else "")

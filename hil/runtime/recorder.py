@@ -88,7 +88,8 @@ class McapRecorder:
 
     def write(self, key: str, payload: bytes, recv_ns: int) -> None:
         """Record one sample. Only the header is checked here (the type picks the channel and its schema): the
-        recorder keeps up with the bus; consumers validate bodies."""
+        recorder keeps up with the bus; consumers validate bodies. A tap (a node's exchange messages in one batch)
+        is recorded as the messages it holds, each on hil/<run>/<node>/<signal>."""
         try:
             obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
             mtype, pub_ns, seq, t_s = obj["type"], obj["wall_ns"], obj["seq"], obj["t_s"]
@@ -99,6 +100,20 @@ class McapRecorder:
         except Exception:  # anything undecodable: recorded as sent, on a channel without schema
             mtype, pub_ns, seq = None, recv_ns, 0
             self.invalid += 1
+        if mtype == "tap":
+            try:
+                body = wire.decode(payload, expect_type="tap").body
+                sigs = body["signals"].split(",") if body["signals"] else []
+                if len(sigs) != len(body["payloads"]):
+                    raise wire.WireError("bad_shape", f"{len(sigs)} signals for {len(body['payloads'])} payloads")
+            except wire.WireError:
+                mtype = None   # a broken tap: recorded as sent, without schema (below)
+                self.invalid += 1
+            else:
+                base = key.rsplit("/", 1)[0]            # hil/<run>/<node>
+                for sig, data in zip(sigs, body["payloads"]):
+                    self.write(f"{base}/{sig}", data, recv_ns)
+                return
         cid = self._channel(key, mtype)
         self._w.add_message(channel_id=cid, log_time=recv_ns, data=payload, publish_time=max(0, pub_ns),
                             sequence=seq & 0xFFFFFFFF)
@@ -126,6 +141,9 @@ class RecorderNode(NodeBase):
                                "full, the publishers wait (BLOCK), nothing is dropped", lo=16, hi=1 << 24),
         "drain_s": Spec(float, 0.5, "after the run is over, keep recording this long for messages in flight [s]",
                         lo=0.0, hi=60.0),
+        "poll_s": Spec(float, 0.002, "with nothing queued, the recorder sleeps this long and then takes everything that "
+                       "arrived (one wake-up per poll, not per message: it leaves the CPU to the exchange loop); "
+                       "log_time is when a message was taken, within poll_s of its arrival [s]", lo=0.0002, hi=0.1),
     }
 
     def run(self, rt) -> None:
@@ -162,44 +180,37 @@ class RecorderNode(NodeBase):
                 (alive.add if up else alive.discard)(name)
 
         rt.bus.watch_alive(_alive)
-        waker_done = threading.Event()
-
-        def _waker():  # the main thread blocks on the channel: wake it to check the end of the run
-            while not waker_done.wait(0.02):
-                inbox.wake()
-
-        th = threading.Thread(target=_waker, name="recorder-waker", daemon=True)
-        th.start()
         rt.declare_ready()
         rt.stats.state = "run"
         end_at = None
         write, get, stats = self.rec.write, inbox.get, rt.stats
-        try:
-            while True:
-                # the end of the run is checked only with the channel empty (wake samples queue behind a backlog)
-                item = get(False) or get(True) or get(False)
-                if item is not None:
-                    write(*item)
-                    stats.steps += 1
-                    stats.t_s = self.rec.last_t_s
-                    continue
-                now = time.monotonic()
-                if end_at is None:
-                    if rt.stop.is_set():
+        poll_s = self.params["poll_s"]
+        while True:
+            # everything queued is written, then the recorder sleeps poll_s: at 2-3 messages per exchange a blocking
+            # take would wake this process for every one of them, on the cores the exchange loop needs
+            item = get(False)
+            if item is not None:
+                write(*item)
+                stats.steps += 1
+                stats.t_s = self.rec.last_t_s
+                continue
+            # the end of the run is checked only with the channel empty
+            now = time.monotonic()
+            if end_at is None:
+                if rt.stop.is_set():
+                    end_at = now + self.params["drain_s"]
+                elif rt.run_over.is_set():
+                    with lock:
+                        others = alive - {self.name}
+                    if not others:
                         end_at = now + self.params["drain_s"]
-                    elif rt.run_over.is_set():
-                        with lock:
-                            others = alive - {self.name}
-                        if not others:
-                            end_at = now + self.params["drain_s"]
-                        elif not hasattr(self, "_wait_others"):
-                            self._wait_others = now + 10.0
-                        elif now > self._wait_others:
-                            end_at = now
-                elif now >= end_at:
-                    break
-        finally:
-            waker_done.set()
+                    elif not hasattr(self, "_wait_others"):
+                        self._wait_others = now + 10.0
+                    elif now > self._wait_others:
+                        end_at = now
+            elif now >= end_at:
+                break
+            time.sleep(poll_s)
 
     def close(self) -> None:
         rec = getattr(self, "rec", None)

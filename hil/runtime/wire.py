@@ -57,7 +57,8 @@ class WireError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    """One body field. kind: f64 | i64 | str | bool | f64[] | map; unit: SI/pu unit string ('' if none).
+    """One body field. kind: f64 | i64 | str | bool | f64[] | bin[] (list of byte strings) | map; unit: SI/pu unit
+    string ('' if none).
 
     shape: for f64[] fields, a tuple of ints or None (any length) per dimension.
     lo/hi: optional physical range (inclusive); decode rejects values outside it with 'out_of_range'.
@@ -80,6 +81,10 @@ class MessageType:
     name: str
     fields: dict[str, Field]
     doc: str = ""
+    # sent every exchange between two loop nodes: on the bus under the verbatim chunk @x (hil/<run>/<node>/@x/<signal>,
+    # which the wildcard subscriptions of the recorder and viewer do not match), recorded from the publisher's tap
+    # batches (hil.runtime.bus, docs/protocol.md)
+    exchange: bool = False
 
     def json_schema(self) -> dict:
         """JSON schema of the whole message (header + body), with units, for MCAP channels."""
@@ -87,6 +92,8 @@ class MessageType:
         for name, f in self.fields.items():
             if f.kind == "f64[]":
                 p = {"type": "object", "description": "typed array {dtype '<f8', shape, data}", "x-shape": list(f.shape or ())}
+            elif f.kind == "bin[]":
+                p = {"type": "array", "items": {"type": "string", "contentEncoding": "binary"}}
             elif f.kind == "map":
                 p = {"type": "object"}
             else:
@@ -223,8 +230,8 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
         ash = arr.shape
         if len(ash) != len(fs) or any(s is not None and s != a for s, a in zip(fs, ash)):
             raise WireError("bad_shape", f"{name}: shape {arr.shape} does not match {f.shape}")
-    if f.finite and not np.isfinite(arr).all():
-        raise WireError("non_finite", f"{name}: NaN or infinity in array")
+    if f.finite and not (all(map(math.isfinite, arr.ravel().tolist())) if arr.size <= 64 else np.isfinite(arr).all()):
+        raise WireError("non_finite", f"{name}: NaN or infinity in array")   # (small arrays: cheaper in Python)
     return arr
 
 
@@ -258,6 +265,10 @@ def _check_value(name: str, raw, f: Field):
         return raw
     elif k == "f64[]":
         return _decode_array(name, raw, f)
+    elif k == "bin[]":
+        if type(raw) is not list or not all(type(x) is bytes for x in raw):
+            raise WireError("bad_type", f"{name}: expected a list of byte strings")
+        return raw
     elif k == "map":
         if not isinstance(raw, dict) or not all(isinstance(kk, str) for kk in raw):
             raise WireError("bad_type", f"{name}: expected a map with string keys")

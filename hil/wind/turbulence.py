@@ -123,6 +123,12 @@ class KaimalTurbulence:
 
     def fluctuation_mps(self, t_s):
         """u'(t), linear interpolation on the periodic record (scalar or array)."""
+        if isinstance(t_s, (float, int)):   # the EMT node's call every exchange: the same arithmetic on floats
+            x = (float(t_s) / self.dt_s) % self.n
+            fl = math.floor(x)
+            i0 = fl % self.n
+            frac = x - fl
+            return float(self.u_mps[i0] * (1.0 - frac) + self.u_mps[(i0 + 1) % self.n] * frac)
         t = np.asarray(t_s, dtype=float)
         x = np.mod(t / self.dt_s, self.n)
         i0 = np.floor(x).astype(int) % self.n

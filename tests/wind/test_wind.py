@@ -218,3 +218,16 @@ def test_rotor_effective_sigma_follows_the_filtered_spectrum_exactly():
     expect = 2.696 * np.sqrt(np.sum(s * rotor_admittance_sq(fk, 15.0, 71.0)) / np.sum(s))
     assert tb.record_sigma_mps == pytest.approx(expect, rel=1e-9)
     assert 1.9 < tb.record_sigma_mps < 2.1   # 2.01 m/s over 10 min (1.84 m/s on the 120 s record of Kundur)
+
+
+def test_scalar_and_array_interpolation_are_bit_identical():
+    # the EMT node calls fluctuation_mps with one float per exchange (a float fast path); it must give exactly the
+    # values of the array path, or lockstep runs would depend on how the wind was sampled
+    from hil.wind.turbulence import KaimalTurbulence
+
+    k = KaimalTurbulence(14.0, seed=3, duration_s=120.0, dt_s=0.05, rotor_diameter_m=82.0)
+    rng = np.random.default_rng(1)
+    t = np.concatenate([np.arange(0.0, 130.0, 0.001), rng.uniform(0.0, 1e4, 5000), [0.0, 119.99999, 120.0]])
+    scalar = np.array([k.fluctuation_mps(float(x)) for x in t])
+    assert np.array_equal(scalar, k.fluctuation_mps(t))
+    assert isinstance(k.fluctuation_mps(3.2), float)
