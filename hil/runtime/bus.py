@@ -54,7 +54,7 @@ def sub_key(run: str, rel: str, mtype: str | None) -> str:
 
 def logical_key(k: str) -> str:
     """hil/<run>/<node>/@x/<signal> -> hil/<run>/<node>/<signal> (the name the recording and the stats use)."""
-    return k.replace(f"/{EXCHANGE_CHUNK}/", "/", 1) if f"/{EXCHANGE_CHUNK}/" in k else k
+    return k.replace(f"/{EXCHANGE_CHUNK}/", "/", 1)
 
 
 def alive_key(run: str, node: str = "*") -> str:

@@ -142,7 +142,6 @@ class NodeBase:
     # above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
     FIFO_PRIORITY = 0
 
-
     def __init__(self, name: str, params: dict, ctx: Context):
         self.name, self.params, self.ctx = name, params, ctx
 
