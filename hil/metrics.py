@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from hil.runtime import mcapio
+from hil.runtime import integrity, mcapio
 
 OMEGA_LIMIT_PU = 1.25
 RATED_OMEGA_PU = 1.2
@@ -124,8 +124,14 @@ def metrics(path) -> dict:
     final: dict[str, dict] = {}
     machines: list[tuple[float, np.ndarray]] = []
     controller = None
+    try:
+        run_id = mcapio.run_metadata(path).get("run_id")
+    except mcapio.RecordingError:
+        run_id = None
     for topic, _, msg in mcapio.iter_messages(path):
         parts = topic.split("/")
+        if (run_id and msg.run != run_id) or (len(parts) > 2 and msg.src != parts[2]):
+            continue   # another run's or a rogue sender's message (recorded as it came): not this run's figures
         if msg.type == "turbine":
             d = turb.setdefault(parts[-1], {"k": [], "t_s": []})
             d["k"].append(msg.k)
@@ -147,8 +153,10 @@ def metrics(path) -> dict:
     except (mcapio.RecordingError, KeyError):
         cfg = {}
     windows = fault_windows(events)
+    chk = integrity.check(path)
     out: dict = {"recording": str(path), "controller": controller, "turbines": {}, "fault_windows_s": windows,
-                 "timing": {}}
+                 "timing": {}, "integrity": {"ok": chk.ok, "problems": chk.problems,
+                                             "timing": (chk.verdict or {}).get("timing", {})}}
     for w, d in sorted(turb.items()):
         t = np.asarray(d["t_s"])
         b = {f: np.asarray(v, float) for f, v in d.items() if f not in ("k", "t_s")}
@@ -174,6 +182,7 @@ def metrics(path) -> dict:
 
 def cmd_metrics(args) -> int:
     try:
+        integrity.require(args.file, force=getattr(args, "force", False), what="hil metrics")
         res = metrics(args.file)
     except mcapio.RecordingError as e:
         print(f"hil metrics: {e}", file=sys.stderr)
@@ -188,4 +197,10 @@ def cmd_metrics(args) -> int:
         print(f"  timing {n}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in st.items()))
     for k, v in res.get("sync_machines", {}).items():
         print(f"  {k}: zeta {v['zeta']:.3f} at {v['f_hz']:.3f} Hz")
+    tv = res["integrity"]["timing"]
+    if tv and not tv.get("within_bounds", True):
+        print(f"  OUTSIDE ITS TIMING BOUNDS: {tv['deadline_miss_pct']:.3f} % deadline misses (bound "
+              f"{tv['max_deadline_miss_pct']} %), {tv['stale_pct']:.3f} % stale inputs (bound {tv['max_stale_pct']} %)")
+    for p in res["integrity"]["problems"]:
+        print(f"  FLAGGED: {p}")
     return 0

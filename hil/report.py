@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import metrics as metmod
-from hil.runtime import mcapio
+from hil.runtime import integrity, mcapio
 
 QUANTITIES = [  # (file stem, y label, series key)
     ("active_power", "active power [MW]", "p_e_mw"),
@@ -187,6 +187,8 @@ def cmd_report(args) -> int:
         print("hil report: give recordings, or --config CONFIG to run the controllers", file=sys.stderr)
         return 2
     try:
+        for path in paths:
+            integrity.require(path, force=getattr(args, "force", False), what="hil report")
         res = report(paths, args.out)
     except mcapio.RecordingError as e:
         print(f"hil report: {e}", file=sys.stderr)

@@ -68,6 +68,41 @@ class ControllerNode(Responder):
         except ValueError as e:
             raise ConfigError(f"{source}: [{section}] params: {e}") from None
 
+    @classmethod
+    def check_run(cls, name, params, cfg, source):
+        """`emt` names the clock; with the EMT node as clock: turbines = its study area's, and the algorithm's sample
+        time ts_s = the period of the measurements (controller_period_steps x run.exchange_period_s)."""
+        from hil.runtime.config import node_ref
+
+        section = f"{source}: [nodes.{name}]"
+        emt = node_ref(cfg, source, f"nodes.{name}", "emt", params["emt"], clock=True)
+        if emt["kind"] != "emt":
+            return      # another clock (hil regress's replay, a test plant): its turbines and period are its own
+        from nodes.emt import load_study_area
+
+        wtgs = [t["name"] for t in load_study_area(emt).get("turbines", [])]
+        extra = [w for w in params["turbines"] if w not in wtgs]
+        if extra:
+            raise ConfigError(f"{section} turbines = {params['turbines']}: {extra[0]!r} is not a turbine of the study "
+                              f"area of [nodes.{params['emt']}] (turbines: {wtgs}); fix: turbines = {wtgs}")
+        missing = [w for w in wtgs if w not in params["turbines"]]
+        if missing and emt["controller"] == name:
+            raise ConfigError(f"{section} turbines = {params['turbines']}: turbine {missing[0]!r} of "
+                              f"[nodes.{params['emt']}] has no controller, and the EMT node waits for a pitch command "
+                              f"of every turbine from it; fix: turbines = {wtgs}")
+        if params["controller"] == "none":
+            return
+        ts = build_controller(params["controller"], cls.algorithm_params(params)).ts_s
+        steps, tx = emt["controller_period_steps"], cfg["run"]["exchange_period_s"]
+        if abs(ts - steps * tx) > 1e-9 * steps * tx:
+            n = round(ts / tx)
+            ok = n >= 1 and abs(n * tx - ts) <= 1e-9 * ts
+            alt = f" or nodes.{params['emt']}.controller_period_steps = {n}" if ok else ""
+            raise ConfigError(f"{section} params ts_s = {ts!r}: the algorithm's sample time differs from the period "
+                              f"of its measurements, [nodes.{params['emt']}] controller_period_steps x "
+                              f"run.exchange_period_s = {steps} x {tx!r} = {steps * tx:.6g} s (its discrete "
+                              f"dynamics would be wrong); fix: set nodes.{name}.params.ts_s = {steps * tx:.6g}{alt}")
+
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
         algo = self.algorithm_params(params)
@@ -75,6 +110,11 @@ class ControllerNode(Responder):
 
     def subscriptions(self):
         return {f"{self.params['emt']}/turbine/{w}": "turbine" for w in self.params["turbines"]}
+
+    def stream_period(self, rel):
+        """The turbine measurements come every controller_period_steps of the EMT node (None: another clock kind,
+        e.g. `hil regress`'s replay, whose period the recording sets: not gated)."""
+        return self.ctx.nodes.get(self.params["emt"], {}).get("controller_period_steps")
 
     def outputs(self):
         out = {}

@@ -28,13 +28,23 @@ def cache_path(params: dict) -> Path:
     return Path(params["cache_dir"]) / f"{Path(params['reduce_config']).stem}-{h}.equivalent.json"
 
 
-def check(params: dict, source: str, section: str) -> None:
+def check(params: dict, source: str, section: str) -> dict:
+    """The file checks of a TSA/FDNE node; returns what its equivalent has at the boundary (hil.reduce.config.declared:
+    the reduction config and the case's topology, nothing built)."""
+    from hil.reduce.config import declared
+
     if params["equivalent"]:
         if not Path(params["equivalent"]).exists():
             raise ConfigError(f"{source}: [{section}] equivalent = {params['equivalent']!r}: no such file; fix: run "
                               f"`hil reduce CONFIG --out {params['equivalent']}` or set equivalent = '' to build it")
     elif not Path(params["reduce_config"]).exists():
-        raise ConfigError(f"{source}: [{section}] reduce_config = {params['reduce_config']!r}: no such file")
+        raise ConfigError(f"{source}: [{section}] reduce_config = {params['reduce_config']!r}: no such file; fix: "
+                          "give a reduction config, e.g. configs/reduce/kundur.toml")
+    try:
+        return declared(params["reduce_config"], params["equivalent"])
+    except (OSError, ValueError) as e:    # ReductionError, EquivalentError, CaseError
+        key = "equivalent" if params["equivalent"] else "reduce_config"
+        raise ConfigError(f"{source}: [{section}] {key} = {params[key]!r}: {e}") from None
 
 
 def load(params: dict, log=print):

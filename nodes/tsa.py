@@ -39,11 +39,57 @@ class TsaNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
-        equivalent_cache.check(params, source, section)
+        import math
+
+        keys_of = {"fault": {"type", "t_s", "bus", "r_pu", "x_pu", "duration_s"}, "clear_fault": {"type", "t_s", "bus"},
+                   "load_step": {"type", "t_s", "bus", "dp_mw", "dq_mvar", "model"}}
+        eq = equivalent_cache.check(params, source, section)
         for i, ev in enumerate(params["events"]):
-            if ev.get("type") not in ("fault", "clear_fault", "load_step") or "t_s" not in ev:
-                raise ConfigError(f"{source}: [{section}] events[{i}] = {ev}: needs t_s and type 'fault', "
-                                  "'clear_fault' or 'load_step'")
+            w = f"{source}: [{section}] events[{i}]"
+            if ev.get("type") not in keys_of or "t_s" not in ev:
+                raise ConfigError(f"{w} = {ev}: needs t_s and type 'fault', 'clear_fault' or 'load_step'; fix: e.g. "
+                                  "{ t_s = 13.0, type = 'fault', bus = 8, duration_s = 0.1 }")
+            extra = sorted(set(ev) - keys_of[ev["type"]])
+            if extra:
+                raise ConfigError(f"{w}.{extra[0]}: unknown key for a {ev['type']} event; fix: use "
+                                  f"{sorted(keys_of[ev['type']])}")
+            for key, strict in (("t_s", False), ("r_pu", False), ("x_pu", False), ("duration_s", True),
+                                ("dp_mw", None), ("dq_mvar", None)):
+                if key not in ev:
+                    continue
+                v = ev[key]
+                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                if not ok or (strict is True and v <= 0) or (strict is False and v < 0):
+                    need = {True: "a number > 0", False: "a number >= 0", None: "a finite number"}[strict]
+                    raise ConfigError(f"{w}.{key} = {v!r}: must be {need}; fix: e.g. {key} = "
+                                      f"{ {'t_s': 13.0, 'duration_s': 0.1}.get(key, 0.0)}")
+            if ev.get("model", "z") not in ("z", "i"):
+                raise ConfigError(f"{w}.model = {ev['model']!r}: not allowed (allowed: 'z' constant impedance, 'i' "
+                                  "constant current); fix: use one of them")
+            if "bus" not in ev:
+                if ev["type"] != "clear_fault":
+                    raise ConfigError(f"{w} = {ev}: needs bus (a retained bus of the equivalent, {eq['retained']}); "
+                                      "fix: add bus = ...")
+                continue
+            b = ev["bus"]
+            if eq["buses"] is not None and b not in eq["buses"]:
+                raise ConfigError(f"{w}.bus = {b!r}: not a bus of case {eq['case']!r} (buses: {eq['buses']}); fix: "
+                                  f"use a retained bus {eq['retained']}")
+            if b in eq["boundary"] or b in eq["study"]:
+                raise ConfigError(f"{w}.bus = {b!r}: a {'boundary' if b in eq['boundary'] else 'study-area'} bus, "
+                                  "whose voltage the EMT node computes; fix: apply it in the study area ([nodes.emt] "
+                                  "events on a study_area fault), or fault a retained external bus "
+                                  f"{eq['retained']}")
+            if b not in eq["retained"]:
+                raise ConfigError(f"{w}.bus = {b!r}: not retained in the equivalent ({eq['where']}: retained buses "
+                                  f"{eq['retained']}), Kron reduction eliminates it; fix: fault a retained bus, or add "
+                                  f"{b} to [retained] buses of the reduction config")
+
+    @classmethod
+    def check_run(cls, name, params, cfg, source):
+        from hil.runtime.config import node_ref
+
+        node_ref(cfg, source, f"nodes.{name}", "emt", params["emt"], clock=True)
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
@@ -76,14 +122,22 @@ class TsaNode(Responder):
     def subscriptions(self):
         return {f"{self.params['emt']}/boundary": "boundary"}
 
+    def stream_period(self, rel):
+        """The boundary phasors come every exchange."""
+        return 1
+
     def outputs(self):
         return {"norton": Output("norton", "loop"), "machines": Output("tsa_machines"), "buses": Output("tsa_buses"),
                 "event": Output("event")}
 
     def handle(self, key, msg):
+        # every check before any state changes (events, the integration): a refused message leaves the TSA as it was
         vb = cplx(msg.body["v_pu"])
         if vb.size != len(self.boundary):
             raise ValueError(f"{vb.size} boundary phasors, the equivalent has {len(self.boundary)} ({self.boundary})")
+        ib = cplx(msg.body["i_pu"]) if self.params["interface"] == "current" else None
+        if ib is not None and ib.size != len(self.boundary):
+            raise ValueError(f"{ib.size} boundary currents, the equivalent has {len(self.boundary)} ({self.boundary})")
         out = {}
         texts = []
         while self.events and self.events[0]["t_s"] <= msg.t_s + 1e-9:
@@ -92,9 +146,6 @@ class TsaNode(Responder):
             texts.append(f"{ev['type']} at bus {ev.get('bus')} (t = {msg.t_s:.4f} s)")
             code = {"fault": "fault_applied", "clear_fault": "fault_cleared"}.get(ev["type"], ev["type"])
             out["event"] = {"level": "info", "code": code, "text": "; ".join(texts)}
-        ib = cplx(msg.body["i_pu"]) if self.params["interface"] == "current" else None
-        if ib is not None and ib.size != len(self.boundary):
-            raise ValueError(f"{ib.size} boundary currents, the equivalent has {len(self.boundary)} ({self.boundary})")
         publish = msg.k % self.params["publish_every"] == 0   # machine and bus states: only then
         res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib, result=publish)
         out["norton"] = {"i_norton_pu": rows(self.tsa.norton_now())}

@@ -84,6 +84,112 @@ def _cplx(v) -> complex:
     return complex(v)
 
 
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_config(config: dict) -> list[str]:
+    """Cheap check of a StudyArea config before anything is built (no network, no numerics): keys, names, the
+    references between items and the buses they name. Returns the study area's bus names; raises ValueError
+    "key = value: what is wrong; fix: ..." with the key relative to the config (e.g. faults[0].bus).
+
+    Buses (as StudyArea creates them): the boundaries; per turbine its `<name>.lv` bus, the `<name>.x<i>` buses
+    between its transformers and its pcc_bus (default `<name>.pcc`); both ends of stand-alone transformers and of
+    lines. Loads, sources, faults and meters must name one of them."""
+    if not isinstance(config, dict):
+        raise ValueError(f"= {config!r}: must be a table; fix: see docs/emt.md")
+    bad = sorted(set(config) - TOP_KEYS)
+    if bad:
+        raise ValueError(f"{bad[0]}: unknown key; fix: use one of {sorted(TOP_KEYS)}")
+    dt = config.get("dt_s", 50e-6)
+    if not (_is_num(dt) and 0 < dt <= 1e-3):
+        raise ValueError(f"dt_s = {dt!r}: the EMT time step must be a number in (0, 1e-3] s; fix: e.g. dt_s = 50e-6")
+
+    def items(key, allowed):
+        v = config.get(key, [])
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise ValueError(f"{key} = {v!r}: must be a list of tables; fix: see docs/emt.md")
+        for i, x in enumerate(v):
+            bad = sorted(set(x) - allowed)
+            if bad:
+                raise ValueError(f"{key}[{i}].{bad[0]}: unknown key; fix: use one of {sorted(allowed)}")
+        return v
+
+    def name(x, key, taken):
+        n = x.get("name")
+        if not isinstance(n, str) or not n or n in taken:
+            raise ValueError(f"{key}.name = {n!r}: " + ("used twice" if n in taken else "a name (string) is required")
+                             + "; fix: give every item its own name")
+        taken.append(n)
+        return n
+
+    buses: list[str] = []
+
+    def add(b, key):
+        if not isinstance(b, str) or not b:
+            raise ValueError(f"{key} = {b!r}: a bus name (string) is required; fix: e.g. \"PCC\"")
+        if b not in buses:
+            buses.append(b)
+
+    def known(b, key):
+        if b not in buses:
+            raise ValueError(f"{key} = {b!r}: not a bus of the study area (buses: {', '.join(buses)}); fix: use one of "
+                             "them, or add the bus (a turbine's pcc_bus, a transformer's or a line's from/to)")
+
+    bnames: list[str] = []
+    bnds = items("boundaries", BOUNDARY_KEYS)
+    if not bnds:
+        raise ValueError("boundaries = []: the study area needs at least one boundary bus; fix: e.g. boundaries = "
+                         "[{name = \"B10\", kv = 230.0, equivalent = \"fdne\"}]")
+    for i, b in enumerate(bnds):
+        add(name(b, f"boundaries[{i}]", bnames), f"boundaries[{i}].name")
+        if not (_is_num(b.get("kv")) and b["kv"] > 0):
+            raise ValueError(f"boundaries[{i}].kv = {b.get('kv')!r}: the boundary's line-to-line voltage [kV] (> 0) "
+                             "is required; fix: e.g. kv = 230.0")
+        if b.get("equivalent", "thevenin") not in ("thevenin", "fdne"):
+            raise ValueError(f"boundaries[{i}].equivalent = {b['equivalent']!r}: not allowed (allowed: 'thevenin', "
+                             "'fdne'); fix: use one of them")
+    tnames: list[str] = []
+    for i, t in enumerate(items("turbines", TURBINE_KEYS)):
+        n = name(t, f"turbines[{i}]", tnames)
+        if t.get("boundary") not in bnames:
+            raise ValueError(f"turbines[{i}].boundary = {t.get('boundary')!r}: not a boundary of the study area "
+                             f"(boundaries: {', '.join(bnames)}); fix: use one of them")
+        xfs = t.get("transformers")
+        if not isinstance(xfs, list) or not xfs or not all(isinstance(x, dict) for x in xfs):
+            raise ValueError(f"turbines[{i}].transformers = {xfs!r}: at least one transformer (0.69 kV -> PCC) is "
+                             "required; fix: e.g. [{s_mva = 250.0, v1_kv = 0.69, v2_kv = 230.0, x_pu = 0.12}]")
+        add(f"{n}.lv", f"turbines[{i}].name")
+        for j in range(1, len(xfs)):
+            add(f"{n}.x{j}", f"turbines[{i}].name")
+        add(t.get("pcc_bus", f"{n}.pcc"), f"turbines[{i}].pcc_bus")
+    for key, allowed in (("transformers", XFMR_KEYS), ("lines", LINE_KEYS)):
+        for i, x in enumerate(items(key, allowed)):
+            add(x.get("from"), f"{key}[{i}].from")
+            add(x.get("to"), f"{key}[{i}].to")
+    for key, allowed in (("loads", LOAD_KEYS), ("sources", SOURCE_KEYS)):
+        for i, x in enumerate(items(key, allowed)):
+            known(x.get("bus"), f"{key}[{i}].bus")
+    fnames: list[str] = []
+    for i, f in enumerate(items("faults", FAULT_KEYS)):
+        name(f, f"faults[{i}]", fnames)
+        known(f.get("bus"), f"faults[{i}].bus")
+        kind = f.get("kind", "3ph")
+        if kind not in ("3ph", "1ph"):
+            raise ValueError(f"faults[{i}].kind = {kind!r}: not allowed (allowed: '3ph', '1ph'); fix: use one of them")
+        if kind == "1ph" and f.get("phase", "a") not in ("a", "b", "c"):
+            raise ValueError(f"faults[{i}].phase = {f['phase']!r}: not allowed (allowed: 'a', 'b', 'c')")
+        if "r_ohm" in f and not (_is_num(f["r_ohm"]) and f["r_ohm"] >= 0):
+            raise ValueError(f"faults[{i}].r_ohm = {f['r_ohm']!r}: the fault resistance must be a number >= 0 ohm; "
+                             "fix: e.g. r_ohm = 0.5")
+    meters = config.get("meters", [])
+    if not isinstance(meters, list):
+        raise ValueError(f"meters = {meters!r}: must be a list of bus names; fix: e.g. meters = [\"PCC\"]")
+    for i, m in enumerate(meters):
+        known(m, f"meters[{i}]")
+    return buses
+
+
 class StudyArea:
     """EMT study area (see module doc). `advance_exchange(inputs)` advances exchange_steps steps of dt_s."""
 

@@ -20,6 +20,7 @@ from hil.runtime import wire
 ENV_CONNECT = "HIL_ZENOH_CONNECT"
 ENV_LOWLATENCY = "HIL_ZENOH_LOWLATENCY"   # "1": [bus] lowlatency for this process (docker, external nodes)
 DEFAULT_ROUTER_PORT = 7447
+DEFAULT_LEASE_MS = 60000   # [bus] lease_ms: how long a stalled process keeps its links (docs/architecture.md)
 
 
 def key(run: str, node: str, signal: str) -> str:
@@ -78,7 +79,7 @@ def lowlatency(bus_cfg: dict) -> bool:
 
 
 def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None) -> zenoh.Config:
-    """Build a zenoh config: mode, endpoints, multicast scouting (off by default), a short lease."""
+    """Build a zenoh config: mode, endpoints, multicast scouting (off by default), lease and BLOCK wait."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode or bus_cfg.get("mode", "peer")))
     eps = connect_endpoints(bus_cfg)
@@ -98,9 +99,14 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
         # every session of the run (zenoh refuses links between sessions that disagree)
         conf.insert_json5("transport/unicast/lowlatency", "true")
         conf.insert_json5("transport/unicast/qos/enabled", "false")
-    lease = int(bus_cfg.get("lease_ms", 1000))
+    # slowness is not loss: a process stopped for seconds (SIGSTOP, a page-out, a loaded machine) keeps its links and
+    # its liveliness token for lease_ms, and a publisher blocked by a slow subscriber (BLOCK) waits as long before
+    # zenoh closes the link (its default is 5 s, then the messages are gone); a process that dies is seen at once
+    # anyway, its sockets close
+    lease = int(bus_cfg.get("lease_ms", DEFAULT_LEASE_MS))
     conf.insert_json5("transport/link/tx/lease", str(lease))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
+    conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", str(lease * 1000))
     return conf
 
 

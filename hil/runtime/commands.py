@@ -68,7 +68,13 @@ def cmd_router(args) -> int:
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
-    bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop, users_file=args.users or "", acl_file=args.acl or "")
+    try:
+        bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop,
+                       users_file=args.users or "", acl_file=args.acl or "")
+    except Exception as e:   # zenoh.ZError: the endpoint is taken or not this host's
+        print(f"hil router: ERROR cannot open a router on {', '.join(args.listen)}: {e}; fix: another endpoint "
+              "(--listen tcp/127.0.0.1:0 picks a free port)", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -170,7 +176,8 @@ def register(sub):
     p = sub.add_parser("router", help="the embedded zenoh router (a zenoh-python session in router mode)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable")
-    p.add_argument("--lease-ms", type=int, default=1000, help="link lease [ms]")
+    p.add_argument("--lease-ms", type=int, default=60000,   # bus.DEFAULT_LEASE_MS (no zenoh import here)
+                   help="link lease [ms] (a stalled peer keeps its link this long; a dead one is seen at once)")
     p.add_argument("--users", metavar="FILE", help="authenticate sessions: `user:password` lines (zenoh usrpwd)")
     p.add_argument("--acl", metavar="FILE.json5", help="enforce this zenoh access_control config")
     p.add_argument("--lowlatency", action="store_true", help="zenoh's low-latency transport, QoS off ([bus] lowlatency: "
@@ -191,6 +198,8 @@ def register(sub):
     p.add_argument("--run-id", help="publish under this run id instead of the recorded one")
     p.add_argument("--connect", help="zenoh endpoint (default HIL_ZENOH_CONNECT or tcp/127.0.0.1:7447)")
     p.add_argument("--json", action="store_true", help="print the timing figures as one JSON object")
+    p.add_argument("--force", action="store_true", help="read a recording that is unfinished, has gaps or misses "
+                   "messages anyway (flagged); without it such a recording is refused (hil.runtime.integrity)")
     p.set_defaults(func=lambda a: __import__("hil.runtime.replay", fromlist=["x"]).cmd_replay(a))
 
     p = sub.add_parser("regress", help="replay a recording's measurements into a controller under test, compare commands")
@@ -200,6 +209,8 @@ def register(sub):
                    help="override, e.g. nodes.controller.params.kp_fallback=20")
     p.add_argument("--out", default="recordings/regress", help="folder for the new recording and the figure")
     p.add_argument("--json", action="store_true", help="print the comparison as one JSON object")
+    p.add_argument("--force", action="store_true", help="read a recording that is unfinished, has gaps or misses "
+                   "messages anyway (flagged); without it such a recording is refused (hil.runtime.integrity)")
     p.set_defaults(func=lambda a: __import__("hil.runtime.regress", fromlist=["x"]).cmd_regress(a))
 
     p = sub.add_parser("view", help="rerun views: convert a recording to .rrd, or watch a run live")
@@ -214,6 +225,8 @@ def register(sub):
     p = sub.add_parser("metrics", help="the paper's comparison figures per turbine and the timing figures of a run")
     p.add_argument("file", help="recording (MCAP)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--force", action="store_true", help="read a recording that is unfinished, has gaps or misses "
+                   "messages anyway (flagged); without it such a recording is refused (hil.runtime.integrity)")
     p.set_defaults(func=lambda a: __import__("hil.metrics", fromlist=["x"]).cmd_metrics(a))
 
     p = sub.add_parser("report", help="compare pitch controllers: the paper's figures and a metrics table")
@@ -224,6 +237,8 @@ def register(sub):
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="with --config: override run.mode")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="with --config: config overrides")
     p.add_argument("--out", required=True, help="output folder (report.md, PNG figures, metrics.json)")
+    p.add_argument("--force", action="store_true", help="read a recording that is unfinished, has gaps or misses "
+                   "messages anyway (flagged); without it such a recording is refused (hil.runtime.integrity)")
     p.set_defaults(func=lambda a: __import__("hil.report", fromlist=["x"]).cmd_report(a))
 
     p = sub.add_parser("status", help="the nodes of a run alive on the bus (health checks)")

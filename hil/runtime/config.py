@@ -43,13 +43,20 @@ RUN_SPEC = {
     "seed": Spec(int, 0, "random seed of every stochastic part (noise, turbulence)", lo=0, hi=2**63 - 1),
     "record": Spec(str, "", "MCAP file to record every message to ('' = no recording)"),
     "start_timeout_s": Spec(float, 30.0, "how long the clock node waits for the other nodes to be alive [s]", lo=0.1, hi=3600),
-    "reply_timeout_s": Spec(float, 10.0, "lockstep: how long to wait for one reply before holding the input [s]",
-                            lo=0.01, hi=3600),
-    "max_reply_timeouts": Spec(int, 3, "lockstep: a node silent for this many due replies in a row ends the run",
-                               lo=1, hi=1000000),
+    "reply_timeout_s": Spec(float, 10.0, "lockstep: the clock waits for every reply of a live node as long as it "
+                            "takes (never holds an input); every this many seconds of one wait it says whom it waits "
+                            "for (event 'waiting') [s]", lo=0.01, hi=3600),
+    "max_reply_timeouts": Spec(int, 0, "lockstep: end the run when one reply of a live node has not come after this "
+                               "many reply_timeout_s (0: wait as long as it takes)", lo=0, hi=1000000),
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),
-    "keep_going": Spec(bool, False, "a node other than the clock that dies does not end the run (the clock holds its "
-                       "inputs, the EMT node falls back); the launcher still names it and exits non-zero at the end"),
+    "keep_going": Spec(bool, False, "degraded continuation: a node other than the clock that dies does not end the "
+                       "run (the clock holds its inputs, the EMT node falls back; in lockstep the run is marked not "
+                       "deterministic from that step); the launcher still names it and exits non-zero at the end"),
+    "max_deadline_miss_pct": Spec(float, 0.1, "realtime: declared bound on deadline misses [% of steps]; a run "
+                                  "beyond it says so (summary, `hil metrics`, the recording's completeness record)",
+                                  lo=0.0, hi=100.0),
+    "max_stale_pct": Spec(float, 1.0, "realtime: declared bound on stale inputs [% of steps], flagged like "
+                          "max_deadline_miss_pct", lo=0.0, hi=100.0),
     "sched_fifo": Spec(bool, True, "both modes: SCHED_FIFO when permitted for every thread of the clock node "
                        "(priority 20), of the node it waits for every exchange (TSA, 10) and of the FDNE and "
                        "controller nodes (5); recorder and viewer stay normal (docs/architecture.md)"),
@@ -62,7 +69,9 @@ BUS_SPEC = {
     "listen": Spec(list, [], "zenoh endpoints the nodes listen on (peer mode)", item=str),
     "router_listen": Spec(str, "tcp/127.0.0.1:0", "endpoint of the launcher's embedded router (port 0 = a free port)"),
     "multicast_scouting": Spec(bool, False, "zenoh multicast scouting (off: explicit endpoints only)"),
-    "lease_ms": Spec(int, 1000, "zenoh link lease [ms]: a hung node is seen as gone after this", lo=100, hi=60000),
+    "lease_ms": Spec(int, 60000, "zenoh link lease [ms]: a process stalled (stopped, paged out, starved) for less than "
+                     "this keeps its links and liveliness, and a publisher blocked by a slow subscriber waits as "
+                     "long; a process that dies is seen at once (its links close)", lo=100, hi=3600000),
     "users_file": Spec(str, "", "zenoh usrpwd authentication: `user:password` lines; every node logs in as its name "
                        "(configs/security/users.txt)"),
     "acl_file": Spec(str, "", "zenoh access control (JSON5) enforced by the launcher's router; nodes then run as "
@@ -125,6 +134,27 @@ def check_table(source: str, section: str, table: Any, specs: dict[str, Spec]) -
                 raise ConfigError(f"{source}: [{section}] {key} is required; {spec.doc}")
             out[key] = copy.deepcopy(spec.default)
     return out
+
+
+def node_ref(cfg: dict, source: str, section: str, key: str, value: str, kind: str = "", clock: bool = False) -> dict:
+    """For cross-node checks (NodeBase.check_run): the resolved table of the node that `[section] key = value` names.
+    ConfigError if no node of the config has that name, if `clock` and it is not the clock node, or if `kind` and it
+    is a node of another built-in kind (an 'external' node or your own 'module:Class' may stand in for any kind)."""
+    from hil.runtime import registry
+
+    nodes = cfg["nodes"]
+    if value not in nodes:
+        add = f" or add [nodes.{value}] kind = {kind!r}" if kind else ""
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r}: no node of this config has that name (nodes: "
+                          f"{', '.join(nodes)}); fix: set {section}.{key} to one of them{add}")
+    if clock and value != cfg["clock"]:
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r} is not the clock node of this run (the node it "
+                          f"subscribes to); fix: set {section}.{key} = {cfg['clock']!r}")
+    other = nodes[value]["kind"]
+    if kind and other != kind and other != "external" and other in registry.NODE_KINDS:
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r} names a node of kind {other!r}, expected {kind!r}; "
+                          f"fix: set {section}.{key} to the name of the {kind} node")
+    return nodes[value]
 
 
 def parse_set(item: str) -> tuple[list[str], Any]:
@@ -204,6 +234,11 @@ def validate(raw: dict, source: str = "<config>") -> dict:
     from hil.runtime import impair
 
     impair.check(cfg["bus"]["impair"], source)
+    run = cfg["run"]
+    if run["duration_s"] < run["exchange_period_s"] * (1 - 1e-9):
+        raise ConfigError(f"{source}: [run] duration_s = {run['duration_s']!r} is shorter than one exchange period "
+                          f"(exchange_period_s = {run['exchange_period_s']!r}): the run would do nothing; fix: set "
+                          f"run.duration_s to at least {run['exchange_period_s']!r} s, e.g. 10.0")
     rid = cfg["run"]["id"]
     if not rid or not all(c.isalnum() or c in "-_" for c in rid):
         raise ConfigError(f"{source}: [run] id = {rid!r}: use letters, digits, '-' and '_' only (it is part of key expressions)")
@@ -215,7 +250,7 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         # --record adds the recorder node (with the options given as --set nodes.recorder.KEY=VALUE, if any)
         extra = nodes.get("recorder") if isinstance(nodes.get("recorder"), dict) and "kind" not in nodes["recorder"] else {}
         nodes["recorder"] = {"kind": "recorder", "path": cfg["run"]["record"], **extra}
-    clocks = []
+    clocks, classes = [], {}
     for name, table in nodes.items():
         section = f"nodes.{name}"
         if not name or not all(c.isalnum() or c in "-_" for c in name) or name == "alive":
@@ -228,10 +263,13 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         params = check_table(source, section, table, specs)
         cls.check_params(params, source, section)
         cfg["nodes"][name] = params
+        classes[name] = cls
         if cls.CLOCK:
             clocks.append(name)
     if len(clocks) != 1:
         raise ConfigError(f"{source}: a run needs exactly one clock node (found {clocks or 'none'}); the EMT node is the "
                           "clock, as the RTDS is")
     cfg["clock"] = clocks[0]
+    for name, cls in classes.items():   # cross-node checks, with every table resolved (docs/architecture.md)
+        cls.check_run(name, cfg["nodes"][name], cfg, source)
     return cfg

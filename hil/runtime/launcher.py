@@ -19,7 +19,9 @@ from pathlib import Path
 
 from hil.runtime import bus as busmod
 
-STOP_GRACE_S = 10.0
+STOP_GRACE_S = 10.0      # nodes (not the recorder) asked to stop get this long before SIGTERM, then SIGKILL
+ROUTER_START_S = 20.0    # the embedded router must listen within this
+RECORDER_STALL_S = 30.0  # a recorder that writes nothing for this long while asked to finish is stopped
 
 
 class NodeProcess:
@@ -30,7 +32,7 @@ class NodeProcess:
         self.log_path = log_dir / f"{name}.log"
         self.tail: collections.deque[str] = collections.deque(maxlen=30)
         self.proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
-                                     start_new_session=True, text=True, bufsize=1)
+                                     start_new_session=True, text=True, bufsize=1, preexec_fn=_die_with_parent)
         self._echo = echo
         self._th = threading.Thread(target=self._pump, daemon=True)
         self._th.start()
@@ -65,7 +67,20 @@ class NodeProcess:
             return None
 
 
-def _describe_rc(rc: int) -> str:
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launcher dies (a `kill -9` of `hil run` takes its router and
+    nodes with it; SIGTERM lets a recorder finish its file)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _describe_rc(rc: int | None) -> str:
+    if rc is None:
+        return "is still running"
     if rc < 0:
         try:
             return f"was killed by signal {signal.Signals(-rc).name}"
@@ -108,10 +123,18 @@ class Launcher:
             argv += ["--acl", self.cfg["bus"]["acl_file"]]
         if self.cfg["bus"]["lowlatency"]:
             argv += ["--lowlatency"]
+        argv += ["--lease-ms", str(self.cfg["bus"]["lease_ms"])]
         self.router = NodeProcess("router", argv, self.log_dir, env, self.echo)
         self.cfg["bus"]["connect"] = [listen]
-        if not busmod.wait_listening(listen, 20.0) or self.router.proc.poll() is not None:
-            raise RuntimeError(f"embedded router {_describe_rc(self.router.proc.returncode)}: {self.router.last_error()}")
+        t_end = time.monotonic() + ROUTER_START_S
+        while not busmod.wait_listening(listen, 0.5):
+            rc = self.router.proc.poll()
+            if rc is not None or time.monotonic() > t_end:
+                why = (f"{_describe_rc(rc)}: {self.router.last_error()}" if rc is not None else
+                       f"did not listen on {listen} within {ROUTER_START_S:.0f} s")
+                raise RuntimeError(f"the embedded zenoh router {why}; its log: {self.router.log_path}; fix: pick a "
+                                   "free endpoint with --set bus.router_listen=\"tcp/127.0.0.1:0\", or run one and "
+                                   f"point the run at it ([bus] connect or {busmod.ENV_CONNECT})")
 
     def _on_stats(self, key, msg, recv_ns):
         node = key.split("/")[2]
@@ -135,27 +158,52 @@ class Launcher:
     def run(self) -> int:
         env = self._env()
         self._prebuild_equivalents()
-        if not busmod.connect_endpoints(self.cfg["bus"]):
-            self._start_router(env)
+        t_start = time.monotonic()
         try:
+            if not busmod.connect_endpoints(self.cfg["bus"]):
+                self._start_router(env)
             failed, t_start = self._run_nodes(env)
         finally:
             if self.router is not None:
                 self.router.signal(signal.SIGINT)
                 if self.router.wait(3.0) is None:
                     self.router.signal(signal.SIGKILL)
+                    self.router.wait(2.0)
         self.wall_s = time.monotonic() - t_start
         self.failed = failed
+        self.recording_check = self._check_recording()
         self.print_summary(failed)
-        if failed:
+        if failed or (self.recording_check is not None and not self.recording_check.ok and not self.interrupted):
             return 1
         return 130 if self.interrupted else 0
+
+    def _check_recording(self):
+        """The recording's completeness (hil.runtime.integrity), None without a recording."""
+        path = self.cfg["run"]["record"]
+        if not path:
+            return None
+        from hil.runtime import integrity
+
+        try:
+            return integrity.check(path)
+        except Exception as e:   # an unreadable file is a failed recording, not a launcher crash
+            return integrity.Check(False, [f"{path}: cannot be read ({type(e).__name__}: {e})"], None)
 
     def _run_nodes(self, env: dict):
         cfg_path = self.log_dir / "resolved.json"
         cfg_path.write_text(json.dumps({k: self.cfg[k] for k in ("run", "bus", "nodes", "meta")}, indent=1))
         run_id = self.cfg["run"]["id"]
-        self.session = busmod.Bus(run_id, "launcher", self.cfg["bus"], mode="client")
+        try:
+            self.session = busmod.Bus(run_id, "launcher", self.cfg["bus"], mode="client")
+        except Exception as e:   # zenoh.ZError: nothing answers at the endpoint (or the router just died)
+            eps = ", ".join(busmod.connect_endpoints(self.cfg["bus"]))
+            why = ""
+            if self.router is not None:
+                self.router.wait(1.0)
+                why = f" (the embedded router {_describe_rc(self.router.proc.poll())}: {self.router.last_error()})"
+            raise RuntimeError(f"cannot open a zenoh session on {eps}{why}: {e}; fix: a free endpoint for the "
+                               "embedded router (--set bus.router_listen=\"tcp/127.0.0.1:0\"), or a running router "
+                               f"at [bus] connect / {busmod.ENV_CONNECT}") from None
         self.session.subscribe(f"hil/{run_id}/*/stats", self._on_stats, expect_type="stats")
         clock_name = self.cfg["clock"]
         order = sorted(self.cfg["nodes"], key=lambda n: (n == clock_name, self.cfg["nodes"][n]["kind"] != "recorder"))
@@ -167,6 +215,9 @@ class Launcher:
             from hil.runtime import registry
 
             for name in order:
+                if self.cfg["nodes"][name]["kind"] != "recorder" and self._recorders_pending():
+                    # nothing is published before the recorder listens (the nodes wait for it too)
+                    self.session.wait_alive(set(self._recorders_pending()), self.cfg["run"]["start_timeout_s"])
                 if registry.resolve(self.cfg["nodes"][name]["kind"]).EXTERNAL:
                     hint = self.cfg["nodes"][name].get("hint") or "your own process"
                     print(f"hil run: waiting for external node '{name}' ({hint}) on run '{run_id}', bus "
@@ -183,6 +234,24 @@ class Launcher:
             time.sleep(0.1)
             self.session.close()
         return failed, t_start
+
+    def _recorders_pending(self) -> list[str]:
+        """Recorders started and not yet alive (checked once: afterwards the nodes wait for them themselves)."""
+        if getattr(self, "_rec_waited", False):
+            return []
+        recs = [n for n in self.procs if self.cfg["nodes"][n]["kind"] == "recorder"]
+        if recs:
+            self._rec_waited = True
+        return recs
+
+    def _proc_state(self, name: str) -> str:
+        """' (process stopped)' when a node's process is stopped (SIGSTOP, a debugger), else ''."""
+        p = self.procs.get(name)
+        try:
+            state = open(f"/proc/{p.proc.pid}/stat").read().rsplit(")", 1)[1].split()[0] if p else ""
+        except OSError:
+            return ""
+        return " (its process is stopped)" if state in ("T", "t") else ""
 
     def _on_interrupt(self, signum, frame):
         self.interrupted = True
@@ -214,43 +283,93 @@ class Launcher:
                 st = self.last_stats.get(clock_name)
                 if st:
                     wall = time.monotonic() - t_start
+                    wait = (f"; waiting {st['waiting_s']:.1f} s for {st['waiting_for']}"
+                            f"{self._proc_state(st['waiting_for'].split('/', 1)[0])}" if st.get("waiting_s", 0) >= 1.0 else "")
                     print(f"  t = {st['t_s']:8.2f} s of {self.cfg['run']['duration_s']:.2f} s "
-                          f"({100.0 * st['steps'] / max(1, n_steps):5.1f} %, {st['t_s'] / max(wall, 1e-9):5.2f}x wall)",
-                          file=sys.stderr)
+                          f"({100.0 * st['steps'] / max(1, n_steps):5.1f} %, {st['t_s'] / max(wall, 1e-9):5.2f}x wall"
+                          f"{wait})", file=sys.stderr)
             time.sleep(0.05)
 
     def _wait_rest(self):
+        """The clock ended normally: the other nodes end on its stop; the recorder ends once it has recorded what
+        they published (it can take a while on a loaded machine: waited for as long as it makes progress)."""
         deadline = time.monotonic() + STOP_GRACE_S + 5.0
         while time.monotonic() < deadline:
-            pending = [n for n, p in self.procs.items() if p.proc.poll() is None]
+            pending = [n for n, p in self.procs.items() if p.proc.poll() is None and not self._is_recorder(n)]
             for n, p in self.procs.items():
                 rc = p.proc.poll()
                 if rc not in (None, 0) and n not in self.died:
                     return n, rc
             if not pending:
-                return None
+                break
             time.sleep(0.05)
+        for n in self._recorders():
+            rc = self._wait_recorder(n, signal_first=False)
+            if rc not in (None, 0) and n not in self.died:
+                return n, rc
         return None  # stragglers are stopped by _stop_all
 
+    def _is_recorder(self, name: str) -> bool:
+        return self.cfg["nodes"][name]["kind"] == "recorder"
+
+    def _recorders(self) -> list[str]:
+        return [n for n in self.procs if self._is_recorder(n)]
+
+    def _wait_recorder(self, name: str, signal_first: bool) -> int | None:
+        """Wait for a recorder to end, however long, while it writes (its stats count messages); SIGINT it after
+        RECORDER_STALL_S without progress (it then writes what it has and says what is missing); SIGKILL only if
+        it still makes no progress after that."""
+        p = self.procs[name]
+        if signal_first:
+            p.signal(signal.SIGINT)
+        asked = signal_first
+        last, t_last = None, time.monotonic()
+        while p.proc.poll() is None:
+            st = self.last_stats.get(name, {})
+            mark = (st.get("steps"), st.get("state"))
+            now = time.monotonic()
+            if mark != last:
+                last, t_last = mark, now
+            elif now - t_last > RECORDER_STALL_S:
+                if not asked:
+                    print(f"hil run: recorder '{name}' made no progress for {RECORDER_STALL_S:.0f} s; asking it to "
+                          "finish its file", file=sys.stderr)
+                    p.signal(signal.SIGINT)
+                    asked, t_last = True, now
+                else:
+                    print(f"hil run: recorder '{name}' is stuck; killing it (its file stays readable: "
+                          "`hil recover`)", file=sys.stderr)
+                    p.signal(signal.SIGKILL)
+                    p.wait(5.0)
+                    break
+            time.sleep(0.1)
+        return p.proc.poll()
+
     def _stop_all(self) -> None:
-        """SIGINT the nodes, then the recorder (so it records their last words), escalating if they hang."""
-        recorders = [n for n in self.procs if self.cfg["nodes"][n]["kind"] == "recorder"]
-        for group in ([n for n in self.procs if n not in recorders], recorders):
-            for n in group:
-                self.procs[n].signal(signal.SIGINT)
-            deadline = time.monotonic() + STOP_GRACE_S
-            for n in group:
-                if self.procs[n].wait(max(0.1, deadline - time.monotonic())) is None:
-                    self.procs[n].signal(signal.SIGTERM)
-                    if self.procs[n].wait(2.0) is None:
-                        self.procs[n].signal(signal.SIGKILL)
-                        self.procs[n].wait(2.0)
+        """SIGINT the nodes, then the recorder (so it records their last words), escalating if they hang; the
+        recorder is given as long as it makes progress."""
+        nodes = [n for n in self.procs if not self._is_recorder(n)]
+        for n in nodes:
+            self.procs[n].signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for n in nodes:
+            if self.procs[n].wait(max(0.1, deadline - time.monotonic())) is None:
+                self.procs[n].signal(signal.SIGTERM)
+                if self.procs[n].wait(2.0) is None:
+                    self.procs[n].signal(signal.SIGKILL)
+                    self.procs[n].wait(2.0)
+        for n in self._recorders():
+            if self.procs[n].proc.poll() is None:
+                self._wait_recorder(n, signal_first=True)
 
     def summary(self) -> dict:
         failed = getattr(self, "failed", None)
         rec = self.cfg["run"]["record"]
         return {
             "run_id": self.cfg["run"]["id"], "mode": self.cfg["run"]["mode"], "duration_s": self.cfg["run"]["duration_s"],
+            "simulated_s": round(self.simulated_s(), 6),
+            "recording_complete": (self.recording_check.ok if getattr(self, "recording_check", None) else None),
+            "recording_problems": (self.recording_check.problems if getattr(self, "recording_check", None) else []),
             "wall_s": round(getattr(self, "wall_s", 0.0), 3),
             "failed_node": failed[0] if failed else None,
             "failed_error": (self.procs[failed[0]].last_error() if failed and failed[0] in self.procs else None),
@@ -258,13 +377,19 @@ class Launcher:
             "nodes": {n: self.final_stats.get(n) or self.last_stats.get(n) for n in self.procs},
         }
 
+    def simulated_s(self) -> float:
+        """Simulated time the clock reached (its steps), not the configured duration."""
+        st = self.final_stats.get(self.cfg["clock"]) or self.last_stats.get(self.cfg["clock"]) or {}
+        return st.get("steps", 0) * self.cfg["run"]["exchange_period_s"]
+
     def print_summary(self, failed=None) -> None:
         out = sys.stderr
+        run = self.cfg["run"]
         if failed:
             name, rc = failed
             print(f"hil run: node '{name}' {_describe_rc(rc)}: {self.procs[name].last_error()}", file=out)
             print(f"  full log: {self.procs[name].log_path}", file=out)
-        print(f"run '{self.cfg['run']['id']}' ({self.cfg['run']['mode']}): {self.cfg['run']['duration_s']} s simulated "
+        print(f"run '{run['id']}' ({run['mode']}): {self.simulated_s():.3f} s of {run['duration_s']} s simulated "
               f"in {getattr(self, 'wall_s', 0.0):.2f} s wall" + (" (interrupted)" if self.interrupted else ""), file=out)
         hdr = (f"  {'node':<12}{'steps':>9}{'comp p50/p99/max us':>24}{'lat p50/p99 us':>17}"
                f"{'late p99 us':>12}{'misses':>8}{'stale':>7}  rejected")
@@ -278,8 +403,28 @@ class Launcher:
             print(f"  {n:<12}{st['steps']:>9}{st['compute_us_p50']:>9.1f}/{st['compute_us_p99']:.1f}/"
                   f"{st['compute_us_max']:<6.0f}{st['latency_us_p50']:>8.0f}/{st['latency_us_p99']:<8.0f}"
                   f"{st['lateness_us_p99']:>12.0f}{st['deadline_misses']:>8}{st['stale_inputs']:>7}  {rej}", file=out)
-        if self.cfg["run"]["record"]:
-            print(f"  recording: {self.cfg['run']['record']}", file=out)
+        cst = self.final_stats.get(self.cfg["clock"]) or {}
+        if cst.get("nondeterministic_from_k", -1) >= 0:
+            print(f"  NOT DETERMINISTIC from step {cst['nondeterministic_from_k']}: node(s) {cst.get('lost')} lost, "
+                  "the run went on (run.keep_going)", file=out)
+        if cst:
+            from hil.runtime import integrity
+
+            tv = integrity.timing_verdict(cst, run)
+            if not tv["within_bounds"]:
+                print(f"  OUTSIDE ITS TIMING BOUNDS: {tv['deadline_miss_pct']:.3f} % deadline misses (bound "
+                      f"{tv['max_deadline_miss_pct']} %), {tv['stale_pct']:.3f} % stale inputs (bound "
+                      f"{tv['max_stale_pct']} %)", file=out)
+        chk = getattr(self, "recording_check", None)
+        if chk is not None:
+            if chk.ok:
+                counts = sum(c["recorded"] for c in chk.verdict["channels"].values())
+                print(f"  recording: {run['record']} (complete: {counts} messages of {len(chk.verdict['channels'])} "
+                      "counted channels)", file=out)
+            else:
+                print(f"  recording: {run['record']} is INCOMPLETE:", file=out)
+                for p in chk.problems[:10]:
+                    print(f"    - {p}", file=out)
         print(f"  logs: {self.log_dir}", file=out)
 
 

@@ -82,6 +82,21 @@ def run_metadata(path) -> dict:
     raise RecordingError(f"{path}: no hil.run metadata record")
 
 
+def metadata_record(path, name: str) -> dict | None:
+    """The metadata record `name` of a recording as a dict of strings (None if there is none)."""
+    try:
+        with _open(path) as f:
+            for rec in make_reader(f).iter_metadata():
+                if rec.name == name:
+                    return dict(rec.metadata)
+    except (McapError, EOFError, ValueError, OSError) as e:
+        if isinstance(e, RecordingError):
+            raise
+        raise RecordingError(f"{path}: cannot read its metadata ({type(e).__name__}: {e}); an unfinished "
+                             "recording is repaired by `hil recover FILE`") from None
+    return None
+
+
 def is_finished(path) -> bool:
     """True when the recording has its summary and footer (the recorder closed it)."""
     try:

@@ -43,6 +43,14 @@ STATS = register(MessageType("stats", {
     "impaired": Field("map", "", "robustness tests: received samples dropped / delayed / duplicated / reordered",
                       optional=True),
     "run_wall_s": Field("f64", "s", "clock node: wall time from the first to the last step", optional=True),
+    "waiting_for": Field("str", "", "lockstep clock: the input it is waiting for now, '<node>/<signal>@<step>' "
+                         "('' = none)", optional=True),
+    "waiting_s": Field("f64", "s", "lockstep clock: how long that wait has lasted", optional=True, lo=0.0),
+    "nondeterministic_from_k": Field("i64", "", "lockstep clock: a node was lost and the run went on (run.keep_going) "
+                                     "from this step; results are not deterministic from here (-1: none)",
+                                     optional=True, lo=-1),
+    "lost": Field("str", "", "clock: comma-separated nodes lost during the run (process gone or link closed)",
+                  optional=True),
 }, "per-node timing and health, about 10 Hz, on hil/<run>/<node>/stats"))
 
 CONTROL = register(MessageType("control", {
@@ -119,7 +127,7 @@ FDNE_STATUS = register(MessageType("fdne_status", {
     "b": Field("f64[]", "pu", "numerators b[s, 0..M], shape (S, M+1, N, N); I(k) = sum over sections s of "
                "(-sum_i a[s,i] I_s(k-i) + sum_i b[s,i] V(k-i)); a direct-form model is S = 1",
                shape=(None, None, None, None), optional=True),
-}, "reply of the FDNE node to each vi_block, on hil/<run>/fdne/status"))
+}, "reply of the FDNE node to each vi_block, on hil/<run>/fdne/status", requires={"updated": ("index", "a", "b")}))
 
 FDNE_MODEL = register(MessageType("fdne_model", {
     "model": Field("str", "", "model name"),

@@ -113,6 +113,10 @@ class Stats:
         self.t_s = 0.0          # simulated time of the last step (clock) or of the last handled message
         self.run_start_ns = 0   # monotonic time of the first step / message, for run_wall_s
         self.run_end_ns = 0
+        self.waiting_for = ""    # lockstep clock: the input it is waiting for now ('' = none)
+        self.waiting_since = 0.0  # monotonic time that wait began
+        self.nondeterministic_from_k = -1   # lockstep clock: degraded continuation from this step (-1: none)
+        self.lost: list[str] = []           # clock: nodes lost during the run (process gone or link closed)
 
     def body(self, bus: busmod.Bus, final: bool) -> dict:
         last = None if final else self.WINDOW
@@ -128,6 +132,9 @@ class Stats:
             "rejected": dict(bus.rejects.counts), "published": dict(bus.published), "received": dict(bus.received),
             "impaired": dict(bus.impaired),
             "run_wall_s": (self.run_end_ns - self.run_start_ns) / 1e9 if self.run_start_ns else 0.0,
+            "waiting_for": self.waiting_for,
+            "waiting_s": time.monotonic() - self.waiting_since if self.waiting_for else 0.0,
+            "nondeterministic_from_k": self.nondeterministic_from_k, "lost": ",".join(self.lost),
         }
 
 
@@ -149,6 +156,11 @@ class NodeBase:
     def check_params(cls, params: dict, source: str, section: str) -> None:
         """Cross-key checks of this kind's parameters; raise ConfigError naming the key and a fix."""
 
+    @classmethod
+    def check_run(cls, name: str, params: dict, cfg: dict, source: str) -> None:
+        """Cross-node checks against the whole resolved config (cfg: run, bus, nodes, clock), after every node table
+        passed check_params; raise ConfigError naming the file, the key, the bad value and a fix."""
+
     def outputs(self) -> dict[str, Output]:
         """Signals this node publishes: {signal: Output}."""
         return {}
@@ -167,23 +179,32 @@ class NodeBase:
 class _Mailbox:
     """Replies on one input key, by step index; the clock takes the newest with k <= the due step.
 
-    Only the clock's thread touches it: it moves samples from the input's inbox (zenoh's channel) into `msgs`."""
+    Only the clock's thread touches it: it moves samples from the input's inbox (zenoh's channel) into `msgs`. A reply
+    is kept only if it is one the clock asked for: from the input's node, for a step already requested and not yet
+    used, on the input's period, with t_s = k T_x (at most one kept per step: bounded)."""
 
-    def __init__(self, inbox):
-        self.inbox = inbox
+    def __init__(self, inbox, src: str = "", period: int = 1, dt_s: float = 0.0):
+        self.inbox, self.src, self.period, self.dt_s = inbox, src, period, dt_s
         self.msgs: dict[int, object] = {}
         self.max_k = -1
         self.taken_k = -1      # newest step already used: anything at or before it is stale
         self.current_k = 0     # the clock's step: a reply cannot be for a later one
 
-    def put(self, msg) -> bool:
-        """Store a reply; False (and nothing stored) for a step already used or not yet requested."""
-        if msg.k <= self.taken_k or msg.k > self.current_k:
-            return False
-        self.msgs[msg.k] = msg
-        if msg.k > self.max_k:
-            self.max_k = msg.k
-        return True
+    def put(self, msg) -> str:
+        """Store a reply; '' if kept, else why not (nothing stored)."""
+        k = msg.k
+        if k <= self.taken_k or k > self.current_k or k in self.msgs:
+            return f"k={k}, clock at step {self.current_k}, last used {self.taken_k}"
+        if k % self.period:
+            return f"k={k} is not a step this input is requested at (every {self.period})"
+        if self.dt_s and not _t_matches(msg.t_s, k, self.dt_s):
+            return f"t_s={msg.t_s!r} is not k T_x = {k * self.dt_s!r}"
+        if self.src and msg.src != self.src:
+            return f"src={msg.src!r}, this input comes from {self.src!r}"
+        self.msgs[k] = msg
+        if k > self.max_k:
+            self.max_k = k
+        return ""
 
     def take_upto(self, m: int):
         ks = [k for k in self.msgs if k <= m]
@@ -195,6 +216,12 @@ class _Mailbox:
             del self.msgs[k]
         self.taken_k = top
         return msg
+
+
+def _t_matches(t_s: float, k: int, dt_s: float) -> bool:
+    """True when a message's t_s is its step's time k T_x (the clock publishes k * T_x; 1e-6 T_x of slack for
+    nodes in other languages that compute it otherwise)."""
+    return abs(t_s - k * dt_s) <= 1e-6 * dt_s + 1e-12 * abs(t_s)
 
 
 class ClockNode(NodeBase):
@@ -217,7 +244,8 @@ class ClockNode(NodeBase):
         ins = self.inputs()
         # every input is read from zenoh's channel by this thread: while it waits for a reply it blocks inside zenoh
         # (GIL released) and zenoh's receiving thread wakes it directly
-        boxes = {i.key: _Mailbox(rt.bus.inbox(busmod.sub_key(ctx.run_id, i.key, i.mtype), expect_type=i.mtype))
+        boxes = {i.key: _Mailbox(rt.bus.inbox(busmod.sub_key(ctx.run_id, i.key, i.mtype), expect_type=i.mtype),
+                                 i.key.split("/")[0], i.period, ctx.exchange_period_s)
                  for i in ins}
         held: dict[str, object] = {i.key: None for i in ins}
         from hil.runtime.wire import WireError
@@ -226,10 +254,11 @@ class ClockNode(NodeBase):
 
         def _accept(box, item):
             key, msg, recv_ns = item
-            latency_add((recv_ns - msg.wall_ns) / 1e3)
-            if not box.put(msg):  # duplicate, out of order, or for a future step
-                rt.bus.rejects.reject(WireError("bad_step", f"k={msg.k}, clock at step {box.current_k}, last used "
-                                                            f"{box.taken_k}"), key)
+            why = box.put(msg)
+            if why:  # duplicate, out of order, for a future step, or not from the node it should come from
+                rt.bus.rejects.reject(WireError("wrong_src" if why.startswith("src") else "bad_step", why), key)
+            else:
+                latency_add((recv_ns - msg.wall_ns) / 1e3)
 
         def _drain(box):
             get = box.inbox.get
@@ -237,26 +266,50 @@ class ClockNode(NodeBase):
                 _accept(box, item)
 
         waiting: list = [None]   # (inbox, since) while this thread blocks on an inbox
+        stats = rt.stats
+        run_cfg = ctx.cfg["run"]
 
-        def _wait_for(box, m, timeout_s, src) -> bool:
-            """Wait for a reply with k >= m; False on timeout, stop, or when the source is no longer alive."""
-            deadline = time.monotonic() + timeout_s
+        def _wait_for(box, m, key, src) -> bool:
+            """Lockstep: wait for the reply to step m for as long as its node is alive (slowness is not loss), saying
+            every run.reply_timeout_s whom it waits for; False on stop or when the node is lost."""
             _drain(box)
-            while box.max_k < m:
-                if rt.stop.is_set() or src in self.lost or time.monotonic() > deadline:
-                    return False
-                waiting[0] = (box.inbox, time.monotonic())
-                item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
-                waiting[0] = None
-                if item is not None:
-                    _accept(box, item)
-            return True
+            if box.max_k >= m:
+                return True
+            t_wait = time.monotonic()
+            every, n_said = run_cfg["reply_timeout_s"], 0
+            stats.waiting_for, stats.waiting_since = f"{key}@{m}", t_wait
+            try:
+                while box.max_k < m:
+                    if rt.stop.is_set() or src in self.lost:
+                        return False
+                    waited = time.monotonic() - t_wait
+                    if waited >= every * (n_said + 1):
+                        n_said += 1
+                        rt.event("warning", "waiting", f"lockstep: waiting {waited:.1f} s for {key} of step {m} "
+                                 f"(node '{src}' is alive; the run goes on when it answers)")
+                        if run_cfg["max_reply_timeouts"] and n_said >= run_cfg["max_reply_timeouts"]:
+                            raise NodeError(f"lockstep: no reply on {key} for step {m} after {waited:.1f} s although "
+                                            f"node '{src}' is alive (run.max_reply_timeouts = "
+                                            f"{run_cfg['max_reply_timeouts']} x run.reply_timeout_s = {every} s); "
+                                            f"fix: look at its log, or set run.max_reply_timeouts = 0 to wait as long "
+                                            "as it takes")
+                    waiting[0] = (box.inbox, time.monotonic())
+                    item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
+                    waiting[0] = None
+                    if item is not None:
+                        _accept(box, item)
+                return True
+            finally:
+                if n_said:
+                    rt.event("info", "waited", f"lockstep: {key} of step {m} arrived after "
+                             f"{time.monotonic() - t_wait:.1f} s")
+                stats.waiting_for = ""
 
         watchdog_done = threading.Event()
 
         def _watchdog():
-            # a wait that lasts is woken every 50 ms to check its timeout, a lost node and signals (Python runs
-            # signal handlers only when this thread is back in the interpreter)
+            # a wait that lasts is woken every 50 ms to check for a lost node, signals and its progress report
+            # (Python runs signal handlers only when this thread is back in the interpreter)
             while not watchdog_done.wait(0.05):
                 w = waiting[0]
                 if w is not None and time.monotonic() - w[1] > 0.04:
@@ -283,16 +336,19 @@ class ClockNode(NodeBase):
                 self.alive.discard(name)
                 if rt.stats.state == "run" and name in others:
                     self.lost.add(name)
-                    rt.event("error", "node_lost", f"node '{name}' lost its liveliness token")
+                    if name not in stats.lost:
+                        stats.lost.append(name)
+                    rt.event("error", "node_lost", f"node '{name}' lost its liveliness token (its process is gone "
+                             "or its link closed)")
                     _wake_waiting()
 
         others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
         rt.bus.watch_alive(_on_alive)
         rt.declare_ready()
-        missing = rt.bus.wait_alive(others, ctx.cfg["run"]["start_timeout_s"])
+        missing = rt.bus.wait_alive(others, run_cfg["start_timeout_s"])
         if missing:
             raise NodeError(
-                f"timed out after {ctx.cfg['run']['start_timeout_s']} s waiting for node(s) {', '.join(sorted(missing))} "
+                f"timed out after {run_cfg['start_timeout_s']} s waiting for node(s) {', '.join(sorted(missing))} "
                 f"to be alive on run '{ctx.run_id}' (alive: {', '.join(sorted(others - missing)) or 'none'}); fix: start "
                 f"them (`hil node NAME --config ...`) or check the bus endpoint ({busmod.ENV_CONNECT})")
         time.sleep(0.2)  # let the others' subscriptions settle on every link
@@ -302,7 +358,7 @@ class ClockNode(NodeBase):
         pacer = clock.Pacer(ctx.exchange_period_s)
         if realtime:
             clock.lower_timer_slack()
-        if ctx.cfg["run"]["sched_fifo"]:
+        if run_cfg["sched_fifo"]:
             # every thread: zenoh's receiving thread is on the exchange path too. Lockstep as well: the exchange is a
             # serial chain clock -> TSA -> clock, and at normal priority the recorder and the off-loop nodes, which
             # wake on the same messages, delay each link of it (docs/performance.md)
@@ -315,13 +371,27 @@ class ClockNode(NodeBase):
             watchdog_done.set()
         rt.send_control("stop", reason)
 
+    def _lost_in_lockstep(self, rt, k: int) -> None:
+        """Lockstep with a node lost: end the run naming it, or (run.keep_going) go on marked non-deterministic."""
+        new = sorted(n for n in rt.stats.lost if n not in self._lost_seen)
+        if not new:
+            return
+        self._lost_seen.update(new)
+        names = ", ".join(f"'{n}'" for n in new)
+        if not self.ctx.cfg["run"]["keep_going"]:
+            raise NodeError(f"lockstep: node {names} lost at step {k} (its process is gone or its link closed); a "
+                            "lockstep run cannot go on deterministically without it; fix: find why in its log and run "
+                            "again, or set run.keep_going = true for a degraded continuation")
+        if rt.stats.nondeterministic_from_k < 0:
+            rt.stats.nondeterministic_from_k = k
+        rt.event("error", "nondeterministic", f"lockstep: node {names} lost at step {k}; going on (run.keep_going) "
+                 f"with its inputs held: this run is not deterministic from step {k}")
+
     def _loop(self, rt, ins, boxes, held, pacer, realtime, _drain, _wait_for) -> str:
         ctx = self.ctx
         dly = {i.key: (i.delay if i.delay is not None else ctx.delay_steps) for i in ins}
         src_of = {i.key: i.key.split("/")[0] for i in ins}
-        reply_timeout = ctx.cfg["run"]["reply_timeout_s"]
-        max_timeouts = ctx.cfg["run"]["max_reply_timeouts"]
-        misses: dict[str, int] = {}
+        self._lost_seen: set[str] = set()
         dt = ctx.exchange_period_s
         stats = rt.stats
         blist = list(boxes.values())
@@ -332,6 +402,8 @@ class ClockNode(NodeBase):
                 return "interrupted"
             if realtime:
                 stats.lateness_us.add(pacer.wait(k) / 1e3)
+            elif len(stats.lost) > len(self._lost_seen):
+                self._lost_in_lockstep(rt, k)
             for box in blist:
                 box.current_k = k
                 _drain(box)
@@ -342,24 +414,11 @@ class ClockNode(NodeBase):
                 due = m % inp.period == 0
                 box = boxes[inp.key]
                 src = src_of[inp.key]
-                if due and not realtime and box.max_k < m and src not in self.lost and not _wait_for(
-                        box, m, reply_timeout, src):
+                if due and not realtime and box.max_k < m and src not in self._lost_seen and not _wait_for(
+                        box, m, inp.key, src):
                     if rt.stop.is_set():
                         break
-                    if src in self.lost:  # a lost node's inputs are held, not waited for
-                        stats.stale_inputs += 1
-                        continue
-                    # alive but silent (it refused the request, or hangs): hold the input, count it, go on; a node
-                    # that stays silent for max_reply_timeouts steps in a row ends the run
-                    misses[inp.key] = misses.get(inp.key, 0) + 1
-                    stats.stale_inputs += 1
-                    rt.event("warning", "reply_timeout", f"no reply on {inp.key} for step {m} within {reply_timeout} s")
-                    if misses[inp.key] >= max_timeouts:
-                        raise NodeError(f"lockstep: no reply on {inp.key} for {misses[inp.key]} steps in a row "
-                                        f"(each waited {reply_timeout} s); is node '{src}' alive and subscribed? "
-                                        "(run.reply_timeout_s, run.max_reply_timeouts)")
-                    continue
-                misses[inp.key] = 0
+                    self._lost_in_lockstep(rt, k)   # lost while waiting: ends the run, or goes on degraded
                 msg = box.take_upto(m) if box.msgs else None
                 if msg is not None:
                     held[inp.key] = msg
@@ -382,12 +441,58 @@ class ClockNode(NodeBase):
         return "duration reached"
 
 
+class _StreamGate:
+    """What a Responder accepts on one key of the clock's streams: the next message of the stream, and nothing else.
+
+    The clock publishes a stream at k = 0, P, 2P, ... with t_s = k T_x, in order (P: the stream's period). Lockstep:
+    exactly the next one (k = last + P, starting at 0), so no message from outside (old, repeated, future k, t_s
+    far away) changes what the node computes. Realtime: any later k on the period (messages can be lost on impaired
+    links), but none beyond where the clock can be by now: it is paced and started after this node was ready, so
+    k <= (now - ready) / T_x (plus, for a node that joined a running run, how far the run was when it joined); a
+    message from the future cannot make the node refuse the real ones. Its state is three numbers whatever arrives."""
+
+    def __init__(self, src: str, period: int | None, ctx: Context, lockstep: bool, t_ready: float):
+        self.src, self.period, self.lockstep = src, period, lockstep
+        self.dt_s, self.n_steps = ctx.exchange_period_s, ctx.n_steps
+        self.last_k = -(period or 1)
+        self.t_ready, self.joined_k = t_ready, None
+
+    def admit(self, msg) -> str:
+        """'' (and the message becomes the stream's last) or why it is refused."""
+        k, P = msg.k, self.period
+        if msg.src != self.src:
+            return f"src={msg.src!r}, this stream comes from {self.src!r}"
+        if not 0 <= k <= self.n_steps or (P and k % P):
+            return f"k={k} is not a step of this stream (0..{self.n_steps}, every {P or 1})"
+        if not _t_matches(msg.t_s, k, self.dt_s):
+            return f"t_s={msg.t_s!r} is not k T_x = {k * self.dt_s!r}"
+        if self.lockstep and P:
+            if k != self.last_k + P:
+                return f"k={k}, the next step of this stream is {self.last_k + P}"
+        elif k <= self.last_k:
+            return f"k={k}, already at step {self.last_k}"
+        elif not self.lockstep:   # realtime: the clock is paced, it cannot be ahead of the wall clock
+            reach = (time.monotonic() - self.t_ready) / self.dt_s
+            if self.joined_k is None:      # the first message: how far the run already was when this node joined
+                self.joined_k = max(0.0, k - reach)
+            elif k > reach + self.joined_k + 2 * (P or 1) + 1:
+                return f"k={k} is ahead of where the clock can be by now (step {reach + self.joined_k:.0f})"
+        self.last_k = k
+        return ""
+
+
 class Responder(NodeBase):
     """A node that reacts to messages. Subclasses define subscriptions() and handle(key, msg) -> {signal: body}."""
 
     def subscriptions(self) -> dict[str, str]:
         """{'<node>/<signal>' key (wildcards allowed): message type}."""
         return {}
+
+    def stream_period(self, rel: str) -> int | None:
+        """Period [exchange steps] of the clock's stream on subscription key `rel`, if the node knows it: in lockstep
+        its messages must then come exactly in turn (_StreamGate). None: not known (every message of the clock's
+        streams is still checked for its source, k, t_s and order)."""
+        return None
 
     def handle(self, key: str, msg) -> dict:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -403,15 +508,38 @@ class Responder(NodeBase):
         lock = threading.Lock()
         pubs: dict = {}
         stats = rt.stats
+        lockstep = self.ctx.mode == "lockstep"
+        gates: dict[str, _StreamGate | None] = {}
+        t_ready = time.monotonic()    # (re)set just before the node declares itself ready
+        periods = {rel: self.stream_period(rel) for rel in self.subscriptions()}
+
+        def _gate(rel):
+            """The gate of a concrete key (one per key; only keys of this node's subscriptions reach here)."""
+            if rel not in gates:
+                import fnmatch
+
+                pat = next((p for p in periods if fnmatch.fnmatchcase(rel, p.replace("**", "*"))), None)
+                src = rel.split("/", 1)[0]
+                P = periods.get(pat)
+                gates[rel] = _StreamGate(src, P, self.ctx, lockstep, t_ready) if P or src == self.ctx.clock else None
+            return gates[rel]
 
         def _on(key, msg, recv_ns):
             with lock:
                 if rt.stop.is_set():
                     return
+                rel = key[n_prefix:]
+                gate = _gate(rel)
+                if gate is not None:
+                    why = gate.admit(msg)
+                    if why:   # not the message this stream expects now: counted, dropped, nothing changed
+                        rt.bus.rejects.reject(WireError("wrong_src" if why.startswith("src") else "bad_step", why),
+                                              key)
+                        return
                 stats.latency_us.add((recv_ns - msg.wall_ns) / 1e3)
                 t0 = time.perf_counter_ns()
                 try:
-                    out = self.handle(key[n_prefix:], msg)
+                    out = self.handle(rel, msg)
                 except (ValueError, ArithmeticError) as e:  # bad content that passed the wire checks: count, go on
                     rt.bus.rejects.reject(WireError("handler", f"{type(e).__name__}: {e}"), key)
                     return
@@ -443,6 +571,7 @@ class Responder(NodeBase):
             # a node the clock waits for every exchange (TSA) is on the exchange path: real-time priority for its
             # reader threads and zenoh's, below the clock's (DESIGN 3: SCHED_FIFO when permitted), in both modes
             rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
+        t_ready = time.monotonic()
         rt.declare_ready()
         rt.stats.state = "run"
         while not (rt.stop.wait(0.05) or rt.run_over.is_set()):
@@ -468,10 +597,16 @@ class Runtime:
         self._stats_pub = self.bus.publisher("stats", "stats", "record")
         self._control_pub = self.bus.publisher("control", "control", "record")
         self._event_pub = self.bus.publisher("event", "event", "record")
-        self.bus.subscribe(f"hil/{ctx.run_id}/*/control", self._on_control, expect_type="control")
+        # only the clock ends a run: a stop on another node's key, or in the clock's name from elsewhere, is refused
+        self.bus.subscribe(f"hil/{ctx.run_id}/{ctx.clock}/control", self._on_control, expect_type="control")
 
     def _on_control(self, key, msg, recv_ns):
-        if msg.body["cmd"] == "stop":
+        from hil.runtime.wire import WireError
+
+        if msg.src != self.ctx.clock:
+            self.bus.rejects.reject(WireError("wrong_src", f"control from {msg.src!r}, only the clock "
+                                                           f"{self.ctx.clock!r} ends a run"), key)
+        elif msg.body["cmd"] == "stop":
             self.run_over.set()
 
     def publishers(self, outputs: dict[str, Output]) -> dict:
@@ -533,6 +668,13 @@ def run_node(name: str, cfg: dict) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
+    if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
+        missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
+        if missing:
+            log.warning("recorder %s not alive after %s s; going on (its file will miss this node's first messages)",
+                        ", ".join(sorted(missing)), cfg["run"]["start_timeout_s"])
+        time.sleep(0.05)   # its subscription reaches this session's routing before the first message
     period = cfg["run"]["stats_period_s"]
     done = threading.Event()
 

@@ -11,6 +11,8 @@ The file is finished (summary and footer written) on a normal end, on SIGINT/SIG
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
 import platform
 import subprocess
@@ -22,9 +24,11 @@ from pathlib import Path
 import msgpack
 from mcap.writer import CompressionType, Writer
 
-from hil.runtime import mcapio, wire
+from hil.runtime import clock, integrity, mcapio, wire
 from hil.runtime.config import Spec
 from hil.runtime.node import NodeBase
+
+log = logging.getLogger("hil.recorder")
 
 PACKAGES = ("hil-cosim", "numpy", "scipy", "eclipse-zenoh", "msgpack", "mcap", "numba", "rerun-sdk")
 
@@ -55,7 +59,8 @@ def git_revision() -> str:
 class McapRecorder:
     """Writes raw bus samples to MCAP (plain class: no zenoh here, so the bench and tests can drive it directly)."""
 
-    def __init__(self, path: str | Path, run_meta: dict[str, str], compression: str = "zstd", chunk_size: int = 1 << 20):
+    def __init__(self, path: str | Path, run_meta: dict[str, str], compression: str = "zstd", chunk_size: int = 1 << 20,
+                 run_id: str = "", time_key: str = "", duration_s: float = float("inf")):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")
@@ -67,8 +72,13 @@ class McapRecorder:
         self._channels: dict[tuple[str, str], int] = {}
         self.count: dict[str, int] = {}
         self.invalid = 0
-        self.last_t_s = 0.0
+        self.last_t_s = 0.0     # simulated time: the t_s of the newest message on time_key (the clock's stats)
         self.closed = False
+        # integrity: per key, the header seq of what was written (gaps), and every node's final stats
+        self.run_id, self.time_key, self.duration_s = run_id, time_key, duration_s
+        self._node_at = len(f"hil/{run_id}/")
+        self.cover: dict[str, integrity.Cover] = {}
+        self.final_stats: dict[str, dict] = {}
 
     def _channel(self, key: str, mtype: str | None) -> int:
         ck = (key, mtype or "")
@@ -94,12 +104,15 @@ class McapRecorder:
             obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
             mtype, pub_ns, seq, t_s = obj["type"], obj["wall_ns"], obj["seq"], obj["t_s"]
             if obj.get("v") != wire.SCHEMA_VERSION or mtype not in wire.MESSAGE_TYPES or not (
-                    isinstance(pub_ns, int) and isinstance(seq, int) and isinstance(t_s, (int, float))):
+                    isinstance(pub_ns, int) and isinstance(seq, int) and isinstance(t_s, (int, float))
+                    and math.isfinite(t_s)):
                 raise ValueError(mtype)
-            self.last_t_s = max(self.last_t_s, float(t_s))
         except Exception:  # anything undecodable: recorded as sent, on a channel without schema
             mtype, pub_ns, seq = None, recv_ns, 0
             self.invalid += 1
+        else:
+            if self.run_id and obj.get("run") == self.run_id and obj.get("src") == key[self._node_at:].split("/", 1)[0]:
+                self._track(key, mtype, obj, seq, float(t_s), payload)
         if mtype == "tap":
             try:
                 body = wire.decode(payload, expect_type="tap").body
@@ -119,6 +132,29 @@ class McapRecorder:
                             sequence=seq & 0xFFFFFFFF)
         self.count[key] = self.count.get(key, 0) + 1
 
+    def _track(self, key: str, mtype: str, obj: dict, seq: int, t_s: float, payload: bytes) -> None:
+        """Integrity bookkeeping of a message from the node its key names: its seq, a final stats, the run time."""
+        c = self.cover.get(key)
+        if c is None:
+            c = self.cover[key] = integrity.Cover()
+        c.add(seq, t_s)
+        if mtype == "stats":
+            if key == self.time_key and 0.0 <= t_s <= self.duration_s:
+                self.last_t_s = t_s
+            body = obj.get("body")
+            if isinstance(body, dict) and body.get("final") is True:
+                try:
+                    msg = wire.decode(payload, expect_type="stats", run=self.run_id)
+                except wire.WireError:
+                    return
+                self.final_stats[msg.src] = msg.body | {"k": msg.k, "t_s": msg.t_s}
+
+    def finish_integrity(self, cfg: dict, nodes_gone: set[str], continues: bool, interrupted: bool) -> dict:
+        """Evaluate completeness against the nodes' final stats and write it as the `hil.completeness` record."""
+        verdict = integrity.evaluate(self.cover, self.final_stats, cfg, nodes_gone, continues, interrupted)
+        self._w.add_metadata(integrity.META, integrity.to_metadata(verdict))
+        return verdict
+
     def close(self) -> None:
         if not self.closed:
             self.closed = True
@@ -129,9 +165,11 @@ class McapRecorder:
 
 
 class RecorderNode(NodeBase):
-    """Records hil/<run>/** until the run is over (and the other nodes have gone) or a stop signal arrives."""
+    """Records hil/<run>/** until the run is over and every node's messages are in the file (their final stats say
+    how many), or a stop signal arrives; then writes the completeness record (hil.runtime.integrity)."""
 
     KIND = "recorder"
+    FIFO_PRIORITY = 1      # run.sched_fifo: below the exchange loop, above other jobs
     PARAMS = {
         "path": Spec(str, "recordings/run.mcap", "MCAP file to write (its folder is created)"),
         "compression": Spec(str, "zstd", "chunk compression", choices=("zstd", "lz4", "none")),
@@ -139,8 +177,12 @@ class RecorderNode(NodeBase):
                            lo=1024, hi=1 << 30),
         "queue_capacity": Spec(int, 1 << 16, "samples received and not yet written that the recorder holds; when "
                                "full, the publishers wait (BLOCK), nothing is dropped", lo=16, hi=1 << 24),
-        "drain_s": Spec(float, 0.5, "after the run is over, keep recording this long for messages in flight [s]",
+        "drain_s": Spec(float, 0.5, "after a stop signal (the launcher, Ctrl-C), keep recording this long for messages "
+                        "in flight, once what is queued is written [s]",
                         lo=0.0, hi=60.0),
+        "complete_wait_s": Spec(float, 30.0, "after the run is over and every node has sent its final stats, wait at "
+                                "most this long with nothing arriving for messages they counted and the file lacks "
+                                "(then the file says what is missing) [s]", lo=0.0, hi=3600.0),
         "poll_s": Spec(float, 0.002, "with nothing queued, the recorder sleeps this long and then takes everything that "
                        "arrived (one wake-up per poll, not per message: it leaves the CPU to the exchange loop); "
                        "log_time is when a message was taken, within poll_s of its arrival [s]", lo=0.0002, hi=0.1),
@@ -168,49 +210,74 @@ class RecorderNode(NodeBase):
             meta["continues"] = str(path)
             path = cont
         self.path = path
-        self.rec = McapRecorder(path, meta, self.params["compression"], self.params["chunk_size"])
+        ctx = self.ctx
+        self.rec = McapRecorder(path, meta, self.params["compression"], self.params["chunk_size"], run_id=ctx.run_id,
+                                time_key=f"hil/{ctx.run_id}/{ctx.clock}/stats", duration_s=ctx.duration_s)
         # samples wait in zenoh's channel until this thread takes them (no callback thread, no GIL hand-off per
         # sample); a full channel pushes back to the publishers (BLOCK), so nothing is lost
-        inbox = rt.bus.raw_inbox(f"hil/{self.ctx.run_id}/**", capacity=self.params["queue_capacity"])
+        inbox = rt.bus.raw_inbox(f"hil/{ctx.run_id}/**", capacity=self.params["queue_capacity"])
         alive: set[str] = set()
+        gone: set[str] = set()        # nodes whose liveliness token went away
         lock = threading.Lock()
 
         def _alive(name, up):
             with lock:
                 (alive.add if up else alive.discard)(name)
+                if not up:
+                    gone.add(name)
 
         rt.bus.watch_alive(_alive)
+        if ctx.cfg["run"]["sched_fifo"]:
+            # above every normal process (other jobs on a busy machine), below every node of the exchange loop: on
+            # 2 cores a recorder at normal priority was starved by the loop and the competing jobs (issue 14)
+            rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
         rt.declare_ready()
         rt.stats.state = "run"
+        expected = {n for n, p in ctx.nodes.items() if n != self.name and p["kind"] not in ("recorder", "external")}
         end_at = None
-        write, get, stats = self.rec.write, inbox.get, rt.stats
-        poll_s = self.params["poll_s"]
+        rec = self.rec
+        write, get, stats = rec.write, inbox.get, rt.stats
+        poll_s, quiet_s = self.params["poll_s"], self.params["complete_wait_s"]
+        idle_since = time.monotonic()   # when the channel was last found empty after a write
+        own = f"hil/{ctx.run_id}/{self.name}/"
+        interrupted = False
         while True:
             # everything queued is written, then the recorder sleeps poll_s: at 2-3 messages per exchange a blocking
             # take would wake this process for every one of them, on the cores the exchange loop needs
             item = get(False)
             if item is not None:
                 write(*item)
-                stats.steps += 1
-                stats.t_s = self.rec.last_t_s
+                if not item[0].startswith(own):   # its own stats are no progress (they never stop coming)
+                    stats.steps += 1
+                    stats.t_s = rec.last_t_s
+                    idle_since = 0.0
                 continue
             # the end of the run is checked only with the channel empty
             now = time.monotonic()
+            if idle_since == 0.0:
+                idle_since = now
             if end_at is None:
-                if rt.stop.is_set():
+                if rt.stop.is_set():      # asked to stop (the launcher, Ctrl-C): what is queued is written first
+                    interrupted = not rt.run_over.is_set()
                     end_at = now + self.params["drain_s"]
                 elif rt.run_over.is_set():
+                    # the run is over: wait for every node's final stats (it counts what the node published) and for
+                    # everything they count; a node that is gone without them is reported, not waited for
                     with lock:
-                        others = alive - {self.name}
-                    if not others:
-                        end_at = now + self.params["drain_s"]
-                    elif not hasattr(self, "_wait_others"):
-                        self._wait_others = now + 10.0
-                    elif now > self._wait_others:
+                        pending = {n for n in expected if n not in rec.final_stats and n in alive}
+                    if not pending and (integrity.all_recorded(rec.cover, rec.final_stats, ctx.run_id, "continues" in meta)
+                                        or now - idle_since > quiet_s):
                         end_at = now
             elif now >= end_at:
                 break
             time.sleep(poll_s)
+        with lock:
+            gone_without = gone - set(rec.final_stats)
+        self.verdict = rec.finish_integrity(ctx.cfg, gone_without, "continues" in meta, interrupted)
+        if self.verdict["complete"]:
+            log.info("recording complete: %s (%d messages)", path, sum(rec.count.values()))
+        else:
+            log.warning("recording INCOMPLETE: %s: %s", path, "; ".join(self.verdict["missing"][:5]))
 
     def close(self) -> None:
         rec = getattr(self, "rec", None)

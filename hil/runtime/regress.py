@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.runtime import config, launcher, mcapio
+from hil.runtime import config, integrity, launcher, mcapio
 
 
 def regress_config(recording, controller: str | None = None, overrides: list[str] | None = None,
@@ -97,6 +97,9 @@ def figure(recorded: dict, new: dict, dt_s: float, path: Path) -> None:
 
 def cmd_regress(args) -> int:
     try:
+        # a truncated or gapped recording would leave the controller under test waiting for measurements that are
+        # not in it
+        integrity.require(args.file, force=getattr(args, "force", False), what="hil regress")
         cfg = regress_config(args.file, args.controller, args.set, args.out)
     except (config.ConfigError, mcapio.RecordingError) as e:
         print(f"hil regress: {e}", file=sys.stderr)

@@ -13,7 +13,7 @@ import msgpack
 import numpy as np
 
 from hil.runtime import bus as busmod
-from hil.runtime import mcapio
+from hil.runtime import integrity, mcapio
 from hil.runtime.config import ConfigError, Spec
 from hil.runtime.node import ClockNode, Input, Output
 
@@ -147,6 +147,7 @@ def cmd_replay(args) -> int:
     if not busmod.connect_endpoints(bus_cfg):
         bus_cfg["connect"] = [f"tcp/127.0.0.1:{busmod.DEFAULT_ROUTER_PORT}"]
     try:
+        integrity.require(args.file, force=getattr(args, "force", False), what="hil replay")
         res = replay(args.file, bus_cfg, speed=args.speed, asap=args.asap, topics=args.topics, loop=args.loop,
                      run_id=args.run_id, stop=stop,
                      progress=lambda n, total: print(f"  {n} of {total} messages", file=sys.stderr))

@@ -41,11 +41,16 @@ def test_thyristor_exciter_destabilises_inter_area_mode():
 @pytest.mark.reference
 def test_pss_damps_inter_area_mode():
     """Kundur Example 12.6 PSS (K 20, TW 10, T1 0.05, T2 0.02, T3 3, T4 5.4) on all units damps every
-    electromechanical mode (damping ratio > 0.05 for the inter-area mode) and no eigenvalue is unstable."""
+    electromechanical mode (damping ratio > 0.05 for the inter-area mode) and no eigenvalue is unstable.
+    Without governors the angle reference and the common speed form a double zero eigenvalue; the finite-difference
+    Jacobian splits it into a pair of about +-3e-5 (seen with numpy 2.4 / scipy 1.17), so that pair (|lambda| < 1e-3,
+    at most two of them) is not a mode and is left out of the stability check."""
     sim = TransientSimulator.from_case("kundur", wind=False, excitation="case", pss="on")
     lam, modes = analyse(sim)
     assert modes[0].damping_ratio > 0.05
-    assert np.max(lam.real) < 1e-6
+    structural = np.abs(lam) < 1e-3
+    assert structural.sum() <= 2
+    assert np.max(lam[~structural].real) < 1e-6
 
 
 def test_participation_factors_sum_to_one_and_linearisation_matches_time_domain():

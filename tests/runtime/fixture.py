@@ -63,6 +63,9 @@ class PiNode(Responder):
     def subscriptions(self):
         return {f"{self.params['plant']}/y": "fixture_y"}
 
+    def stream_period(self, rel):
+        return self.ctx.nodes[self.params["plant"]]["period_steps"]
+
     def outputs(self):
         return {"u": Output("fixture_u", "loop")}
 
