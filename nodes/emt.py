@@ -98,23 +98,62 @@ class EmtNode(ClockNode):
 
     @classmethod
     def check_params(cls, params, source, section):
+        from hil.emt.study_area import check_config
+
         try:
             sa = load_study_area(params)
         except (OSError, ValueError) as e:
             raise ConfigError(f"{source}: [{section}] study_area_file: {e}") from None
+        where = (f"{source}: [{section}] study_area_file = {params['study_area_file']!r}: " if params["study_area_file"]
+                 else f"{source}: [{section}] study_area.")
+        if not isinstance(sa, dict):
+            raise ConfigError(f"{where[:-1]} must be a table (hil.emt.StudyArea config); fix: see docs/emt.md")
+        try:
+            check_config(sa)      # keys, names, references, buses: what StudyArea would refuse at start
+        except ValueError as e:
+            raise ConfigError(f"{where}{e}") from None
         if not sa.get("turbines") and not sa.get("sources"):
-            raise ConfigError(f"{source}: [{section}] study_area has no turbines and no sources; see docs/emt.md")
-        bnames = [b["name"] for b in sa.get("boundaries", [])]
+            raise ConfigError(f"{source}: [{section}] study_area has no turbines and no sources; fix: add a turbine "
+                              "(or a fixed injection in sources), see docs/emt.md")
+        bnames = [b["name"] for b in sa["boundaries"]]
+        wtgs = [t["name"] for t in sa.get("turbines", [])]
         if params["boundary_model"] == "fdne" and sorted(params["ports"]) != sorted(bnames):
             raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: name every boundary {bnames} with "
-                              "its external bus id, e.g. ports = {B10 = 10}")
+                              "its external bus id; fix: e.g. ports = {B10 = 10}")
+        bad = [b for b, v in params["ports"].items() if not isinstance(v, int) or isinstance(v, bool)]
+        if bad:
+            raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: {bad[0]} = "
+                              f"{params['ports'][bad[0]]!r} is not a bus id (an integer); fix: e.g. "
+                              "ports = {B10 = 10}")
+        open_b = [b["name"] for b in sa["boundaries"] if b.get("equivalent", "thevenin") == "fdne"]
+        if params["boundary_model"] == "thevenin" and open_b:
+            raise ConfigError(f"{source}: [{section}] boundary_model = 'thevenin', but the study-area boundaries "
+                              f"{open_b} have equivalent = 'fdne', which no FDNE node feeds in this model (the "
+                              "boundary would be open); fix: give them equivalent = 'thevenin' and thevenin = "
+                              "{e_pu, e_deg, r_pu, x_pu}, or set boundary_model = 'fdne'")
         if params["controller_delay_steps"] > params["controller_period_steps"]:
             raise ConfigError(f"{source}: [{section}] controller_delay_steps = {params['controller_delay_steps']} "
                               f"must not exceed controller_period_steps = {params['controller_period_steps']}")
         faults = {f["name"] for f in sa.get("faults", [])}
         for i, ev in enumerate(params["events"]):
+            w = f"{source}: [{section}] events[{i}] = {ev}"
+            extra = sorted(set(ev) - {"fault", "t_s", "duration_s"})
+            if extra:
+                raise ConfigError(f"{w}: unknown key {extra[0]!r}; fix: use fault, t_s and (optional) duration_s")
             if ev.get("fault") not in faults or "t_s" not in ev:
-                raise ConfigError(f"{source}: [{section}] events[{i}] = {ev}: needs t_s and fault = one of {sorted(faults)}")
+                raise ConfigError(f"{w}: needs t_s and fault = one of {sorted(faults)}; fix: name a fault of "
+                                  "study_area.faults, or add one there")
+            for key, lo, strict in (("t_s", 0.0, False), ("duration_s", 0.0, True)):
+                v = ev.get(key, 1.0)
+                if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                        and (v > lo if strict else v >= lo)):
+                    raise ConfigError(f"{w}: {key} = {v!r} must be a number {'>' if strict else '>='} 0 [s]; fix: "
+                                      f"e.g. {key} = {20.0 if key == 't_s' else 0.1}")
+        unknown = sorted(set(params["wind"]) - set(wtgs) - {"default"})
+        if unknown:
+            raise ConfigError(f"{source}: [{section}] wind.{unknown[0]}: not a turbine of the study area (turbines: "
+                              f"{wtgs}), so it would apply to nothing; fix: name the table after a turbine, or "
+                              "'default' for every turbine")
         from hil.wind import WindSource
 
         for w, wc in params["wind"].items():
@@ -122,6 +161,67 @@ class EmtNode(ClockNode):
                 WindSource.from_config(wc, where=f"{section}.wind.{w}")
             except ValueError as e:
                 raise ConfigError(f"{source}: {e}") from None
+
+    @classmethod
+    def check_run(cls, name, params, cfg, source):
+        """The exchange period against the EMT step; the controller, TSA and FDNE nodes it names; the ports, kV and
+        FDNE step against the external equivalent those nodes use (its reduction config, nothing built)."""
+        from hil.runtime.config import node_ref
+        from nodes import equivalent_cache
+
+        section = f"nodes.{name}"
+        sa = load_study_area(params)
+        sa_key = f"study_area_file {params['study_area_file']!r}: " if params["study_area_file"] else "study_area."
+        tx, dt = cfg["run"]["exchange_period_s"], float(sa.get("dt_s", 50e-6))
+        n = round(tx / dt)
+        if n < 1 or abs(n * dt - tx) > 1e-9 * tx:
+            ks = (max(1, math.floor(tx / dt)), math.ceil(tx / dt))
+            near = " or ".join(dict.fromkeys(f"{k * dt:.6g}" for k in ks))
+            raise ConfigError(f"{source}: [run] exchange_period_s = {tx!r}: not an integer multiple (>= 1) of the EMT "
+                              f"step [{section}] {sa_key}dt_s = {dt!r} (the EMT advances whole steps per exchange); "
+                              f"fix: set run.exchange_period_s = {near}, or an EMT dt_s that divides it")
+        if params["controller"]:
+            node_ref(cfg, source, section, "controller", params["controller"], kind="controller")
+        if params["boundary_model"] != "fdne":
+            return
+        bnames = [b["name"] for b in sa["boundaries"]]
+        ports = params["ports"]
+        for key in ("tsa", "fdne"):
+            other = node_ref(cfg, source, section, key, params[key], kind=key)
+            if other["kind"] != key:
+                continue      # an external node or your own class: its equivalent is not known here
+            osec = f"nodes.{params[key]}"
+            eq = equivalent_cache.check(other, source, osec)
+            bnd = eq["boundary"]
+            if sorted(ports.values()) != sorted(bnd):
+                wrong = [v for v in ports.values() if v not in bnd]
+                what = f"bus {wrong[0]} is not a boundary bus" if wrong else "the buses do not match the boundary buses"
+                if len(bnd) == len(bnames):
+                    fix = "ports = {" + ", ".join(f"{b} = {v}" for b, v in zip(bnames, bnd)) + "}"
+                else:
+                    fix = f"the study area needs one boundary per boundary bus {bnd} (it has {bnames})"
+                raise ConfigError(f"{source}: [{section}] ports = {ports}: {what} of the external equivalent of "
+                                  f"[{osec}] ({eq['where']}: boundary buses {bnd}); fix: {fix}")
+            for i, b in enumerate(sa["boundaries"]):
+                kv = eq["base_kv"].get(ports[b["name"]])
+                if kv is not None and abs(float(b["kv"]) - kv) > 1e-6 * kv:
+                    raise ConfigError(f"{source}: [{section}] {sa_key}boundaries[{i}].kv = {b['kv']!r}: boundary "
+                                      f"{b['name']} is bus {ports[b['name']]} of case {eq['case']!r}, a {kv:g} kV bus "
+                                      f"({eq['where']} of [{osec}]); fix: set kv = {kv:g} (the EMT and the equivalent "
+                                      "share the per-unit base)")
+            if key != "fdne":
+                continue
+            for fdt in eq["fdne_dt_s"]:
+                if abs(fdt - dt) > 1e-9 * dt:
+                    raise ConfigError(f"{source}: [{section}] {sa_key}dt_s = {dt!r}: the FDNE of [{osec}] "
+                                      f"({eq['where']}) is a discrete-time model identified at dt_s = {fdt!r}, and the "
+                                      f"EMT runs it at its own step; fix: set the EMT dt_s = {fdt!r}, or [fdne] dt_s = "
+                                      f"{dt!r} in the reduction config")
+            if other["reply_every"] != params["fdne_reply_every"]:
+                raise ConfigError(f"{source}: [{section}] fdne_reply_every = {params['fdne_reply_every']} differs from "
+                                  f"[{osec}] reply_every = {other['reply_every']} (the EMT sends the v/i samples and "
+                                  "waits for the FDNE's status every fdne_reply_every exchanges); fix: set both to the "
+                                  "same number of exchange steps")
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
@@ -198,6 +298,7 @@ class EmtNode(ClockNode):
                 raise NodeError(f"no answer from the {'FDNE' if not models else 'TSA'} node's queryable within 30 s; "
                                 "is it running with the same run id?")
             self._apply_models(cfg, [m.body for m in models])
+            self._fdne_models = self._fdne_structure([m.body for m in models])
             ports = init[0].body["ports"].split(",")
             i_n = _cplx(init[0].body["i_norton_pu"])
             bus_of = {str(v): b for b, v in self.params["ports"].items()}
@@ -236,6 +337,40 @@ class EmtNode(ClockNode):
                     c[key] = {bus_of[int(q)]: v for q, v in c[key].items()}
             rows[bus_of[bus]] = c
         return rows
+
+    def _reject(self, reason: str, rel: str, detail: str) -> None:
+        """Count a message refused here (its content does not fit the model in use) as a rejection of its key."""
+        from hil.runtime.wire import WireError
+
+        if self._rt is not None:
+            self._rt.bus.rejects.reject(WireError(reason, detail), f"hil/{self.ctx.run_id}/{rel}")
+
+    @staticmethod
+    def _fdne_structure(bodies) -> dict:
+        """{index: (ports, a shape, b shape)} of the FDNE models fetched at start: what an update must keep
+        (sections S, order M, ports N)."""
+        return {int(b["index"]): (b["ports"], np.shape(b["a"]), np.shape(b["b"])) for b in bodies}
+
+    def _fdne_update_rows(self, st) -> dict | None:
+        """The set_fdne rows of an FDNE update (fdne_status with updated = true), or None (counted) when it does not
+        fit the model fetched at start: `index` not one of its FDNEs ('out_of_range'), or a / b not of that FDNE's
+        shapes (S, M) / (S, M+1, N, N) ('bad_shape'); nothing is reshaped, resized or half applied."""
+        rel = f"{self.params['fdne']}/status"
+        models = getattr(self, "_fdne_models", {})
+        idx, a, b = st.body["index"], st.body["a"], st.body["b"]     # present when updated (wire: requires)
+        if idx not in models:
+            self._reject("out_of_range", rel, f"FDNE update for index {idx}, the equivalent has {sorted(models)}")
+            return None
+        ports, a_shape, b_shape = models[idx]
+        if np.shape(a) != a_shape or np.shape(b) != b_shape:
+            self._reject("bad_shape", rel, f"FDNE update a {np.shape(a)}, b {np.shape(b)}; the model in use has a "
+                         f"{a_shape}, b {b_shape}")
+            return None
+        try:
+            return self._fdne_rows({"ports": ports, "a": a, "b": b})
+        except (ValueError, ArithmeticError) as e:
+            self._reject("handler", rel, f"FDNE update refused: {type(e).__name__}: {e}")
+            return None
 
     def _apply_models(self, cfg, bodies):
         for body in bodies:
@@ -276,6 +411,14 @@ class EmtNode(ClockNode):
         sa_in = {"wind_mps": {w: self.wind_mps(w, t_s) for w in self.wtgs}}
         if self.fdne_on:
             nort = inputs.get(f"{p['tsa']}/norton")
+            if nort is not None and np.shape(nort.body["i_norton_pu"]) != (len(self.port_order), 2):
+                if nort.k != getattr(self, "_bad_norton_k", None):   # counted once, the last good one held
+                    self._bad_norton_k = nort.k
+                    self._reject("bad_shape", f"{p['tsa']}/norton", f"i_norton_pu shape "
+                                 f"{np.shape(nort.body['i_norton_pu'])}, the boundary has {len(self.port_order)} ports")
+                nort = getattr(self, "_good_norton", None)
+            elif nort is not None:
+                self._good_norton = nort
             fresh = nort is not None and nort.k != self.last_norton_k
             if fresh:
                 self.last_norton_k, self.last_norton_t = nort.k, t_s
@@ -293,9 +436,9 @@ class EmtNode(ClockNode):
                 sa_in["i_norton_pu"] = {b: complex(v) for b, v in zip(self.port_order, i_n)}
             st = inputs.get(f"{p['fdne']}/status")
             if st is not None and st.body["updated"] and st.k != getattr(self, "_applied_update_k", None):
-                self._applied_update_k = st.k
-                for bname, coeffs in self._fdne_rows({"ports": ",".join(str(p["ports"][b]) for b in self.port_order),
-                                                      "a": st.body["a"], "b": st.body["b"]}).items():
+                self._applied_update_k = st.k          # looked at once, applied or refused
+                rows = self._fdne_update_rows(st)
+                for bname, coeffs in (rows or {}).items():
                     self.sa.set_fdne(bname, coeffs)
         if p["controller"]:
             for w in self.wtgs:

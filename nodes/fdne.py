@@ -46,6 +46,7 @@ def prediction_error(a, b, v, i):
 
 class FdneNode(Responder):
     KIND = "fdne"
+    _PROJ_MAX = 4          # projectors kept (block length, dt_s): the stream has two lengths
     FIFO_PRIORITY = 5      # realtime: replies due within a declared latency (5 exchanges); below TSA and clock
     PARAMS = {
         **equivalent_cache.PARAMS,
@@ -58,10 +59,31 @@ class FdneNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
-        equivalent_cache.check(params, source, section)
+        from hil.reduce.config import declared
+
+        eq = equivalent_cache.check(params, source, section)
         for j, u in enumerate(params["updates"]):
+            w = f"{source}: [{section}] updates[{j}]"
             if set(u) != {"t_s", "equivalent"}:
-                raise ConfigError(f"{source}: [{section}] updates[{j}] = {u}: needs exactly t_s and equivalent")
+                raise ConfigError(f"{w} = {u}: needs exactly t_s and equivalent; fix: e.g. "
+                                  "{ t_s = 20.0, equivalent = 'line7-8-out.equivalent.json' }")
+            t = u["t_s"]
+            if not (isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t) and t >= 0):
+                raise ConfigError(f"{w}.t_s = {t!r}: must be a number >= 0 [s]; fix: e.g. t_s = 20.0")
+            try:
+                ports = declared(equivalent=str(u["equivalent"]))["boundary"]
+            except (OSError, ValueError) as e:
+                raise ConfigError(f"{w}.equivalent = {u['equivalent']!r}: {e}; fix: give an equivalent file written by "
+                                  "`hil reduce CONFIG --out FILE`") from None
+            if sorted(ports) != sorted(eq["boundary"]):
+                raise ConfigError(f"{w}.equivalent = {u['equivalent']!r}: its FDNE has the boundary buses {ports}, the "
+                                  f"initial one ({eq['where']}) {eq['boundary']}; fix: an update must keep the ports")
+
+    @classmethod
+    def check_run(cls, name, params, cfg, source):
+        from hil.runtime.config import node_ref
+
+        node_ref(cfg, source, f"nodes.{name}", "emt", params["emt"], clock=True)
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
@@ -72,13 +94,26 @@ class FdneNode(Responder):
         self.model = "initial"
         self.updates = sorted(({"t_s": u["t_s"], "fdnes": Equivalent.load(u["equivalent"]).fdnes,
                                 "name": u["equivalent"]} for u in params["updates"]), key=lambda u: u["t_s"])
+        for u in self.updates:   # the EMT node applies an update only if it keeps the model's structure (emt.py)
+            shapes = lambda fs: [tuple(np.shape(x) for x in f.sections) for f in fs]   # noqa: E731
+            if shapes(u["fdnes"])[:1] != shapes(self.fdnes)[:1]:
+                raise ConfigError(f"[nodes.{name}] updates: the FDNE of {u['name']!r} has the (a, b) shapes "
+                                  f"{shapes(u['fdnes'])[:1]}, the initial one {shapes(self.fdnes)[:1]}; the EMT node "
+                                  "refuses an update that changes the sections, order or ports; fix: reduce the "
+                                  "post-change network with the same [fdne] settings")
         ports = [p for f in self.fdnes for p in f.ports]
         self.port_cols = {p: j for j, p in enumerate(ports)}
         self.tail_v = self.tail_i = None
         self.err2 = self.tot2 = 0.0
         self.size = 0
         self.sim_states = {}        # parallel-form FDNEs: the model run on the measured voltages
-        self._proj = {}             # (block length, dt) -> fundamental-frequency projector
+        self._proj = {}             # (block length, dt) -> fundamental-frequency projector (at most _PROJ_MAX)
+        # what the EMT node sends (handle refuses anything else before touching any state): blocks at its step dt_s,
+        # of one exchange at k = 0 and of fdne_reply_every exchanges after (exchange_steps EMT steps each)
+        self.dt_s = float(self.fdnes[0].dt_s)
+        self.exchange_steps = max(1, round(ctx.exchange_period_s / self.dt_s))
+        emt = ctx.nodes.get(params["emt"], {})
+        self.block_exchanges = int(emt.get("fdne_reply_every", params["reply_every"]))
 
     def _off_fundamental(self, e, dt_s):
         """The block error e (K, N, 3) without its fundamental-frequency part (least-squares cos/sin fit per port
@@ -89,6 +124,8 @@ class FdneNode(Responder):
             return e
         key = (K, dt_s)
         if key not in self._proj:           # the projector onto the cos/sin columns, once per block length
+            if len(self._proj) >= self._PROJ_MAX:    # bounded whatever arrives (normally two lengths: k = 0 and after)
+                self._proj.pop(next(iter(self._proj)))
             w = 2 * np.pi * self.eq.f_hz * dt_s * np.arange(K)
             X = np.stack([np.cos(w), np.sin(w)], axis=1)
             self._proj[key] = (X, np.linalg.pinv(X))
@@ -125,6 +162,10 @@ class FdneNode(Responder):
     def subscriptions(self):
         return {f"{self.params['emt']}/vi": "vi_block"}
 
+    def stream_period(self, rel):
+        """The EMT node sends a v/i block every fdne_reply_every exchanges."""
+        return self.ctx.nodes.get(self.params["emt"], {}).get("fdne_reply_every")
+
     def outputs(self):
         return {"status": Output("fdne_status", "loop"), "event": Output("event")}
 
@@ -153,11 +194,22 @@ class FdneNode(Responder):
         self.err2 += err2
         self.tot2 += tot2
 
+    def expected_steps(self, k: int) -> int:
+        """Samples (EMT steps) in the block the EMT node sends at step k: the exchanges since its last block."""
+        return self.exchange_steps * (1 if k == 0 else self.block_exchanges)
+
     def handle(self, key, msg):
+        # every check before any state changes: a refused block leaves the tails, sums and caches as they were
         v, i = msg.body["v_pu"], msg.body["i_pu"]
         if v.shape != i.shape or v.shape[1] != len(self.port_cols):
             raise ValueError(f"vi_block shapes {v.shape}/{i.shape}; expected (steps, {len(self.port_cols)}, 3)")
         dt_s = msg.body["dt_s"]
+        if abs(dt_s - self.dt_s) > 1e-9 * self.dt_s:
+            raise ValueError(f"vi_block dt_s = {dt_s!r}, the FDNE is a model at dt_s = {self.dt_s!r}")
+        if v.shape[0] != self.expected_steps(msg.k):
+            raise ValueError(f"vi_block of {v.shape[0]} steps at k = {msg.k}; the EMT node sends "
+                             f"{self.expected_steps(msg.k)} ({'1' if msg.k == 0 else self.block_exchanges} exchange(s) "
+                             f"x {self.exchange_steps} steps)")
         # the EMT node sends the samples of the exchanges since its last block in one message (one message per
         # reply, not per exchange), monitored in one pass: the model recursions carry their state from block to
         # block, and the fundamental is fitted over the whole block (10 ms, not 1 ms)

@@ -50,6 +50,8 @@ COMMON_PARAMS = {
     "pitch_max_deg": Param(27.0, "upper pitch limit [deg] (GE 1.5 MW: 27)", lo=0.0, hi=90.0),
     "pitch_rate_max_deg_s": Param(10.0, "pitch rate limit [deg/s]", lo=0.0, hi=100.0, lo_open=True),
     "max_age_s": Param(0.05, "measurements older than this (t_now_s - t_s) are stale [s]", lo=0.0, lo_open=True),
+    "max_jump_s": Param(1.0, "a t_s more than this (or 10 ts_s) after the last accepted one is held as a jump, unless "
+                        "the next sample confirms the new time [s]", lo=0.0, lo_open=True),
     "initial_pitch_deg": Param(0.0, "command before the first valid measurement [deg]", lo=-5.0, hi=90.0),
 }
 
@@ -97,6 +99,7 @@ class PitchController:
         p = self.params
         self.last_cmd_deg = p["initial_pitch_deg"]
         self.last_t_s = -math.inf
+        self.jump_t_s = None       # t_s of the last sample held as a jump ahead (the candidate new time base)
         self.initialised = False
         self.n_invalid = 0
         self.n_stale = 0
@@ -154,6 +157,16 @@ class PitchController:
                 problems.append("stale_timestamp")
             elif t_now_s is not None and math.isfinite(t_now_s) and t_now_s - t > self.params["max_age_s"]:
                 problems.append("stale_age")
+            elif t_now_s is not None and math.isfinite(t_now_s) and t - t_now_s > self.params["max_age_s"]:
+                problems.append("stale_future")      # from after the caller's now
+            elif t - self.last_t_s > max(self.params["max_jump_s"], 10.0 * self.ts_s):
+                # far ahead of the last accepted sample (one bad timestamp would otherwise make every later sample
+                # stale: a frozen controller); a real jump (a long outage) is accepted at the next sample that
+                # follows it within the bound
+                cand, self.jump_t_s = self.jump_t_s, t
+                if math.isfinite(self.last_t_s) and not (
+                        cand is not None and 0.0 < t - cand <= max(self.params["max_jump_s"], 10.0 * self.ts_s)):
+                    problems.append("stale_jump")
         if problems:
             if any(pr.startswith("stale") for pr in problems):
                 self.n_stale += 1
@@ -171,6 +184,7 @@ class PitchController:
                 self.last_cmd_deg = min(max(pm, self.params["pitch_min_deg"]), self.params["pitch_max_deg"])
             flags.add("init")
         self.last_t_s = t
+        self.jump_t_s = None
         try:
             raw, tel = self._compute(m, flags)
         except (ArithmeticError, ValueError, np.linalg.LinAlgError):

@@ -35,6 +35,9 @@ def markdown() -> str:
             rng = "" if f.lo is None and f.hi is None else f"[{f.lo if f.lo is not None else '-inf'}, " \
                                                           f"{f.hi if f.hi is not None else 'inf'}]"
             lines.append(f"| `{fname}` | {kind} | {f.unit} | {rng} | {'no' if f.optional else 'yes'} | {f.doc.replace('|', '/')} |")
+        for flag, need in mt.requires.items():   # conditional requirements (MessageType.requires)
+            lines += ["", f"When `{flag}` is true, " + ", ".join(f"`{n}`" for n in need) + " are required (a message "
+                      "without them is rejected: `missing_field`)."]
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 

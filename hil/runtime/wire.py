@@ -23,6 +23,11 @@ import numpy as np
 
 SCHEMA_VERSION = 1
 HEADER_KEYS = ("v", "type", "run", "src", "k", "t_s", "wall_ns", "seq", "body")
+# header ranges (inclusive), enforced by decode for every message type ('out_of_range'; a non-finite t_s: 'non_finite'):
+# k a step index in [0, 2**53] (exact in a float64, so k * T_x and t_s agree), t_s >= 0 (simulated time starts at 0),
+# wall_ns and seq in [0, 2**63 - 1] (int64, what every language's msgpack library reads)
+K_MAX = 2 ** 53
+NS_MAX = SEQ_MAX = 2 ** 63 - 1
 
 # Every reason a decoder can give for dropping a message.
 REASONS = (
@@ -40,6 +45,7 @@ REASONS = (
     "out_of_range",    # a value outside the field's declared physical range
     "handler",         # valid on the wire, but the receiving node refused it (the log says why)
     "bad_step",        # a reply for a step not yet requested, or older than one already used (duplicate, late)
+    "wrong_src",       # the header's src is not the node whose key it came on
 )
 
 log = logging.getLogger("hil.wire")
@@ -85,6 +91,14 @@ class MessageType:
     # which the wildcard subscriptions of the recorder and viewer do not match), recorded from the publisher's tap
     # batches (hil.runtime.bus, docs/protocol.md)
     exchange: bool = False
+    # conditional requirements: a bool field -> the optional fields that must be present when it is true (e.g.
+    # fdne_status: updated = true needs index, a and b); decode rejects the message with 'missing_field' otherwise
+    requires: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        for flag, need in self.requires.items():
+            assert flag in self.fields and self.fields[flag].kind == "bool", (self.name, flag)
+            assert all(n in self.fields for n in need), (self.name, need)
 
     def json_schema(self) -> dict:
         """JSON schema of the whole message (header + body), with units, for MCAP channels."""
@@ -107,6 +121,12 @@ class MessageType:
                 p["maximum"] = f.hi
             props[name] = p
         required = [n for n, f in self.fields.items() if not f.optional]
+        body = {"type": "object", "properties": props, "required": required}
+        if self.requires:   # JSON Schema if/then: the fields a true flag needs
+            body["allOf"] = [{"if": {"properties": {flag: {"const": True}}, "required": [flag]},
+                              "then": {"required": list(need)},
+                              "description": f"{flag} = true requires {', '.join(need)}"}
+                             for flag, need in self.requires.items()]
         return {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
             "title": self.name,
@@ -117,11 +137,13 @@ class MessageType:
                 "type": {"const": self.name},
                 "run": {"type": "string"},
                 "src": {"type": "string"},
-                "k": {"type": "integer", "description": "exchange step index"},
-                "t_s": {"type": "number", "x-unit": "s", "description": "simulated time"},
-                "wall_ns": {"type": "integer", "x-unit": "ns", "description": "publisher wall clock (Unix epoch)"},
-                "seq": {"type": "integer", "description": "per-publisher sequence number"},
-                "body": {"type": "object", "properties": props, "required": required},
+                "k": {"type": "integer", "minimum": 0, "maximum": K_MAX, "description": "exchange step index"},
+                "t_s": {"type": "number", "minimum": 0, "x-unit": "s", "description": "simulated time"},
+                "wall_ns": {"type": "integer", "minimum": 0, "maximum": NS_MAX, "x-unit": "ns",
+                            "description": "publisher wall clock (Unix epoch)"},
+                "seq": {"type": "integer", "minimum": 0, "maximum": SEQ_MAX,
+                        "description": "per-publisher sequence number"},
+                "body": body,
             },
             "required": list(HEADER_KEYS),
         }
@@ -303,6 +325,11 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
             raise WireError("header", f"{key} missing or of the wrong type")
     if not math.isfinite(t_s):
         raise WireError("non_finite", f"t_s = {t_s}")
+    if not (0 <= k <= K_MAX and t_s >= 0 and 0 <= wall_ns <= NS_MAX and 0 <= seq <= SEQ_MAX):
+        for name, x, hi in (("k", k, K_MAX), ("t_s", t_s, math.inf), ("wall_ns", wall_ns, NS_MAX),
+                            ("seq", seq, SEQ_MAX)):
+            if not 0 <= x <= hi:
+                raise WireError("out_of_range", f"header {name} = {x!r} outside [0, {hi}]")
     mt = MESSAGE_TYPES.get(mtype)
     if mt is None:
         raise WireError("unknown_type", repr(mtype)[:60])
@@ -317,6 +344,11 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
                 continue
             raise WireError("missing_field", f"{mt.name}.{name}")
         body[name] = _check_value(name, raw_body[name], f)
+    for flag, need in mt.requires.items():
+        if body.get(flag) is True:
+            for name in need:
+                if name not in body:
+                    raise WireError("missing_field", f"{mt.name}.{name} (required when {flag} is true)")
     return Message(type=mtype, body=body, run=mrun, src=src, k=k, t_s=float(t_s), wall_ns=wall_ns, seq=seq, v=v)
 
 

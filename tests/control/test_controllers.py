@@ -55,7 +55,8 @@ def _run_good(ctrl, n=300):
 
 @pytest.mark.parametrize("name", ["str", "pi"])
 @pytest.mark.parametrize("corrupt", ["nan_omega", "missing_omega", "inf_power", "string_field", "same_t",
-                                     "older_t", "too_old", "nan_t", "negative_speed", "not_a_dict"])
+                                     "older_t", "too_old", "nan_t", "negative_speed", "not_a_dict",
+                                     "far_future_t", "future_of_now"])
 def test_bad_measurement_holds_last_command(name, corrupt):
     ctrl = build_controller(name)
     last = _run_good(ctrl)
@@ -84,6 +85,10 @@ def test_bad_measurement_holds_last_command(name, corrupt):
         m["omega_r_pu"] = -0.3
     elif corrupt == "not_a_dict":
         m = None
+    elif corrupt == "far_future_t":
+        m["t_s"] = 1e6
+    elif corrupt == "future_of_now":
+        kw["t_now_s"] = t_next - 1.0
     out = ctrl.step(m, **kw)
     assert out["held"] and out["mode"] == "hold"
     assert out["pitch_cmd_deg"] == last["pitch_cmd_deg"]
@@ -91,6 +96,31 @@ def test_bad_measurement_holds_last_command(name, corrupt):
     # a good sample afterwards is accepted again
     out2 = ctrl.step(good_meas(t_s=t_next + 0.01))
     assert not out2["held"] and math.isfinite(out2["pitch_cmd_deg"])
+
+
+@pytest.mark.parametrize("name", ["str", "pi"])
+def test_one_far_future_timestamp_cannot_freeze_and_a_real_jump_is_taken_at_the_next_sample(name):
+    """One sample with a far-future t_s is held (stale_jump) and the normal sequence goes on; a real jump (a long
+    outage) costs one held sample: the next one that follows it within the bound is accepted."""
+    ctrl = build_controller(name)
+    _run_good(ctrl)
+    out = ctrl.step(good_meas(t_s=1e9))
+    assert out["held"] and "stale_jump" in out["flags"]
+    for j in range(1, 20):                   # the genuine sequence is not stale afterwards
+        assert not ctrl.step(good_meas(t_s=2.99 + 0.01 * j))["held"]
+    t = 3.18 + 30.0                          # a 30 s outage: held once, then on the new time base
+    assert "stale_jump" in ctrl.step(good_meas(t_s=t))["flags"]
+    out = ctrl.step(good_meas(t_s=t + 0.01))
+    assert not out["held"] and "gap" in out["flags"]
+    assert not ctrl.step(good_meas(t_s=t + 0.02))["held"]
+
+
+def test_normal_sequences_give_the_same_commands_with_any_jump_bound():
+    """The jump check changes nothing for a regular sequence (bit-identical commands)."""
+    a, b = build_controller("str"), build_controller("str", {"max_jump_s": 1e9})
+    for k in range(400):
+        m = good_meas(t_s=k * 0.01, omega=1.21 + 0.005 * math.sin(k * 0.05))
+        assert a.step(dict(m)) == b.step(dict(m))
 
 
 def test_none_controller_holds_zero_whatever_the_input():

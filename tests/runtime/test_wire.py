@@ -134,3 +134,58 @@ def test_random_structures_never_crash(mtype, body, header_over):
     for name, f in wire.MESSAGE_TYPES[m.type].fields.items():  # what passes is what was declared
         if name in m.body and f.kind == "f64":
             assert math.isfinite(m.body[name]) or not f.finite
+
+
+@pytest.mark.parametrize("over", [{"k": -1}, {"k": 2**53 + 1}, {"k": 2**64 - 1}, {"seq": -1}, {"seq": 2**63},
+                                  {"wall_ns": -5}, {"wall_ns": 2**64 - 1}, {"t_s": -1e-3}, {"t_s": -1}])
+def test_out_of_range_header_fields_are_rejected_for_every_type(over):
+    for mtype in ("turbine", "control", "stats"):   # the header check does not depend on the type
+        with pytest.raises(WireError) as ei:
+            decode(_raw(type=mtype, **over))
+        assert ei.value.reason == "out_of_range" and next(iter(over)) in str(ei.value)
+
+
+@pytest.mark.parametrize("t_s", [math.inf, -math.inf, math.nan])
+def test_non_finite_t_s_is_rejected(t_s):
+    with pytest.raises(WireError) as ei:
+        decode(_raw(t_s=t_s))
+    assert ei.value.reason == "non_finite"
+
+
+def test_header_range_limits_are_accepted():
+    m = decode(_raw(k=2**53, seq=2**63 - 1, wall_ns=2**63 - 1, t_s=0))
+    assert (m.k, m.seq, m.wall_ns, m.t_s) == (2**53, 2**63 - 1, 2**63 - 1, 0.0)
+
+
+def _status(**over):
+    body = {"err_rms_pu": 0.0, "i_rms_pu": 1.0, "model": "initial", "updated": False}
+    body.update(over)
+    return _raw(type="fdne_status", body=body)
+
+
+def test_fdne_status_update_requires_index_a_b():
+    a, b = np.zeros((1, 2)), np.zeros((1, 3, 1, 1))
+    assert decode(_status()).body["updated"] is False                        # no update: nothing more needed
+    m = decode(encode(Message("fdne_status", {"err_rms_pu": 0.0, "i_rms_pu": 1.0, "model": "x", "updated": True,
+                                              "index": 0, "a": a, "b": b}, run="r1", src="fdne", k=10, t_s=0.01)))
+    assert m.body["a"].shape == (1, 2) and m.body["index"] == 0
+    for missing in ("index", "a", "b"):
+        body = {"index": 0, "a": a.tolist(), "b": b.tolist()}
+        del body[missing]
+        with pytest.raises(WireError) as ei:
+            decode(_status(updated=True, **body))
+        assert ei.value.reason == "missing_field" and f"fdne_status.{missing}" in str(ei.value)
+
+
+def test_conditional_requirements_are_in_the_json_schema_and_the_protocol_doc():
+    from hil.runtime import protocol_doc
+
+    body = wire.MESSAGE_TYPES["fdne_status"].json_schema()["properties"]["body"]
+    assert body["allOf"] == [{"if": {"properties": {"updated": {"const": True}}, "required": ["updated"]},
+                              "then": {"required": ["index", "a", "b"]},
+                              "description": "updated = true requires index, a, b"}]
+    assert "When `updated` is true, `index`, `a`, `b` are required" in protocol_doc.markdown()
+    hdr = wire.MESSAGE_TYPES["turbine"].json_schema()["properties"]
+    assert hdr["k"]["minimum"] == 0 and hdr["k"]["maximum"] == 2**53 and hdr["t_s"]["minimum"] == 0
+    with pytest.raises(AssertionError):   # a requirement must name a bool flag and declared fields
+        wire.MessageType("bad_requires", {"x": wire.Field("f64")}, requires={"x": ("y",)})
