@@ -27,18 +27,28 @@ class Cover:
     restarts: int = 0
     last_t_s: float = 0.0
     gaps: list = field(default_factory=list)   # [seq_from, seq_to, t_s before, t_s after]
+    pending: tuple | None = None               # (seq, t_s) of a jump ahead not yet confirmed
 
     def add(self, seq: int, t_s: float) -> None:
-        """Count one message of this key."""
+        """Count one message of this key. A jump ahead counts as a gap only once the next message confirms it
+        (seq + 1): a single forged message with a high seq cannot make every later genuine one a duplicate."""
         if self.next_seq == 0:                 # the first message of this key in this file
             self.first_seq = seq
         elif seq == 1 and self.next_seq > 1:   # the publisher was restarted (a node started again by hand)
             self.restarts += 1
+            self.pending = None
         elif seq > self.next_seq:
-            self.gaps.append([self.next_seq, seq - 1, self.last_t_s, t_s])
+            if self.pending is None or seq != self.pending[0] + 1:
+                self.pending = (seq, t_s)      # held until confirmed
+                return
+            self.gaps.append([self.next_seq, self.pending[0] - 1, self.last_t_s, self.pending[1]])
+            self.n += 1                        # the held one, now confirmed
+            self.pending = None
         elif seq < self.next_seq:
             self.dups += 1
             return
+        else:
+            self.pending = None                # the stream went on in order: what was held was foreign
         self.next_seq = seq + 1
         self.n += 1
         self.last_t_s = t_s
@@ -48,6 +58,9 @@ class Cover:
         file continues another one) the head."""
         if self.next_seq == 0:
             return 0 if continues else expected
+        if self.pending is not None and self.pending[0] == expected:   # the last message came after a gap
+            return (0 if continues else self.first_seq - 1) + sum(g[1] - g[0] + 1 for g in self.gaps) + \
+                expected - self.next_seq
         head = 0 if continues else self.first_seq - 1
         return head + sum(g[1] - g[0] + 1 for g in self.gaps) + max(0, expected - (self.next_seq - 1))
 

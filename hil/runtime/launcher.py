@@ -138,6 +138,8 @@ class Launcher:
 
     def _on_stats(self, key, msg, recv_ns):
         node = key.split("/")[2]
+        if node not in self.cfg["nodes"] or msg.src != node:   # another process's word about a node is not taken
+            return
         self.last_stats[node] = msg.body | {"t_s": msg.t_s, "k": msg.k}
         if msg.body["final"]:
             self.final_stats[node] = msg.body

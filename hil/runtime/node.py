@@ -531,6 +531,7 @@ class Responder(NodeBase):
                 rel = key[n_prefix:]
                 gate = _gate(rel)
                 if gate is not None:
+                    before = gate.last_k
                     why = gate.admit(msg)
                     if why:   # not the message this stream expects now: counted, dropped, nothing changed
                         rt.bus.rejects.reject(WireError("wrong_src" if why.startswith("src") else "bad_step", why),
@@ -541,6 +542,8 @@ class Responder(NodeBase):
                 try:
                     out = self.handle(rel, msg)
                 except (ValueError, ArithmeticError) as e:  # bad content that passed the wire checks: count, go on
+                    if gate is not None:   # the step is still the stream's next: the genuine message can take it
+                        gate.last_k = before
                     rt.bus.rejects.reject(WireError("handler", f"{type(e).__name__}: {e}"), key)
                     return
                 rt.publish(pubs, out, msg.k, msg.t_s)

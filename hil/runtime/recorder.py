@@ -240,6 +240,7 @@ class RecorderNode(NodeBase):
         poll_s, quiet_s = self.params["poll_s"], self.params["complete_wait_s"]
         idle_since = time.monotonic()   # when the channel was last found empty after a write
         own = f"hil/{ctx.run_id}/{self.name}/"
+        reported_at = None      # when every node had sent its final stats (a deadline however busy the bus is)
         interrupted = False
         while True:
             # everything queued is written, then the recorder sleeps poll_s: at 2-3 messages per exchange a blocking
@@ -265,8 +266,12 @@ class RecorderNode(NodeBase):
                     # everything they count; a node that is gone without them is reported, not waited for
                     with lock:
                         pending = {n for n in expected if n not in rec.final_stats and n in alive}
+                    if pending:
+                        reported_at = None
+                    elif reported_at is None:
+                        reported_at = now   # every node has reported: from now on at most quiet_s more
                     if not pending and (integrity.all_recorded(rec.cover, rec.final_stats, ctx.run_id, "continues" in meta)
-                                        or now - idle_since > quiet_s):
+                                        or (now - idle_since > quiet_s or now - reported_at > 4 * quiet_s)):
                         end_at = now
             elif now >= end_at:
                 break

@@ -15,7 +15,7 @@ REC = "tests/runtime/data/turbine_str.mcap"
 
 def test_cover_counts_gaps_duplicates_and_restarts():
     c = integrity.Cover()
-    for seq, t in ((1, 0.0), (2, 0.01), (5, 0.04), (5, 0.04), (6, 0.05)):
+    for seq, t in ((1, 0.0), (2, 0.01), (5, 0.04), (6, 0.05), (6, 0.05)):
         c.add(seq, t)
     assert c.n == 4 and c.dups == 1 and c.gaps == [[3, 4, 0.01, 0.04]]
     assert c.missing(6, continues=False) == 2 and c.missing(8, continues=False) == 4   # the gap, then the tail
@@ -24,6 +24,19 @@ def test_cover_counts_gaps_duplicates_and_restarts():
     late = integrity.Cover()
     late.add(40, 1.0)
     assert late.missing(40, continues=False) == 39 and late.missing(40, continues=True) == 0
+    tail = integrity.Cover()
+    for seq in (1, 2, 5):                                     # the last message came after a gap
+        tail.add(seq, 0.0)
+    assert tail.missing(5, continues=False) == 2
+
+
+def test_one_forged_high_seq_is_not_a_gap():
+    """A message with a seq far ahead (another sender on the key) is not taken as the stream's: the genuine ones
+    that follow are neither duplicates nor missing."""
+    c = integrity.Cover()
+    for seq in (1, 2, 10**9, 3, 4):
+        c.add(seq, 0.0)
+    assert c.gaps == [] and c.dups == 0 and c.missing(4, continues=False) == 0
 
 
 def test_the_committed_recording_is_complete():

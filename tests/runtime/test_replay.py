@@ -41,6 +41,7 @@ class _Sink:
 
 
 def _synthetic(path, n, period_ns, run="syn"):
+    """A synthetic recording (no run behind it, so no completeness record: replayed with --force)."""
     rec = McapRecorder(path, {"purpose": "test"})
     body = {"omega_r_pu": 1.1, "p_e_mw": 180.0, "rated_mw": 200.0, "pitch_deg": 2.0, "t_mech_pu": 0.9,
             "v_pcc_pu": 1.0, "v_pcc_ang_rad": 0.1, "v_b_mag_pu": 1.01, "v_b_ang_rad": 0.05, "x_pu": 0.1}
@@ -58,7 +59,7 @@ def test_replay_at_1x_keeps_the_inter_message_timing(router, tmp_path):
     time.sleep(0.5)
     gc.disable()   # the sink lives in the pytest process: a GC pause of its large heap would be charged to the replay
     try:
-        r = hil("replay", str(path), "--connect", router, "--json", timeout=60)
+        r = hil("replay", str(path), "--force", "--connect", router, "--json", timeout=60)
         time.sleep(0.3)
     finally:
         gc.enable()
@@ -76,7 +77,7 @@ def test_replay_asap_is_fast_and_topic_filter_selects(router, tmp_path):
     _synthetic(path, 100_000, 1_000_000)                # a 100 s recording at 1 kHz
     sink = _Sink(router, "hil/syn/**")
     time.sleep(0.5)
-    r = hil("replay", str(path), "--asap", "--connect", router, "--json", "--topics", "*/wt1", timeout=120)
+    r = hil("replay", str(path), "--force", "--asap", "--connect", router, "--json", "--topics", "*/wt1", timeout=120)
     time.sleep(0.5)
     sink.close()
     assert r.returncode == 0, r.stderr
