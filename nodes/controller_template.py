@@ -49,12 +49,11 @@ def main() -> None:
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", f'["{args.connect}"]')
     session = zenoh.open(conf)
-    seq = 0
+    seq = {}           # per key: 1, 2, 3, ... (the recorder finds gaps by it)
     stop = False
     ctrls, pubs = {}, {}
 
     def on_turbine(sample):
-        nonlocal seq
         try:
             msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             if msg.get("v") != 1 or msg.get("type") != "turbine" or msg.get("run") != args.run:
@@ -63,15 +62,16 @@ def main() -> None:
             cmd = ctrls[wtg].step(msg["body"])
         except (ValueError, KeyError, TypeError, msgpack.UnpackException):
             return
-        seq += 1
+        seq[wtg] = seq.get(wtg, 0) + 1
         reply = {"v": 1, "type": "pitch_cmd", "run": args.run, "src": args.name, "k": msg["k"], "t_s": msg["t_s"],
-                 "wall_ns": time.time_ns(), "seq": seq, "body": {"pitch_cmd_deg": cmd}}
+                 "wall_ns": time.time_ns(), "seq": seq[wtg], "body": {"pitch_cmd_deg": cmd}}
         pubs[wtg].put(msgpack.packb(reply))
 
     def on_control(sample):
         nonlocal stop
         try:
-            stop = msgpack.unpackb(sample.payload.to_bytes(), raw=False)["body"]["cmd"] == "stop"
+            msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            stop = msg["src"] == args.emt and msg["body"]["cmd"] == "stop"     # only the clock ends a run
         except Exception:
             pass
 
@@ -82,7 +82,7 @@ def main() -> None:
                                               priority=zenoh.Priority.REAL_TIME,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
         subs.append(session.declare_subscriber(f"hil/{args.run}/{args.emt}/turbine/{wtg}", on_turbine))
-    subs.append(session.declare_subscriber(f"hil/{args.run}/*/control", on_control))
+    subs.append(session.declare_subscriber(f"hil/{args.run}/{args.emt}/control", on_control))
     token = session.liveliness().declare_token(f"hil/{args.run}/alive/{args.name}")   # now we are ready
     try:
         while not stop:

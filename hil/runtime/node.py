@@ -148,6 +148,10 @@ class NodeBase:
     # runs with run.sched_fifo: SCHED_FIFO priority of every thread of the process (0: normal scheduling); the clock
     # above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
     FIFO_PRIORITY = 0
+    # zenoh session mode of this kind's nodes (None: [bus] mode). Nodes off the exchange loop that take everything
+    # (recorder, viewer) are clients: their data passes the router on one link, where back-pressure works; peer links
+    # to a stalled recorder lost and corrupted large messages in zenoh 1.10 (docs/performance.md, issue 14)
+    BUS_MODE: str | None = None
 
     def __init__(self, name: str, params: dict, ctx: Context):
         self.name, self.params, self.ctx = name, params, ctx
@@ -592,7 +596,7 @@ class Runtime:
 
     def __init__(self, node: NodeBase, ctx: Context):
         self.node, self.ctx = node, ctx
-        self.bus = busmod.Bus(ctx.run_id, node.name, ctx.cfg["bus"])
+        self.bus = busmod.Bus(ctx.run_id, node.name, ctx.cfg["bus"], mode=node.BUS_MODE)
         self.stats = Stats(ctx.mode)
         self.stop = threading.Event()       # this process was asked to stop (signal)
         self.run_over = threading.Event()   # the clock node said the run is over

@@ -170,6 +170,7 @@ class RecorderNode(NodeBase):
 
     KIND = "recorder"
     FIFO_PRIORITY = 1      # run.sched_fifo: below the exchange loop, above other jobs
+    BUS_MODE = "client"    # everything through the router (NodeBase.BUS_MODE)
     PARAMS = {
         "path": Spec(str, "recordings/run.mcap", "MCAP file to write (its folder is created)"),
         "compression": Spec(str, "zstd", "chunk compression", choices=("zstd", "lz4", "none")),

@@ -163,6 +163,7 @@ class ViewerNode(NodeBase):
     """Live view: subscribes to hil/<run>/**, converts in batches every flush_s, streams to rerun."""
 
     KIND = "viewer"
+    BUS_MODE = "client"    # everything through the router (NodeBase.BUS_MODE)
     PARAMS = {
         "sink": Spec(str, "spawn", "spawn: a viewer window; web: rerun's web viewer (docker); save: an .rrd file",
                      choices=("spawn", "web", "save")),
