@@ -133,12 +133,20 @@ def test_sigkill_of_the_recorder_fails_the_run_naming_it(tmp_path, run_id):
     assert r.returncode != 0 and "unfinished" in r.stderr and "hil recover" in r.stderr
 
 
-def test_sigkill_of_a_loop_node_ends_a_lockstep_run_naming_it(tmp_path, run_id):
-    rc, err, rec, after_s = _fixture_run(tmp_path, run_id, "pi")
-    assert rc == 1 and "node 'pi' was killed by signal SIGKILL" in err, err[-2000:]
-    assert after_s < 15.0
-    c = integrity.check(rec)      # the recording is finished and says what it lacks
-    assert not c.ok and any("'pi'" in p for p in c.problems) and any("steps" in p for p in c.problems)
+def test_sigkill_of_the_tsa_ends_a_lockstep_run_naming_it(tmp_path, run_id):
+    """The Kundur case in lockstep, its TSA killed: non-zero exit naming it within seconds; the recording is
+    finished and says what it lacks."""
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "tsa.mcap"
+    p = _kundur(rec, run_id, port)
+    wait_steps_on_bus(port, run_id, 1000, timeout=300, node="emt")
+    _child(p.pid, "tsa").send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 1 and "node 'tsa' was killed by signal SIGKILL" in err, err[-2000:]
+    assert time.monotonic() - t_kill < 30.0
+    c = integrity.check(rec)
+    assert not c.ok and any("'tsa'" in p for p in c.problems) and any("steps" in p for p in c.problems)
 
 
 def test_degraded_continuation_is_marked_not_deterministic(tmp_path, run_id):

@@ -107,6 +107,11 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     conf.insert_json5("transport/link/tx/lease", str(lease))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
     conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", str(lease * 1000))
+    # no shared memory: zenoh 1.x sends messages over 3 kB between processes of one host through a 16 MiB SHM pool by
+    # default; when a subscriber falls behind (a stopped recorder, a loaded machine) the pool runs out and large
+    # messages are lost, or reclaimed while still unread and arrive corrupted (measured: issue 14,
+    # docs/performance.md). Over TCP, BLOCK back-pressure holds them instead
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 

@@ -44,8 +44,8 @@ RUN_SPEC = {
     "record": Spec(str, "", "MCAP file to record every message to ('' = no recording)"),
     "start_timeout_s": Spec(float, 30.0, "how long the clock node waits for the other nodes to be alive [s]", lo=0.1, hi=3600),
     "reply_timeout_s": Spec(float, 10.0, "lockstep: the clock waits for every reply of a live node as long as it "
-                            "takes (never holds an input); every this many seconds of one wait it says whom it waits "
-                            "for (event 'waiting') [s]", lo=0.01, hi=3600),
+                            "takes (never holds an input); it says whom it waits for (event 'waiting') after 1 s of one "
+                            "wait and then every this many seconds [s]", lo=0.01, hi=3600),
     "max_reply_timeouts": Spec(int, 0, "lockstep: end the run when one reply of a live node has not come after this "
                                "many reply_timeout_s (0: wait as long as it takes)", lo=0, hi=1000000),
     "stats_period_s": Spec(float, 0.1, "period of the per-node stats messages [s]", lo=0.01, hi=60),

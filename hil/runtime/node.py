@@ -281,22 +281,25 @@ class ClockNode(NodeBase):
                 return True
             t_wait = time.monotonic()
             every, n_said = run_cfg["reply_timeout_s"], 0
+            next_say = min(1.0, every)       # first after 1 s, then every reply_timeout_s
+            give_up = every * run_cfg["max_reply_timeouts"] or float("inf")
             stats.waiting_for, stats.waiting_since = f"{key}@{m}", t_wait
             try:
                 while box.max_k < m:
                     if rt.stop.is_set() or src in self.lost:
                         return False
                     waited = time.monotonic() - t_wait
-                    if waited >= every * (n_said + 1):
+                    if waited >= next_say:
                         n_said += 1
+                        next_say = every * n_said
                         rt.event("warning", "waiting", f"lockstep: waiting {waited:.1f} s for {key} of step {m} "
                                  f"(node '{src}' is alive; the run goes on when it answers)")
-                        if run_cfg["max_reply_timeouts"] and n_said >= run_cfg["max_reply_timeouts"]:
-                            raise NodeError(f"lockstep: no reply on {key} for step {m} after {waited:.1f} s although "
-                                            f"node '{src}' is alive (run.max_reply_timeouts = "
-                                            f"{run_cfg['max_reply_timeouts']} x run.reply_timeout_s = {every} s); "
-                                            f"fix: look at its log, or set run.max_reply_timeouts = 0 to wait as long "
-                                            "as it takes")
+                    if waited >= give_up:
+                        raise NodeError(f"lockstep: no reply on {key} for step {m} after {waited:.1f} s although "
+                                        f"node '{src}' is alive (run.max_reply_timeouts = "
+                                        f"{run_cfg['max_reply_timeouts']} x run.reply_timeout_s = {every} s); "
+                                        f"fix: look at its log, or set run.max_reply_timeouts = 0 to wait as long "
+                                        "as it takes")
                     waiting[0] = (box.inbox, time.monotonic())
                     item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
                     waiting[0] = None
