@@ -181,9 +181,10 @@ class RecorderNode(NodeBase):
         "drain_s": Spec(float, 0.5, "after a stop signal (the launcher, Ctrl-C), keep recording this long for messages "
                         "in flight, once what is queued is written [s]",
                         lo=0.0, hi=60.0),
-        "complete_wait_s": Spec(float, 30.0, "after the run is over and every node has sent its final stats, wait at "
-                                "most this long with nothing arriving for messages they counted and the file lacks "
-                                "(then the file says what is missing) [s]", lo=0.0, hi=3600.0),
+        "complete_wait_s": Spec(float, 30.0, "after the run is over and every node has sent its final stats, wait for "
+                                "messages they counted and the file lacks at most this long with nothing arriving, "
+                                "and 4 times this long in all (then the file says what is missing) [s]",
+                                lo=0.0, hi=3600.0),
         "poll_s": Spec(float, 0.002, "with nothing queued, the recorder sleeps this long and then takes everything that "
                        "arrived (one wake-up per poll, not per message: it leaves the CPU to the exchange loop); "
                        "log_time is when a message was taken, within poll_s of its arrival [s]", lo=0.0002, hi=0.1),
