@@ -2,6 +2,7 @@
 recording is complete or the run fails naming what is missing, a lost node ends a lockstep run, a router that cannot
 start leaves nothing behind. Real processes, real zenoh on loopback, real MCAP files."""
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -145,6 +146,8 @@ def test_sigkill_of_the_tsa_ends_a_lockstep_run_naming_it(tmp_path, run_id):
     out, err = p.communicate(timeout=300)
     assert p.returncode == 1 and "node 'tsa' was killed by signal SIGKILL" in err, err[-2000:]
     assert time.monotonic() - t_kill < 30.0
+    simulated = float(re.search(r"\): ([0-9.]+) s of 15.0 s simulated", err).group(1))
+    assert 1.0 <= simulated < 15.0                     # the summary says what was simulated, not what was configured
     c = integrity.check(rec)
     assert not c.ok and any("'tsa'" in p for p in c.problems) and any("steps" in p for p in c.problems)
 

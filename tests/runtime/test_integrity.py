@@ -6,7 +6,9 @@ import shutil
 
 import msgpack
 
-from hil.runtime import integrity, mcapio
+import nodes.controller  # noqa: F401  (registers controller_telemetry, as in the recorder process)
+from hil import metrics
+from hil.runtime import integrity, mcapio, wire
 from hil.runtime.recorder import McapRecorder
 from tests.runtime.conftest import hil
 
@@ -109,3 +111,28 @@ def test_a_short_run_is_not_complete(tmp_path):
 def test_a_copy_keeps_its_verdict(tmp_path):
     shutil.copy(REC, tmp_path / "copy.mcap")
     assert integrity.check(tmp_path / "copy.mcap").ok
+
+
+def test_other_runs_rogue_senders_and_infinite_times_change_nothing(tmp_path):
+    """Messages of another run, in another node's name, or with t_s = inf are recorded as they came, but change
+    neither the recorder's own figures (its sim time, the completeness) nor `hil metrics`' samples."""
+    cfg = mcapio.run_metadata(REC)["config"]
+    rid = cfg["run"]["id"]
+    path = tmp_path / "rogue.mcap"
+    rec = McapRecorder(path, mcapio.metadata_record(REC, "hil.run"), run_id=rid,
+                       time_key=f"hil/{rid}/emt/stats", duration_s=cfg["run"]["duration_s"])
+    body = {"omega_r_pu": 1.9, "p_e_mw": 999.0, "rated_mw": 200.0, "pitch_deg": 40.0, "t_mech_pu": 0.9,
+            "v_pcc_pu": 1.0, "v_pcc_ang_rad": 0.1, "v_b_mag_pu": 1.01, "v_b_ang_rad": 0.05, "x_pu": 0.1}
+    for i, (run, src, t_s) in enumerate((("other", "emt", 0.5), (rid, "probe", 0.6), (rid, "emt", float("inf")))):
+        raw = msgpack.packb({"v": 1, "type": "turbine", "run": run, "src": src, "k": 600, "t_s": t_s,
+                             "wall_ns": 1, "seq": 10**6 + i, "body": body})
+        rec.write(f"hil/{rid}/emt/turbine/wt1", raw, 1)
+    for topic, log_time, raw in mcapio.iter_messages(REC, decode=False):
+        rec.write(topic, raw, log_time)
+    stats_inf = wire.encode(wire.Message("stats", {}, run=rid, src="emt", k=5, t_s=0.0, seq=10**6))
+    rec.write(f"hil/{rid}/emt/stats", stats_inf.replace(msgpack.packb(0.0), msgpack.packb(float("inf")), 1), 1)
+    assert rec.last_t_s <= cfg["run"]["duration_s"] and rec.invalid == 2
+    verdict = rec.finish_integrity(cfg, set(), continues=False, interrupted=False)
+    rec.close()
+    assert verdict["complete"], verdict["missing"]
+    assert metrics.metrics(path)["turbines"]["wt1"]["samples"] == 200
