@@ -216,10 +216,12 @@ class Launcher:
         try:
             from hil.runtime import registry
 
-            for name in order:
-                if self.cfg["nodes"][name]["kind"] != "recorder" and self._recorders_pending():
-                    # nothing is published before the recorder listens (the nodes wait for it too)
-                    self.session.wait_alive(set(self._recorders_pending()), self.cfg["run"]["start_timeout_s"])
+            recorders_up = False
+            for name in order:   # recorders first: nothing is published before they listen (nodes wait too)
+                if not recorders_up and not self._is_recorder(name):
+                    recorders_up = True
+                    if self._recorders():
+                        self.session.wait_alive(set(self._recorders()), self.cfg["run"]["start_timeout_s"])
                 if registry.resolve(self.cfg["nodes"][name]["kind"]).EXTERNAL:
                     hint = self.cfg["nodes"][name].get("hint") or "your own process"
                     print(f"hil run: waiting for external node '{name}' ({hint}) on run '{run_id}', bus "
@@ -237,17 +239,8 @@ class Launcher:
             self.session.close()
         return failed, t_start
 
-    def _recorders_pending(self) -> list[str]:
-        """Recorders started and not yet alive (checked once: afterwards the nodes wait for them themselves)."""
-        if getattr(self, "_rec_waited", False):
-            return []
-        recs = [n for n in self.procs if self.cfg["nodes"][n]["kind"] == "recorder"]
-        if recs:
-            self._rec_waited = True
-        return recs
-
     def _proc_state(self, name: str) -> str:
-        """' (process stopped)' when a node's process is stopped (SIGSTOP, a debugger), else ''."""
+        """' (its process is stopped)' when a node's process is stopped (SIGSTOP, a debugger), else ''."""
         p = self.procs.get(name)
         try:
             state = open(f"/proc/{p.proc.pid}/stat").read().rsplit(")", 1)[1].split()[0] if p else ""
