@@ -149,8 +149,9 @@ class NodeBase:
     # above the nodes it waits for, nodes off the exchange loop (declared latencies, recorder) normal
     FIFO_PRIORITY = 0
     # zenoh session mode of this kind's nodes (None: [bus] mode). Nodes off the exchange loop that take everything
-    # (recorder, viewer) are clients: their data passes the router on one link, where back-pressure works; peer links
-    # to a stalled recorder lost and corrupted large messages in zenoh 1.10 (docs/performance.md, issue 14)
+    # (recorder, viewer) are clients: all their data passes the router on one link, the simplest place for
+    # back-pressure (the first remedy tried for issue 14's lost messages, whose cause was zenoh's shared memory, now
+    # off: docs/performance.md)
     BUS_MODE: str | None = None
 
     def __init__(self, name: str, params: dict, ctx: Context):
