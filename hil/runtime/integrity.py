@@ -58,21 +58,25 @@ class Cover:
         file continues another one) the head."""
         if self.next_seq == 0:
             return 0 if continues else expected
-        if self.pending is not None and self.pending[0] == expected:   # the last message came after a gap
-            return (0 if continues else self.first_seq - 1) + sum(g[1] - g[0] + 1 for g in self.gaps) + \
-                expected - self.next_seq
         head = 0 if continues else self.first_seq - 1
-        return head + sum(g[1] - g[0] + 1 for g in self.gaps) + max(0, expected - (self.next_seq - 1))
+        tail = max(0, expected - (self.next_seq - 1))
+        if self.pending is not None and self.pending[0] <= expected:
+            tail -= 1                          # the message held after a gap is in the file
+        return head + sum(g[1] - g[0] + 1 for g in self.gaps) + tail
+
+
+def _expected(final_stats: dict[str, dict], run_id: str):
+    """(key, messages published on it) for every signal the nodes' final stats count; the final stats message
+    itself is counted on top, taps are not (their messages are counted on their own keys)."""
+    for node, st in sorted(final_stats.items()):
+        for sig, n_pub in sorted((st.get("published") or {}).items()):
+            if sig != "tap":
+                yield f"hil/{run_id}/{node}/{sig}", int(n_pub) + (1 if sig == "stats" else 0)
 
 
 def all_recorded(cover: dict[str, Cover], final_stats: dict[str, dict], run_id: str, continues: bool = False) -> bool:
     """True when every message the nodes' final stats count is in the file (the recorder's end condition)."""
-    for node, st in final_stats.items():
-        for sig, n_pub in (st.get("published") or {}).items():
-            expected = int(n_pub) + (1 if sig == "stats" else 0)
-            if sig != "tap" and cover.get(f"hil/{run_id}/{node}/{sig}", Cover()).missing(expected, continues):
-                return False
-    return True
+    return not any(cover.get(key, Cover()).missing(n, continues) for key, n in _expected(final_stats, run_id))
 
 
 def evaluate(cover: dict[str, Cover], final_stats: dict[str, dict], cfg: dict, nodes_gone: set[str],
@@ -86,18 +90,13 @@ def evaluate(cover: dict[str, Cover], final_stats: dict[str, dict], cfg: dict, n
     rid = run["id"]
     missing: list[str] = []
     channels: dict[str, dict] = {}
-    for node, st in sorted(final_stats.items()):
-        for sig, n_pub in sorted((st.get("published") or {}).items()):
-            if sig == "tap":   # batches of copies: their messages are counted on their own keys
-                continue
-            expected = int(n_pub) + (1 if sig == "stats" else 0)   # the final stats counts the ones before it
-            key = f"hil/{rid}/{node}/{sig}"
-            c = cover.get(key, Cover())
-            lost = c.missing(expected, continues)
-            channels[key] = {"expected": expected, "recorded": c.n, "missing": lost, "gaps": c.gaps[:20]}
-            if lost:
-                where = "; gaps at t = " + ", ".join(f"{g[2]:.3f}-{g[3]:.3f} s" for g in c.gaps[:5]) if c.gaps else ""
-                missing.append(f"{key}: {lost} of {expected} not recorded{where}")
+    for key, expected in _expected(final_stats, rid):
+        c = cover.get(key, Cover())
+        lost = c.missing(expected, continues)
+        channels[key] = {"expected": expected, "recorded": c.n, "missing": lost, "gaps": c.gaps[:20]}
+        if lost:
+            where = "; gaps at t = " + ", ".join(f"{g[2]:.3f}-{g[3]:.3f} s" for g in c.gaps[:5]) if c.gaps else ""
+            missing.append(f"{key}: {lost} of {expected} not recorded{where}")
     expected_nodes = {n for n, p in nodes.items() if p["kind"] not in ("recorder", "external")}
     no_stats = sorted(expected_nodes - set(final_stats))
     for n in no_stats:
