@@ -18,7 +18,7 @@ from collections import deque
 import numpy as np
 
 from .params import Param, validate
-from .pole_placement import design, rs_to_pid
+from .pole_placement import design, resample_arx, rs_to_pid
 from .rls import RLS
 from .speed_ref import omega_ref_closed_form, omega_ref_ge, omega_ref_iterative, pe_from_phasors
 
@@ -309,6 +309,10 @@ def _str_params():
         "conv_rel_std": Param(0.2, "converged when std(b1+b2)/|b1+b2| below this", lo=0.0, lo_open=True),
         "conv_exit_factor": Param(3.0, "leave adaptive mode when the relative std exceeds factor x conv_rel_std",
                                   lo=1.0),
+        "loss_action": Param("reset", "when the estimate is lost (relative std above conv_exit_factor x conv_rel_std): "
+                                      "'reset' the RLS covariance to p0 (re-learn from scratch), or 'keep' the "
+                                      "covariance (forgetting re-opens it at the rate of the data)", kind="choice",
+                             choices=("reset", "keep")),
         "design_hold_samples": Param(100, "samples a failed design may reuse the last good one", kind="int", lo=0),
         "fallback_kp_deg_per_pu": Param(150.0, "fallback PI proportional gain on w - w_ref [deg/pu]", lo=0.0),
         "fallback_ki_deg_per_pu_s": Param(25.0, "fallback PI integral gain [deg/(pu s)]", lo=0.0),
@@ -326,6 +330,13 @@ def _str_params():
         "rls_increments": Param(True, "identify on increments (removes the operating-point offset)", kind="bool"),
         "rls_offset": Param(False, "extra RLS parameter c: a drifting constant in the increment model that absorbs "
                                    "the unmeasured wind's speed drift (see docs/control.md)", kind="bool"),
+        "rls_decimation": Param(1, "identify every N-th controller sample (Ts_id = N ts_s) on interval means of "
+                                   "the prefiltered y and u; the model is mapped back to ts_s for the design "
+                                   "(exact for an LTI plant: ZOH d2c/c2d); 1: identify every sample", kind="int",
+                                lo=1, hi=100),
+        "control_law": Param("error", "'eq34': R u = T y_r - S y (paper eq. 34, T = S(1): the reference only through "
+                                      "the integral action); 'error': R u = S (y_r - y)", kind="choice",
+                             choices=("eq34", "error")),
         "rls_prefilter_hz": Param(0.0, "low-pass (2nd order, critically damped) applied to both y and u before the "
                                        "RLS, below the drive-train mode (0: off) [Hz]", lo=0.0, hi=20.0),
         "k_p_pu": Param(1.0, "MPPT constant k_p: P_m = k_p (w / r_gear)^3 [pu]", lo=0.0, lo_open=True),
@@ -399,13 +410,19 @@ class STRController(PitchController):
     def reset(self):
         super().reset()
         p = self.params
-        self.rls = RLS(5 if p["rls_offset"] else 4, forgetting=p["forgetting"], p0=p["p0"], trace_max=p["trace_max"],
+        self.rls = RLS(5 if p["rls_offset"] else 4, forgetting=p["forgetting"] ** p["rls_decimation"], p0=p["p0"],
+                       trace_max=p["trace_max"],
                        trace_min=p["trace_min"], dead_zone=p["dead_zone_pu"] / p["y_scale_pu"],
                        outlier_sigma=p["outlier_sigma"])
         self.y_hist: deque = deque(maxlen=4)    # y_n(k), y_n(k-1), ...  (scaled)
         self.u_hist: deque = deque(maxlen=4)    # applied u(k-1), u(k-2), ... (deg) for the RLS
         self.uc_hist: deque = deque(maxlen=2)   # controller part of applied u (dither removed) for R
         self.e_hist: deque = deque(maxlen=3)    # e(k), e(k-1), e(k-2)  [pu]
+        self.w_hist: deque = deque(maxlen=3)    # regulated speed w(k), w(k-1), w(k-2) [pu] (eq. 34 form)
+        self._dec = [0, 0.0, 0.0]               # decimated identification: samples, sum of y, sum of u(k-1)
+        self._u_fast: deque = deque(maxlen=1)   # u(k-1) at the controller rate (decimated identification)
+        self._model_key = None                  # identified model the fast (ts_s) model was computed from
+        self._model_fast = None
         self.err_var = 0.0
         self.adaptive = False
         self.last_good = None
@@ -422,6 +439,8 @@ class STRController(PitchController):
     def _on_invalid(self):
         self.y_hist.clear()
         self.u_hist.clear()
+        self._u_fast.clear()
+        self._dec = [0, 0.0, 0.0]
         self._pf_y = self._pf_u = None
 
     def _prefilter(self, state, x):
@@ -472,8 +491,25 @@ class STRController(PitchController):
     def _identify(self, y_n, flags):
         p = self.params
         self._pf_y, y_n = self._prefilter(self._pf_y, y_n)
-        self.y_hist.appendleft(y_n)
-        yh, uh = self.y_hist, self.u_hist
+        n_dec = p["rls_decimation"]
+        if n_dec > 1:  # interval means of y(k) and u(k-1) over n_dec samples: one slow sample
+            if not self._u_fast:
+                return
+            d = self._dec
+            d[0] += 1
+            d[1] += y_n
+            d[2] += self._u_fast[0]
+            if d[0] < n_dec:
+                return
+            self.y_hist.appendleft(d[1] / n_dec)
+            self.u_hist.appendleft(d[2] / n_dec)
+            self._dec = [0, 0.0, 0.0]
+            # u_hist[0], the mean of u(k-1) over the window of y_hist[0], is the input held over the slow interval
+            # that ends at it (the role u(k-1) has at the fast rate)
+            yh, uh = self.y_hist, self.u_hist
+        else:
+            self.y_hist.appendleft(y_n)
+            yh, uh = self.y_hist, self.u_hist
         if p["rls_increments"]:
             if len(yh) < 4 or len(uh) < 3:
                 return
@@ -528,23 +564,40 @@ class STRController(PitchController):
             self.uc_hist.extend([self.last_cmd_deg, self.last_cmd_deg])
             self.e_hist.clear()
             self.e_hist.extend([e, e, e])
+            self.w_hist.clear()
+            self.w_hist.extend([w, w, w])
         self.e_hist.appendleft(e)
+        self.w_hist.appendleft(w)
         self._identify(y / p["y_scale_pu"], flags)
 
-        a1, a2, b1n, b2n = (float(v) for v in self.rls.theta[:4])
+        n_dec = p["rls_decimation"]
         sc = p["y_scale_pu"]
         rel = self.rel_std_bsum()
-        converged = self.rls.n_updates >= p["min_updates"] and rel <= p["conv_rel_std"]
+        converged = self.rls.n_updates * n_dec >= p["min_updates"] and rel <= p["conv_rel_std"]
         if self.adaptive and (rel > p["conv_exit_factor"] * p["conv_rel_std"]):
             self.adaptive = False
-            self.rls.reset()  # covariance reset: re-learn quickly from the present estimate
-            flags.update({"estimate_lost", "rls_cov_reset"})
+            flags.add("estimate_lost")
+            if p["loss_action"] == "reset":
+                self.rls.reset()  # covariance reset: re-learn quickly from the present estimate
+                flags.add("rls_cov_reset")
         if converged:
             self.adaptive = True
+        key = tuple(float(v) for v in self.rls.theta[:4])
+        if key != self._model_key:  # the identified model at Ts_id = n_dec ts_s, in pu/deg, at ts_s
+            self._model_key = key
+            self._model_fast = resample_arx(key[0], key[1], key[2] * sc, key[3] * sc, n_dec)
+        a1, a2, b1, b2 = self._model_fast if self._model_fast is not None else (key[0], key[1], key[2] * sc,
+                                                                                 key[3] * sc)
         rs = None
         alpha_used = 0.0
-        if self.adaptive:
-            d = design(a1, a2, b1n * sc, b2n * sc, p["alpha"], p["extra_pole"], r1_max=p["r1_max"])
+        if self.adaptive and self._model_fast is None:
+            flags.add("design_no_lti_model")
+            self.bad_design_count += 1
+            if self.last_good is not None and self.bad_design_count <= p["design_hold_samples"]:
+                rs, alpha_used = self.last_good
+                flags.add("design_held")
+        elif self.adaptive:
+            d = design(a1, a2, b1, b2, p["alpha"], p["extra_pole"], r1_max=p["r1_max"])
             flags.update(f"design_{f}" for f in d.flags)
             if d.ok:
                 rs = (d.r1, d.s0, d.s1, d.s2)
@@ -566,7 +619,14 @@ class STRController(PitchController):
         r1, s0, s1, s2 = rs
         u1, u2 = self.uc_hist[0], self.uc_hist[1]
         e0, e1, e2 = self.e_hist[0], self.e_hist[1], self.e_hist[2]
-        u_ctrl = (1.0 - r1) * u1 + r1 * u2 + s0 * e0 + s1 * e1 + s2 * e2
+        if p["control_law"] == "eq34":
+            # R u = T y_r - S w with T = S(1) (unit static gain, the reference only through the integral action):
+            # = S(1) e(k) - [S(q^-1) - S(1)] w(k); S - S(1) has a zero at q = 1 (differences of w only)
+            w0, w1, w2 = self.w_hist[0], self.w_hist[1], self.w_hist[2]
+            s_one = s0 + s1 + s2
+            u_ctrl = (1.0 - r1) * u1 + r1 * u2 + s_one * e0 - (s0 * w0 + s1 * w1 + s2 * w2 - s_one * w0)
+        else:  # R u = S e: the reference through S as well (its steps through the proportional and derivative terms)
+            u_ctrl = (1.0 - r1) * u1 + r1 * u2 + s0 * e0 + s1 * e1 + s2 * e2
         # excitation: PRBS dither while the pitch is away from its limits
         self.dither = 0.0
         needed = p["dither_when"] == "always" or not (self.adaptive and rel <= p["conv_rel_std"])
@@ -580,8 +640,8 @@ class STRController(PitchController):
             flags.add("dither")
         self._u_ctrl = u_ctrl
         kp_e, ki_e, kd_e = rs_to_pid(r1, s0, s1, s2, ts)
-        tel = {"omega_ref_pu": w_ref, "speed_error_pu": y, "p_e_pu": pe, "a1": a1, "a2": a2, "b1": b1n * sc,
-               "b2": b2n * sc, "kp": -kp_e, "ki": -ki_e, "kd": -kd_e, "r1": r1, "alpha": alpha_used, "mode": mode,
+        tel = {"omega_ref_pu": w_ref, "speed_error_pu": y, "p_e_pu": pe, "a1": a1, "a2": a2, "b1": b1,
+               "b2": b2, "kp": -kp_e, "ki": -ki_e, "kd": -kd_e, "r1": r1, "alpha": alpha_used, "mode": mode,
                "rel_std_b": min(rel, 1e6) if math.isfinite(rel) else 1e6, "n_updates": self.rls.n_updates,
                "dither_deg": self.dither}
         return u_ctrl + self.dither, tel
@@ -594,7 +654,7 @@ class STRController(PitchController):
         if self.params["rls_input"] == "measured":
             u_id = m["pitch_deg"]
         self._pf_u, u_id = self._prefilter(self._pf_u, u_id)
-        self.u_hist.appendleft(u_id)
+        (self._u_fast if self.params["rls_decimation"] > 1 else self.u_hist).appendleft(u_id)
 
 
 CONTROLLERS = {"str": STRController, "pi": PIController, "none": NoneController}

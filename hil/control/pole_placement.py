@@ -151,3 +151,36 @@ def design(a1, a2, b1, b2, alpha: float, extra_pole="paper", r1_max: float = 0.9
             return Design(True, r1, s0, s1, s2, al, cond, flags)
     return Design(False, cond=cond, flags=flags | {"r1_unstable"},
                   reason=f"no alpha gives |r1| < {r1_max}")
+
+
+def resample_arx(a1, a2, b1, b2, n: int, imag_tol: float = 1e-6) -> tuple[float, float, float, float] | None:
+    """The second-order ARX identified at the sample time n Ts, expressed at Ts (``None`` if it has no LTI
+    continuous-time equivalent, e.g. a real negative pole).
+
+    Exact for a plant that is LTI between the samples with a zero-order-hold input: the slow model's state space
+    (observable canonical form) with the input as an extra, constant state is ``M = [[Ad, Bd], [0, 1]]``; the same
+    plant over Ts is ``M^(1/n)`` (principal root: the matrix exponential of the continuous model times Ts).
+    """
+    if n == 1:
+        return float(a1), float(a2), float(b1), float(b2)
+    M = np.array([[-a1, 1.0, b1], [-a2, 0.0, b2], [0.0, 0.0, 1.0]])
+    try:
+        lam, V = np.linalg.eig(M)
+        if np.linalg.cond(V) < 1e8:   # diagonalisable: principal n-th root of each eigenvalue
+            Mf = (V * lam.astype(complex) ** (1.0 / n)) @ np.linalg.inv(V)
+        else:                         # (nearly) repeated poles: Schur-Pade
+            from scipy.linalg import fractional_matrix_power
+
+            Mf = np.asarray(fractional_matrix_power(M, 1.0 / n))
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    if not np.all(np.isfinite(Mf)) or np.max(np.abs(np.imag(Mf))) > imag_tol * max(1.0, np.max(np.abs(Mf))):
+        return None
+    Mf = np.real(Mf)
+    Ad, Bd = Mf[:2, :2], Mf[:2, 2]
+    f1 = -float(np.trace(Ad))
+    f2 = float(np.linalg.det(Ad))
+    C = np.array([1.0, 0.0])
+    g1 = float(C @ Bd)
+    g2 = float(C @ ((Ad + f1 * np.eye(2)) @ Bd))
+    return f1, f2, g1, g2
