@@ -309,27 +309,33 @@ def _str_params():
         "conv_rel_std": Param(0.2, "converged when std(b1+b2)/|b1+b2| below this", lo=0.0, lo_open=True),
         "conv_exit_factor": Param(3.0, "leave adaptive mode when the relative std exceeds factor x conv_rel_std",
                                   lo=1.0),
-        "loss_action": Param("reset", "when the estimate is lost (relative std above conv_exit_factor x conv_rel_std): "
+        "loss_action": Param("keep", "when the estimate is lost (relative std above conv_exit_factor x conv_rel_std): "
                                       "'reset' the RLS covariance to p0 (re-learn from scratch), or 'keep' the "
                                       "covariance (forgetting re-opens it at the rate of the data)", kind="choice",
                              choices=("reset", "keep")),
         "design_hold_samples": Param(100, "samples a failed design may reuse the last good one", kind="int", lo=0),
         "fallback_kp_deg_per_pu": Param(150.0, "fallback PI proportional gain on w - w_ref [deg/pu]", lo=0.0),
         "fallback_ki_deg_per_pu_s": Param(25.0, "fallback PI integral gain [deg/(pu s)]", lo=0.0),
-        "dither_deg": Param(0.05, "PRBS excitation amplitude added while pitching [deg] (0: off)", lo=0.0, hi=1.0),
+        "dither_deg": Param(0.1, "PRBS excitation amplitude added while pitching [deg] (0: off)", lo=0.0, hi=1.0),
         "dither_when": Param("always", "'needed': only while the estimate is not converged; 'always'",
                              kind="choice", choices=("needed", "always")),
-        "dither_max_error_pu": Param(0.01, "dither only while |speed error| is below this (loop quiet) [pu]",
+        "dither_max_error_pu": Param(1.0, "dither only while |speed error| is below this (loop quiet) [pu]",
                                      lo=0.0),
-        "dither_hold_samples": Param(1, "PRBS clock divider: each sign is held this many samples", kind="int",
+        "dither_hold_samples": Param(20, "PRBS clock divider: each sign is held this many samples", kind="int",
                                      lo=1, hi=1000),
         "dither_seed": Param(0, "PRBS seed", kind="int", lo=0),
         "rls_input": Param("command", "RLS input: 'command' (limited command sent, plant includes the servo) "
                                       "or 'measured' (meas pitch_deg)", kind="choice",
                            choices=("command", "measured")),
         "rls_increments": Param(True, "identify on increments (removes the operating-point offset)", kind="bool"),
-        "rls_offset": Param(False, "extra RLS parameter c: a drifting constant in the increment model that absorbs "
+        "rls_offset": Param(True, "extra RLS parameter c: a drifting constant in the increment model that absorbs "
                                    "the unmeasured wind's speed drift (see docs/control.md)", kind="bool"),
+        "b_structure": Param("free", "numerator B of eq. 31: 'free' (b1, b2 identified) or 'sampling_zero' (b2 = b1: "
+                                     "the zero at q = -1 that ZOH sampling gives a plant of relative degree 2 without "
+                                     "finite zeros, such as servo + rotor; one parameter fewer, no spurious zero near "
+                                     "q = +1); 'design_sampling_zero': b1, b2 identified, the design uses "
+                                     "b1 = b2 = (b1 + b2) / 2 (same static gain, the zero at q = -1)", kind="choice",
+                             choices=("free", "sampling_zero", "design_sampling_zero")),
         "rls_decimation": Param(1, "identify every N-th controller sample (Ts_id = N ts_s) on interval means of "
                                    "the prefiltered y and u; the model is mapped back to ts_s for the design "
                                    "(exact for an LTI plant: ZOH d2c/c2d); 1: identify every sample", kind="int",
@@ -410,7 +416,8 @@ class STRController(PitchController):
     def reset(self):
         super().reset()
         p = self.params
-        self.rls = RLS(5 if p["rls_offset"] else 4, forgetting=p["forgetting"] ** p["rls_decimation"], p0=p["p0"],
+        self._nb = 1 if p["b_structure"] == "sampling_zero" else 2
+        self.rls = RLS(2 + self._nb + (1 if p["rls_offset"] else 0), forgetting=p["forgetting"] ** p["rls_decimation"], p0=p["p0"],
                        trace_max=p["trace_max"],
                        trace_min=p["trace_min"], dead_zone=p["dead_zone_pu"] / p["y_scale_pu"],
                        outlier_sigma=p["outlier_sigma"])
@@ -515,6 +522,8 @@ class STRController(PitchController):
                 return
             phi = [-(yh[1] - yh[2]), -(yh[2] - yh[3]), uh[0] - uh[1], uh[1] - uh[2]]
             target = yh[0] - yh[1]
+            if self._nb == 1:
+                phi = phi[:2] + [phi[2] + phi[3]]
             if p["rls_offset"]:
                 phi.append(1.0)
         else:
@@ -522,6 +531,8 @@ class STRController(PitchController):
                 return
             phi = [-yh[1], -yh[2], uh[0], uh[1]]
             target = yh[0]
+            if self._nb == 1:
+                phi = phi[:2] + [phi[2] + phi[3]]
             if p["rls_offset"]:
                 phi.append(1.0)
         eps = self.rls.update(phi, target)
@@ -529,13 +540,28 @@ class STRController(PitchController):
         self.err_var = self.rls.err_var
         sign = p["plant_gain_sign"]
         bmin = p["b_sum_min_pu_per_deg"] / p["y_scale_pu"]
-        if self.rls.project([0.0, 0.0, sign, sign] + [0.0] * (self.rls.n - 4), bmin):
+        if self.rls.project(self._bsum_vector() * sign, bmin):
             flags.add("b_sign_projected")
 
+    def _bsum_vector(self) -> np.ndarray:
+        """c with c' theta = b1 + b2 (scaled)."""
+        c = np.zeros(self.rls.n)
+        c[2:4] = 1.0
+        if self._nb == 1:
+            c[2], c[3:] = 2.0, 0.0
+        return c
+
+    def _theta_ab(self) -> tuple[float, float, float, float]:
+        """(a1, a2, b1, b2) of the estimate (b scaled)."""
+        th = self.rls.theta
+        if self._nb == 1:
+            return float(th[0]), float(th[1]), float(th[2]), float(th[2])
+        return float(th[0]), float(th[1]), float(th[2]), float(th[3])
+
     def rel_std_bsum(self) -> float:
-        th, P = self.rls.theta, self.rls.P
-        bs = th[2] + th[3]
-        var = self.err_var * (P[2, 2] + P[3, 3] + 2 * P[2, 3])
+        c = self._bsum_vector()
+        bs = float(c @ self.rls.theta)
+        var = self.err_var * float(c @ self.rls.P @ c)
         if bs == 0.0:
             return math.inf
         return math.sqrt(max(var, 0.0)) / abs(bs)
@@ -582,12 +608,14 @@ class STRController(PitchController):
                 flags.add("rls_cov_reset")
         if converged:
             self.adaptive = True
-        key = tuple(float(v) for v in self.rls.theta[:4])
+        key = self._theta_ab()
         if key != self._model_key:  # the identified model at Ts_id = n_dec ts_s, in pu/deg, at ts_s
             self._model_key = key
             self._model_fast = resample_arx(key[0], key[1], key[2] * sc, key[3] * sc, n_dec)
         a1, a2, b1, b2 = self._model_fast if self._model_fast is not None else (key[0], key[1], key[2] * sc,
                                                                                  key[3] * sc)
+        if p["b_structure"] == "design_sampling_zero":
+            b1 = b2 = 0.5 * (b1 + b2)
         rs = None
         alpha_used = 0.0
         if self.adaptive and self._model_fast is None:

@@ -140,18 +140,18 @@ def test_two_mass_drive_train_ramp_safe(name):
 @pytest.mark.reference
 def test_drift_term_removes_the_bias_of_a_slow_wind_disturbance():
     # Linearised plant at 16 m/s, wind deviation 0.3 sin(2 pi 0.05 t) + 0.02 t m/s (slow, unmeasured), PRBS dither
-    # 0.05 deg, 40 s. Reference: the exact ZOH ARX. The per-sample increment model sees the wind as a slowly
+    # 0.05 deg at every sample (the dither of this protocol, not the default), 40 s. Reference: the exact ZOH ARX. The per-sample increment model sees the wind as a slowly
     # drifting constant; without the drift parameter b1 + b2 is 0.9 % off, with it within 0.2 % (measured 0.05 %).
     from hil.control import build_controller
     from hil.control.sim import LinearPlant, run_linear
 
     def bsum_err(par):
         lin = LinearPlant(16.0)
-        c = build_controller("str", dict(par, dither_deg=0.05))
+        c = build_controller("str", dict(par, dither_deg=0.05, dither_hold_samples=1, dither_max_error_pu=0.01))
         o = run_linear(c, lin, lambda t: 0.3 * np.sin(2 * np.pi * 0.05 * t) + 0.02 * t, 40.0)["out"][-1]
         return abs((o["b1"] + o["b2"]) / (lin.arx[2] + lin.arx[3]) - 1.0)
 
-    assert bsum_err({}) > 0.004
+    assert bsum_err({"rls_offset": False}) > 0.004
     assert bsum_err({"rls_offset": True}) < 0.002
 
 
