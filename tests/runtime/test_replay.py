@@ -99,14 +99,21 @@ def test_truncated_or_corrupt_recording_gives_a_clear_error(tmp_path):
     assert r.returncode == 2 and "junk.mcap" in r.stderr and "Traceback" not in r.stderr
 
 
+# The STR parameters turbine_str.mcap was recorded with whose defaults have changed since (issue 16: dither, covariance
+# management, drift term, control law): "the same controller" is the STR with these.
+STR_AT_RECORDING = {"dither_deg": 0.05, "dither_hold_samples": 1, "dither_max_error_pu": 0.01, "loss_action": '"reset"',
+                    "rls_offset": "false", "control_law": '"error"'}
+SAME_STR = [a for k, v in STR_AT_RECORDING.items() for a in ("--set", f"nodes.controller.params.{k}={v}")]
+
+
 def test_regress_same_controller_is_zero_and_a_changed_gain_is_visible(tmp_path):
-    r = hil("regress", REC, "--out", str(tmp_path / "same"), "--json", timeout=180)
+    r = hil("regress", REC, "--out", str(tmp_path / "same"), "--json", *SAME_STR, timeout=180)
     assert r.returncode == 0, r.stderr
     same = json.loads(r.stdout)
     for w in ("wt1", "wt2"):
         assert same["turbines"][w]["n"] == 200 and same["turbines"][w]["max_abs_diff_deg"] < 1e-9
     assert (tmp_path / "same" / "regress.png").stat().st_size > 1000
-    r = hil("regress", REC, "--out", str(tmp_path / "gain"), "--json",
+    r = hil("regress", REC, "--out", str(tmp_path / "gain"), "--json", *SAME_STR,
             "--set", "nodes.controller.params.fallback_kp_deg_per_pu=40", timeout=180)
     assert r.returncode == 0, r.stderr
     changed = json.loads(r.stdout)
