@@ -334,8 +334,9 @@ def _str_params():
                                      "the zero at q = -1 that ZOH sampling gives a plant of relative degree 2 without "
                                      "finite zeros, such as servo + rotor; one parameter fewer, no spurious zero near "
                                      "q = +1); 'design_sampling_zero': b1, b2 identified, the design uses "
-                                     "b1 = b2 = (b1 + b2) / 2 (same static gain, the zero at q = -1)", kind="choice",
-                             choices=("free", "sampling_zero", "design_sampling_zero")),
+                                     "b1 = b2 = (b1 + b2) / 2 (same static gain, the zero at q = -1); "
+                                     "'refused_sampling_zero': that only when the design on b1, b2 is refused", kind="choice",
+                             choices=("free", "sampling_zero", "design_sampling_zero", "refused_sampling_zero")),
         "rls_decimation": Param(1, "identify every N-th controller sample (Ts_id = N ts_s) on interval means of "
                                    "the prefiltered y and u; the model is mapped back to ts_s for the design "
                                    "(exact for an LTI plant: ZOH d2c/c2d); 1: identify every sample", kind="int",
@@ -626,6 +627,14 @@ class STRController(PitchController):
                 flags.add("design_held")
         elif self.adaptive:
             d = design(a1, a2, b1, b2, p["alpha"], p["extra_pole"], r1_max=p["r1_max"])
+            if not d.ok and p["b_structure"] == "refused_sampling_zero" and d.flags & {"r1_unstable", "common_factor"}:
+                # the identified zero of B near q = +1 (closed-loop bias, see docs/control.md) makes the design
+                # fail: design on the same static gain with the sampling zero at q = -1 instead
+                d2 = design(a1, a2, 0.5 * (b1 + b2), 0.5 * (b1 + b2), p["alpha"], p["extra_pole"],
+                            r1_max=p["r1_max"])
+                if d2.ok:
+                    flags.add("design_sampling_zero")
+                    d = d2
             flags.update(f"design_{f}" for f in d.flags)
             if d.ok:
                 rs = (d.r1, d.s0, d.s1, d.s2)

@@ -115,3 +115,54 @@ def exact_design_loop(wind_mps: float, alpha: float = 0.98, extra_pole=0.98, ste
     met = response_metrics(t, ys, 0.0, BAND_PU)
     met.update({"reversals": chatter_count(us), "r1": d.r1, "alpha_used": d.alpha_used, "flags": sorted(d.flags)})
     return met
+
+
+# Drive train and power limit of the EMT DFIG (hil/emt/dfig.py DEFAULTS: GE 1.5 MW, Clark et al. 2010): H_t 4.33 s,
+# H_g 0.62 s, K 0.368 pu/el. rad (1.8 Hz shaft mode), D 1.5 pu; torque-control limit 1.1 x rating.
+EMT_PROXY_TURBINE = {"two_mass": True, "h_t_s": 4.33, "h_g_s": 0.62, "k_shaft_pu_per_rad": 0.368, "d_shaft_pu": 1.5,
+                     "p_rated_pu": 1.1, "h_s": 4.95}
+
+
+def kundur_wind_cfg(mean_mps: float = 15.0, seed: int = 1000, gust_mps: float = 4.0, ramp_mps: float = 3.0) -> dict:
+    """The wind of configs/kundur_two_area.toml (rotor-effective IEC class A turbulence, 1-cos gust at 30 s, ramp at
+    60 s) with another mean, turbulence seed (the EMT node uses run seed x 1000) and gust / ramp amplitudes."""
+    ev = []
+    if gust_mps:
+        ev.append({"type": "gust_1mcos", "t_start_s": 30.0, "duration_s": 8.0, "amplitude_mps": gust_mps})
+    if ramp_mps:
+        ev.append({"type": "ramp", "t_start_s": 60.0, "duration_s": 20.0, "delta_mps": ramp_mps})
+    return {"mean_mps": mean_mps, "turbulence": {"category": "A", "duration_s": 120.0, "dt_s": 0.05,
+                                                 "hub_height_m": 80.0, "rotor_diameter_m": 71.0, "seed": seed},
+            "events": ev}
+
+
+def emt_proxy_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float = 100.0, fault: bool = True,
+                  substep_s: float = 0.0025) -> dict:
+    """Offline proxy of the Kundur co-simulation's turbine: :class:`TurbinePlant` with the EMT's two-mass drive train
+    and power limit (``EMT_PROXY_TURBINE``), driven by a hil.wind source; ``fault``: the delivered power limited to
+    20 % for 0.1 s at 13 s (the bus-8 fault seen at the farm). Returns omega max, seconds above 1.25 pu, max command
+    rate, adaptive share, RMS of omega - 1.2 pu, flag counts and the record. The STR's adaptive share on it matches
+    the co-simulation's within a few % before issue 16 (28 % vs 30 %, docs/control.md 6.4)."""
+    from collections import Counter
+
+    from hil.wind import WindSource
+
+    from .plant import TurbineParams, TurbinePlant
+    from .sim import run_nonlinear
+
+    wind = WindSource.from_config(wind_cfg)
+    plant = TurbinePlant(TurbineParams(**EMT_PROXY_TURBINE), omega_r_pu=1.2, substep_s=substep_s)
+    v0 = wind.speed_mps(0.0)
+    plant.pitch_deg = plant.trim_pitch_deg(v0) if v0 > 12.0 else 0.0
+    ctrl = build_controller(name, params)
+    pes = (lambda t: 0.2 if 13.0 <= t < 13.1 else 1.0) if fault else None
+    r = run_nonlinear(ctrl, plant, wind.speed_mps, t_end_s, p_e_scale=pes)
+    u = r["pitch_cmd_deg"]
+    modes = Counter(o["mode"] for o in r["out"])
+    return {"omega_max_pu": float(r["omega_r_pu"].max()),
+            "s_above_1_25": float(np.sum(r["omega_r_pu"] > 1.25) * ctrl.ts_s),
+            "max_rate_deg_s": float(np.max(np.abs(np.diff(u))) / ctrl.ts_s),
+            "adaptive_share": modes.get("adaptive", 0) / len(u),
+            "rms_pu": float(np.sqrt(np.mean((r["omega_r_pu"] - 1.2) ** 2))),
+            "blade_travel_deg": float(np.sum(np.abs(np.diff(r["pitch_deg"])))),
+            "flags": Counter(f for o in r["out"] for f in o["flags"]), "rec": r}

@@ -1,0 +1,129 @@
+"""Issue 16: the STR's identification options (decimation, covariance management, B structure) and the paper's
+eq. 34 control law."""
+import numpy as np
+import pytest
+
+from hil.control import build_controller
+from hil.control.plant import TurbineParams, TurbinePlant, arx_from_ss, discretize
+from hil.control.pole_placement import resample_arx
+from hil.control.sim import LinearPlant, run_linear
+
+
+def _ss(wind_mps=15.0):
+    A, B, _, _ = TurbinePlant(TurbineParams(h_s=4.95, p_rated_pu=1.1)).linearize(wind_mps)
+    return A, B
+
+
+@pytest.mark.parametrize("n", [2, 5, 10])
+def test_resample_arx_gives_the_zoh_model_at_the_fast_rate(n):
+    # Reference: the exact ZOH discretisation (matrix exponential) of the linearised servo + rotor at 10 ms;
+    # the model at n x 10 ms mapped back agrees to 1e-9 (relative, each coefficient).
+    A, B = _ss()
+    fast = np.array(arx_from_ss(*discretize(A, B, 0.01), [1.0, 0.0]))
+    slow = arx_from_ss(*discretize(A, B, 0.01 * n), [1.0, 0.0])
+    np.testing.assert_allclose(np.array(resample_arx(*slow, n)), fast, rtol=1e-9)
+
+
+def test_resample_arx_complex_poles_and_no_lti_equivalent():
+    # A lightly damped continuous mode (1.8 Hz, zeta 0.06, the EMT shaft mode): exact to 1e-9 as well; a real
+    # negative pole of the slow model has no continuous equivalent: None (the design is then not attempted).
+    wn, z = 2 * np.pi * 1.8, 0.06
+    A = np.array([[0.0, 1.0], [-wn * wn, -2 * z * wn]])
+    B = np.array([[0.0], [wn * wn]])
+    fast = np.array(arx_from_ss(*discretize(A, B, 0.01), [1.0, 0.0]))
+    slow = arx_from_ss(*discretize(A, B, 0.05), [1.0, 0.0])
+    np.testing.assert_allclose(np.array(resample_arx(*slow, 5)), fast, rtol=1e-9, atol=1e-15)
+    assert resample_arx(0.5, 0.0, 1e-4, 1e-4, 10) is None          # pole at q = -0.5
+
+
+def _fallback_str(law):
+    # fixed-gain fallback (Kp 150 deg/pu, Ki 25 deg/(pu s)), no dither, measured P_e, literal error w - w_ref; rate
+    # limit 100 deg/s so that the steps below are not clipped
+    return build_controller("str", {"control_law": law, "dither_deg": 0.0, "min_updates": 10 ** 9,
+                                    "pe_source": "measured", "error_mode": "paper", "pitch_rate_max_deg_s": 100.0})
+
+
+def _meas(t, omega, p_mw):
+    return {"t_s": t, "omega_r_pu": omega, "p_e_mw": p_mw, "rated_mw": 2.0, "pitch_deg": 5.0}
+
+
+KP, KI, TS = 150.0, 25.0, 0.01
+
+
+@pytest.mark.parametrize("law", ["eq34", "error"])
+def test_reference_step_goes_through_the_integral_only_with_eq34(law):
+    # Reference: the fallback gains. A step of the sensorless reference (P_e 0.80 -> 0.79 pu, omega_ref =
+    # 1.2 P^(1/3)) at a constant speed of 1.0 pu. eq. 34 (R u = T y_r - S y, T = S(1)) moves the command at the step
+    # by Ki Ts (w - w_ref_new) only, as before the step; the error form (R u = S e) adds -Kp d(w_ref) (0.75 deg).
+    # Afterwards both ramp by Ki Ts (w - w_ref) per sample. Tolerance 1e-9 deg.
+    c = _fallback_str(law)
+    w = 1.0
+    u = [c.step(_meas(TS * k, w, 1.60))["pitch_cmd_deg"] for k in range(5)]
+    u += [c.step(_meas(TS * k, w, 1.58))["pitch_cmd_deg"] for k in range(5, 8)]
+    r0, r1 = 1.2 * 0.80 ** (1 / 3), 1.2 * 0.79 ** (1 / 3)
+    jump = u[5] - u[4]
+    expected = KI * TS * (w - r1) - (0.0 if law == "eq34" else KP * (r1 - r0))
+    assert abs(jump - expected) < 1e-9
+    assert abs((u[6] - u[5]) - KI * TS * (w - r1)) < 1e-9
+    assert abs((u[4] - u[3]) - KI * TS * (w - r0)) < 1e-9
+
+
+def test_speed_step_is_the_same_for_both_laws():
+    # Reference: S acts on the measured speed in both forms: a speed step of 0.005 pu at a constant reference
+    # (1.2 pu) moves the command by (Kp + Ki Ts) 0.005 = 0.75125 deg in both (1e-9 deg).
+    out = {}
+    for law in ("eq34", "error"):
+        c = _fallback_str(law)
+        u = [c.step(_meas(TS * k, 1.20, 2.0))["pitch_cmd_deg"] for k in range(5)]
+        u.append(c.step(_meas(TS * 5, 1.205, 2.0))["pitch_cmd_deg"])
+        out[law] = np.diff(u)
+    np.testing.assert_allclose(out["eq34"], out["error"], atol=1e-9)
+    assert abs(out["eq34"][-1] - (KP + KI * TS) * 0.005) < 1e-9
+
+
+@pytest.mark.parametrize("action", ["keep", "reset"])
+def test_loss_action(action):
+    # A lost estimate (relative std of b1 + b2 above 3 x 0.2) resets the covariance to p0 I only with 'reset'.
+    lin = LinearPlant(16.0)
+    c = build_controller("str", {"loss_action": action})
+    run_linear(c, lin, lambda t: 0.0, 10.0)
+    assert c.adaptive
+    tr_before = float(np.trace(c.rls.P))
+    c.rls.theta[2:4] = [-1e-7, 0.0]                               # |b1 + b2| ~ 0: relative std huge
+    out = c.step(lin.measurements())
+    assert "estimate_lost" in out["flags"] and out["mode"] == "fallback"
+    tr_after = float(np.trace(c.rls.P))
+    if action == "reset":
+        assert "rls_cov_reset" in out["flags"] and tr_after == pytest.approx(c.rls.n * c.params["p0"])
+    else:
+        # one more update: at most the forgetting's 1/0.995 (and no jump to p0 I)
+        assert "rls_cov_reset" not in out["flags"] and tr_after <= tr_before / 0.995 * (1 + 1e-9)
+        assert tr_after != pytest.approx(c.rls.n * c.params["p0"])
+
+
+def test_sampling_zero_structure_identifies_the_static_gain():
+    # Reference: the exact ZOH ARX of the linearised plant at 16 m/s (its zero is at q = -b2/b1 = -0.99: the
+    # sampling zero). With b2 = b1 imposed, the identified b1 + b2 is within 2 % of the exact one after the PRBS
+    # protocol without wind (measured 0.4 %), and the RLS has one parameter fewer.
+    lin = LinearPlant(16.0)
+    c = build_controller("str", {"b_structure": "sampling_zero"})
+    o = run_linear(c, lin, lambda t: 0.0, 25.0)["out"][-1]
+    assert c.rls.n == 4                                            # a1, a2, b, drift term
+    exact = lin.arx[2] + lin.arx[3]
+    assert abs((o["b1"] + o["b2"]) / exact - 1.0) < 0.02
+    assert o["b1"] == o["b2"]
+
+
+@pytest.mark.parametrize("n, tol_a, tol_b", [(1, 1e-3, 1e-3), (10, 0.02, 0.2)])
+def test_decimated_identification_recovers_the_model(n, tol_a, tol_b):
+    # Reference: the exact ZOH ARX at 10 ms; PRBS dither 0.1 deg clocked at 0.2 s, no wind, 60 s. Every sample:
+    # a1, a2, b1 + b2 within 0.1 % (measured 0.01 %). Every 10th sample on interval means, mapped back with
+    # resample_arx: a1, a2 within 2 %, b1 + b2 within 20 % (measured 0.5 %, 1.1 %, 13.5 %: interval means of a
+    # PRBS-driven input are not a zero-order hold at 0.1 s; the option is not the default, docs/control.md 6.4).
+    lin = LinearPlant(16.0)
+    c = build_controller("str", {"rls_decimation": n})
+    o = run_linear(c, lin, lambda t: 0.0, 60.0)["out"][-1]
+    a1, a2, b1, b2 = lin.arx
+    assert o["mode"] == "adaptive"
+    assert abs(o["a1"] / a1 - 1) < tol_a and abs(o["a2"] / a2 - 1) < tol_a
+    assert abs((o["b1"] + o["b2"]) / (b1 + b2) - 1) < tol_b
