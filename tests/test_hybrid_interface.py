@@ -27,80 +27,18 @@ import os
 
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
 
-from hil.runtime import mcapio
+from hil.hybrid_validation import (CONFIG, EVENT, FARM, T_CLEAR, T_END, T_FAULT, TOL_REL, TOL_V, TOL_ZETA,  # noqa: F401
+                                   TOL_F, _at, compare, coi_rel, figures, fit_mode, full_reference, read_cosim)
 from tests.runtime.conftest import hil
 
 pytestmark = [pytest.mark.integration, pytest.mark.reference]
 
-CONFIG = "configs/validation/kundur_fixed_injection.toml"
-T_END, T_FAULT, T_CLEAR, DT = 10.0, 1.0, 1.1, 0.001
-EVENT = [{"t_s": T_FAULT, "type": "fault", "bus": 8}, {"t_s": T_CLEAR, "type": "clear_fault", "bus": 8}]
-H = {"G1": 6.5, "G2": 6.5, "G3": 6.175, "G4": 6.175}
-SETTLE_S = 0.020           # interface settling after a switching event: one DFT cycle (16.7 ms) + exchange + ramp
-TOL_V, TOL_REL, TOL_F, TOL_ZETA = 0.03, 0.15, 0.05, 0.03
-FIT_FROM_S = 1.5
-FARM = {"bus": 12, "p_mw": 200.0, "q_mvar": 0.0}
-
-
-# ----------------------------------------------------------------------------------------------- reference, metrics
-def full_reference(t_end_s=T_END):
-    """Full-system TSA run: Kundur with the farm at bus 12 as a constant-power injection of its power-flow value."""
-    from hil.grid.case import load_case
-    from hil.grid.powerflow import solve_powerflow
-    from hil.grid.tsa import TransientSimulator
-    from hil.reduce.config import ReduceConfig
-
-    o = ReduceConfig.load("configs/reduce/kundur.toml").tsa_options
-    case = load_case("kundur", wind=True)
-    (w,) = case.wind_farms
-    assert (w.bus, w.p_mw, w.q_mvar) == (FARM["bus"], FARM["p_mw"], FARM["q_mvar"])
-    w.zip = (0.0, 0.0, 1.0)                      # constant power (the case's default is constant current)
-    pf = solve_powerflow(case)
-    sim = TransientSimulator.from_case(case, pf=pf, dt_s=o["dt_s"], excitation=o["excitation"], pss=o["pss"])
-    tr = sim.simulate(t_end_s, EVENT)
-    assert sim.failed_steps == 0
-    return sim, tr
-
-
-def _at(tr_t, x, tq):
-    """Value at the end of the step ending at tq (where an event shares the time stamp, the row before the event:
-    an event at t_e acts on the steps after t_e, as in the TSA node)."""
-    return x[np.searchsorted(tr_t, tq - 1e-9, side="left")]
-
-
-def coi_rel(tr, tq):
-    coi = lambda ns: sum(H[n] * tr.state(n, "omega_pu") for n in ns) / sum(H[n] for n in ns)
-    return _at(tr.t_s, coi(["G3", "G4"]) - coi(["G1", "G2"]), tq)
-
-
-def fit_mode(t, y):
-    """Damped sinusoid a e^{-s t} cos(2 pi f t + phi) + c by least squares: (f_hz, damping ratio)."""
-    t = t - t[0]
-    r = lambda p: p[0] * np.exp(-p[1] * t) * np.cos(2 * np.pi * p[2] * t + p[3]) + p[4] - y
-    best = min((least_squares(r, [np.abs(y).max(), 0.5, 0.6, ph, 0.0]) for ph in np.linspace(-3, 3, 7)),
-               key=lambda s: s.cost)
-    s, f = best.x[1], best.x[2]
-    return float(f), float(s / np.hypot(s, 2 * np.pi * f))
-
-
-def compare(t, v, rel, tr):
-    """Figures of a run (t: end of each exchange; v {bus: |V| (n,)}; rel: aggregate relative speed) vs the full TSA."""
-    out = {"v_err_pct": {}, "v_err_all_pct": {}}
-    quiet = ~(((t >= T_FAULT) & (t < T_FAULT + SETTLE_S)) | ((t >= T_CLEAR) & (t < T_CLEAR + SETTLE_S)))
-    for b, vb in v.items():
-        vf = _at(tr.t_s, tr.vm(b), t)
-        e = np.abs(vb - vf) / vf[0]
-        out["v_err_pct"][b] = 100 * float(e[quiet].max())
-        out["v_err_all_pct"][b] = 100 * float(e.max())
-    fr = coi_rel(tr, t)
-    out["rel_peak_full"], out["rel_peak_cosim"] = float(np.abs(fr).max()), float(np.abs(rel).max())
-    out["rel_err_pct"] = 100 * float(np.abs(rel - fr).max() / max(np.abs(fr).max(), 1e-12))
-    m = t >= FIT_FROM_S
-    if m.sum() > 200:
-        out["mode_full"], out["mode_cosim"] = fit_mode(t[m], fr[m]), fit_mode(t[m], rel[m])
-    return out
+DT = 0.001                 # the phasor-domain emulation's exchange (emulate below)
+# The run's exchange period: 1 ms (the default, as in CI). HIL_HYBRID_EXCHANGE_MS=2 (5, 8.35, ...) runs the same
+# validation at another period with the settings of hil.runtime.period_study.period_settings (the controller, FDNE
+# and TSA publishing rates kept in time); `hil bench periods` gives the figures at 1, 2, 5 and 8.35 ms in one table.
+TX = float(os.environ.get("HIL_HYBRID_EXCHANGE_MS", "1")) / 1e3
 
 
 # ------------------------------------------------------------------------------------------------- the real run
@@ -110,24 +48,16 @@ def cosim(tmp_path_factory):
     run_id = f"hyb{os.getpid()}"
     extra = ["--set", f"nodes.tsa.interface={os.environ['HIL_HYBRID_INTERFACE']}"] \
         if os.environ.get("HIL_HYBRID_INTERFACE") else []
+    if os.environ.get("HIL_HYBRID_EXCHANGE_MS"):
+        from hil.runtime.period_study import period_settings
+
+        extra += [a for o in period_settings(CONFIG, TX)[0] for a in ("--set", o)]
     r = hil("run", CONFIG, "--duration", str(T_END), "--record", str(rec), "--run-id", run_id, *extra, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    buses = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")]
-    machines = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/machines")]
-    # the TSA node's reply to exchange k (stamped t_k) is its state at t_k + 1 exchange
-    t = np.array([m.t_s for m in buses]) + DT
-    names = buses[0].body["names"].split(",")
-    v = {b: np.array([m.body["v_mag_pu"][names.index(str(b))] for m in buses]) for b in (7, 8, 9)}
-    mn = machines[0].body["names"].split(",")
-    sp = np.array([m.body["speed_pu"] for m in machines])
-    rel = sp[:, mn.index("G3+G4")] - sp[:, mn.index("G1+G2")]
+    # the TSA node's reply to exchange k (stamped t_k) is its state at t_k + 1 exchange (TX)
+    t, v, rel = read_cosim(rec, TX)
     sim, tr = full_reference()
-    from hil.grid.smallsignal import analyse
-
-    inter = min(analyse(sim)[1], key=lambda x: x.freq_hz)
-    figs = compare(t, v, rel, tr)
-    figs["mode_full_eig"] = (float(inter.freq_hz), float(inter.damping_ratio))
-    figs["t_end_s"] = float(t[-1])
+    figs = figures(t, v, rel, (sim, tr), TX)
     print(json.dumps(figs, indent=1))
     if os.environ.get("HIL_HYBRID_FIGURE"):
         _figure(os.environ["HIL_HYBRID_FIGURE"], t, v, rel, tr, figs)

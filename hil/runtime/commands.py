@@ -290,3 +290,6 @@ def register_bench(sub):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=bench.cmd_bench_soak)
+
+    from hil.runtime import period_study      # hil bench periods (issue 15, item 3)
+    period_study.register_bench(sub)
