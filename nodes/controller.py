@@ -5,6 +5,8 @@ controller's telemetry (identified model, gains, omega_ref) on hil/<run>/control
 """
 from __future__ import annotations
 
+import time
+
 from hil.control import CONTROLLERS, build_controller
 from hil.runtime.config import ConfigError, Spec
 from hil.runtime.node import Output, Responder
@@ -126,7 +128,9 @@ class ControllerNode(Responder):
     def handle(self, key, msg):
         wtg = key.rsplit("/", 1)[-1]
         meas = dict(msg.body, t_s=msg.t_s, v_pcc_mag_pu=msg.body["v_pcc_pu"])
+        t0 = time.thread_time_ns()
         res = self.ctrls[wtg].step(meas, t_now_s=msg.t_s)
+        self.stats.physics(t0)
         tel = {n: float(res.get(n, 0.0)) for n in _F64}
         tel.update(mode=str(res.get("mode", "")), held=bool(res.get("held", False)),
                    clamped=bool(res.get("clamped", False)), rate_limited=bool(res.get("rate_limited", False)),

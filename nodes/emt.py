@@ -15,6 +15,7 @@ import copy
 import json
 import logging
 import math
+import time
 import tomllib
 from pathlib import Path
 
@@ -458,7 +459,9 @@ class EmtNode(ClockNode):
                 if fresh and not self.safety_on[w]:
                     self.pitch_cmd[w] = self._clamp_pitch(w, m.body["pitch_cmd_deg"], t_s)
         sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
+        t0 = time.thread_time_ns()
         res = self.sa.advance_exchange(sa_in, turbines=k % self.period == 0)
+        self.stats.physics(t0)
         out = {}
         bres = [res["boundaries"][b] for b in self.port_order]
         out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}

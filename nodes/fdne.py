@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import logging
+import time
 
 import numba
 import numpy as np
@@ -213,7 +214,9 @@ class FdneNode(Responder):
         # the EMT node sends the samples of the exchanges since its last block in one message (one message per
         # reply, not per exchange), monitored in one pass: the model recursions carry their state from block to
         # block, and the fundamental is fitted over the whole block (10 ms, not 1 ms)
+        t0 = time.thread_time_ns()
         self._monitor_block(v, i, dt_s)
+        self.stats.physics(t0)
         self.size += v.size
         if msg.k % self.params["reply_every"]:
             return {}

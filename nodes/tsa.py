@@ -10,6 +10,7 @@ controller rate. Serves `initial` (I_N and V_b at the power-flow point) so the E
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
@@ -147,8 +148,11 @@ class TsaNode(Responder):
             code = {"fault": "fault_applied", "clear_fault": "fault_cleared"}.get(ev["type"], ev["type"])
             out["event"] = {"level": "info", "code": code, "text": "; ".join(texts)}
         publish = msg.k % self.params["publish_every"] == 0   # machine and bus states: only then
+        t0 = time.thread_time_ns()
         res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib, result=publish)
-        out["norton"] = {"i_norton_pu": rows(self.tsa.norton_now())}
+        i_n = self.tsa.norton_now()
+        self.stats.physics(t0)
+        out["norton"] = {"i_norton_pu": rows(i_n)}
         self.n += 1
         if publish:
             names = list(res.speed_pu)

@@ -193,6 +193,14 @@ def run_scenario_bench(config_path: str, mode: str, duration_s: float, overrides
     res["stepping_speedup_x_realtime"] = duration_s / run_wall if run_wall else 0.0
     if record and rc == 0:
         res["recorded_messages"] = _count_mcap(str(tmp / "bench.mcap"))
+    # CPU per exchange of every process, and the physics share (the CPU time in the physics objects' calls), both
+    # over the same window of the stepping (the launcher samples them with the clock's stats)
+    cpu = dict(s["cpu_us_per_exchange"])
+    res["cpu_us_per_exchange"] = cpu
+    res["cpu_us_per_exchange_total"] = round(sum(cpu.values()), 1)
+    res["physics_us_per_exchange"] = dict(s["physics_us_per_exchange"])
+    phys = sum(res["physics_us_per_exchange"].values())
+    res["physics_share_pct"] = round(100.0 * phys / res["cpu_us_per_exchange_total"], 1) if cpu else 0.0
     return res
 
 
@@ -207,6 +215,12 @@ def cmd_bench_scenario(args) -> int:
     print(f"  clock: {res['steps']} steps, deadline misses {res['deadline_misses']} ({res['deadline_miss_pct']:.3f} %),"
           f" stale inputs {res['stale_inputs']} ({res['stale_input_pct']:.3f} %), lateness p99 "
           f"{res['lateness_us_p99']:.0f} us")
+    cpu, phys = res["cpu_us_per_exchange"], res["physics_us_per_exchange"]
+    print(f"  CPU per exchange (user + system, all threads, start-up excluded): {res['cpu_us_per_exchange_total']:.0f} us"
+          f" in total, of which physics {sum(phys.values()):.0f} us ({res['physics_share_pct']:.1f} %)")
+    for n in sorted(cpu, key=cpu.get, reverse=True):
+        extra = f" (physics {phys[n]:.1f} us)" if n in phys else ""
+        print(f"    {n:<11} {cpu[n]:8.1f} us{extra}")
     for n, st in res["nodes"].items():
         print(f"  {n:<11} compute p50 {st['compute_us_p50']:7.1f} us p99 {st['compute_us_p99']:7.1f} us, "
               f"latency p50 {st['latency_us_p50']:6.0f} us p99 {st['latency_us_p99']:6.0f} us")

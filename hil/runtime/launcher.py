@@ -100,6 +100,9 @@ class Launcher:
         self.last_stats: dict[str, dict] = {}
         self.interrupted = False
         self.died: dict[str, int] = {}
+        self._cpu0 = self._cpu1 = None          # (clock steps, {process: CPU s}): first and last full sample
+        n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
+        self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
         self.log_dir = Path(tempfile.mkdtemp(prefix=f"hil-{cfg['run']['id']}-"))
 
     def _env(self) -> dict:
@@ -143,6 +146,50 @@ class Launcher:
         self.last_stats[node] = msg.body | {"t_s": msg.t_s, "k": msg.k}
         if msg.body["final"]:
             self.final_stats[node] = msg.body
+        if node == self.cfg["clock"] and msg.body["steps"] >= self._cpu_from_step:
+            self._sample_cpu(msg.body["steps"])
+
+    def _sample_cpu(self, steps: int) -> None:
+        """CPU time (user + system, every thread) of each process of the run, sampled with every stats message of
+        the clock while it steps (10 Hz), from its step _cpu_from_step on (1 s simulated, or a tenth of a shorter run:
+        the first exchanges load the JIT caches of the nodes' kernels). `cpu_us_per_exchange` is the difference
+        between the first sample and the last one in which every process was still there, over the steps between:
+        start-up and wind-down are left out. A figure far steadier than wall time on a shared machine."""
+        import psutil
+
+        procs = dict(self.procs) | ({"router": self.router} if self.router is not None else {})
+        snap = {}
+        for name, p in procs.items():
+            try:
+                t = psutil.Process(p.proc.pid).cpu_times()
+                snap[name] = t.user + t.system
+            except psutil.Error:   # gone already
+                pass
+        t = os.times()
+        snap["launcher"] = t.user + t.system
+        # the physics share: each node's CPU time in its physics object's calls so far (its latest stats, <= 0.1 s old)
+        phys = {n: st["physics_us_total"] for n, st in self.last_stats.items()
+                if self.cfg["nodes"].get(n, {}).get("kind") not in ("recorder", "viewer") and "physics_us_total" in st}
+        if self._cpu0 is None:
+            self._cpu0 = (steps, snap, phys)
+        elif steps > self._cpu0[0] and set(self._cpu0[1]) <= set(snap):
+            self._cpu1 = (steps, snap, phys)
+
+    def _per_exchange(self, i: int, scale: float) -> dict[str, float]:
+        if self._cpu0 is None or self._cpu1 is None:
+            return {}
+        a, b, n = self._cpu0[i], self._cpu1[i], self._cpu1[0] - self._cpu0[0]
+        return {name: round(scale * (b[name] - a[name]) / n, 1) for name in a if name in b}
+
+    @property
+    def cpu_us_per_exchange(self) -> dict[str, float]:
+        """{process: CPU us per exchange} over the sampled window ({} before two samples)."""
+        return self._per_exchange(1, 1e6)
+
+    @property
+    def physics_us_per_exchange(self) -> dict[str, float]:
+        """{node: CPU us per exchange in its physics calls} over the same window."""
+        return self._per_exchange(2, 1.0)
 
     def _prebuild_equivalents(self) -> None:
         """Build (or find in the cache) the external equivalents the nodes will load, before starting them: a first
@@ -370,6 +417,8 @@ class Launcher:
             "failed_error": (self.procs[failed[0]].last_error() if failed and failed[0] in self.procs else None),
             "recording": rec or None, "logs": str(self.log_dir),
             "nodes": {n: self.final_stats.get(n) or self.last_stats.get(n) for n in self.procs},
+            "cpu_us_per_exchange": self.cpu_us_per_exchange, "physics_us_per_exchange": self.physics_us_per_exchange,
+            "cpu_exchanges": self._cpu1[0] - self._cpu0[0] if self._cpu1 else 0,
         }
 
     def simulated_s(self) -> float:

@@ -51,6 +51,10 @@ STATS = register(MessageType("stats", {
                                      optional=True, lo=-1),
     "lost": Field("str", "", "clock: comma-separated nodes lost during the run (process gone or link closed)",
                   optional=True),
+    "physics_us_total": Field("f64", "us", "time spent in the physics object's calls (study area, TSA equivalent, "
+                              "FDNE monitor, controller law), summed over the run: the physics share of the CPU",
+                              optional=True, lo=0.0),
+    "physics_calls": Field("i64", "", "number of those calls", optional=True, lo=0),
 }, "per-node timing and health, about 10 Hz, on hil/<run>/<node>/stats"))
 
 CONTROL = register(MessageType("control", {

@@ -117,6 +117,14 @@ class Stats:
         self.waiting_since = 0.0  # monotonic time that wait began
         self.nondeterministic_from_k = -1   # lockstep clock: degraded continuation from this step (-1: none)
         self.lost: list[str] = []           # clock: nodes lost during the run (process gone or link closed)
+        self.physics_ns = 0                 # CPU time of the physics object's calls (Stats.physics), and their count
+        self.physics_calls = 0
+
+    def physics(self, t0_ns: int) -> None:
+        """Count one physics call that began at time.thread_time_ns() = t0_ns: its CPU time (not wall time, so a
+        preempted call is not counted as physics), the physics share of the process's CPU per exchange."""
+        self.physics_ns += time.thread_time_ns() - t0_ns
+        self.physics_calls += 1
 
     def body(self, bus: busmod.Bus, final: bool) -> dict:
         last = None if final else self.WINDOW
@@ -135,6 +143,7 @@ class Stats:
             "waiting_for": self.waiting_for,
             "waiting_s": time.monotonic() - self.waiting_since if self.waiting_for else 0.0,
             "nondeterministic_from_k": self.nondeterministic_from_k, "lost": ",".join(self.lost),
+            "physics_us_total": self.physics_ns / 1e3, "physics_calls": self.physics_calls,
         }
 
 
@@ -156,6 +165,7 @@ class NodeBase:
 
     def __init__(self, name: str, params: dict, ctx: Context):
         self.name, self.params, self.ctx = name, params, ctx
+        self.stats = Stats(ctx.mode)   # the Runtime publishes it; nodes count their physics calls in it
 
     @classmethod
     def check_params(cls, params: dict, source: str, section: str) -> None:
@@ -601,7 +611,7 @@ class Runtime:
     def __init__(self, node: NodeBase, ctx: Context):
         self.node, self.ctx = node, ctx
         self.bus = busmod.Bus(ctx.run_id, node.name, ctx.cfg["bus"], mode=node.BUS_MODE)
-        self.stats = Stats(ctx.mode)
+        self.stats = node.stats
         self.stop = threading.Event()       # this process was asked to stop (signal)
         self.run_over = threading.Event()   # the clock node said the run is over
         self.fifo = False
