@@ -74,7 +74,11 @@ def fit_mode(t, y):
 
 def compare(t, v, rel, tr, settle=SETTLE_S):
     """Figures of a run (t: end of each exchange; v {bus: |V| (n,)}; rel: aggregate relative speed) vs the full TSA.
-    settle: the window after the fault's application and clearing left out of (a)."""
+    settle: the window after the fault's application and clearing left out of (a). Samples after the reference's
+    end are left out (a run of T_END at 8.35 ms ends at 1198 x 8.35 ms = 10.003 s)."""
+    keep = t <= tr.t_s[-1] + 1e-9
+    if not keep.all():
+        t, v, rel = t[keep], {b: x[keep] for b, x in v.items()}, rel[keep]
     out = {"v_err_pct": {}, "v_err_all_pct": {}}
     quiet = ~(((t >= T_FAULT) & (t < T_FAULT + settle)) | ((t >= T_CLEAR) & (t < T_CLEAR + settle)))
     for b, vb in v.items():
