@@ -341,7 +341,7 @@ def _str_params():
                                    "the prefiltered y and u; the model is mapped back to ts_s for the design "
                                    "(exact for an LTI plant: ZOH d2c/c2d); 1: identify every sample", kind="int",
                                 lo=1, hi=100),
-        "control_law": Param("error", "'eq34': R u = T y_r - S y (paper eq. 34, T = S(1): the reference only through "
+        "control_law": Param("eq34", "'eq34': R u = T y_r - S y (paper eq. 34, T = S(1): the reference only through "
                                       "the integral action); 'error': R u = S (y_r - y)", kind="choice",
                              choices=("eq34", "error")),
         "rls_prefilter_hz": Param(0.0, "low-pass (2nd order, critically damped) applied to both y and u before the "

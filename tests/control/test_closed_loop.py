@@ -78,8 +78,13 @@ def test_paper_error_mode_sticks_below_rated():
     # integrator holds and the rotor decelerates to the speed floor (why error_mode 'two_sided' is the default).
     from hil.control.study import nonlinear_run
 
-    r = nonlinear_run("str", {"error_mode": "paper"}, RAMP, 55.0)
+    # With the error form of the control law (R u = S e). With eq. 34 (R u = S(1) y_r - S w) the proportional and
+    # derivative terms act on the falling measured speed, not on the error, and pull the pitch back to 0 deg: the
+    # rotor ends on the MPPT speed 0.90 pu (measured 0.0 deg, 0.900 pu; error form 11.2 deg, 0.699 pu).
+    r = nonlinear_run("str", {"error_mode": "paper", "control_law": "error"}, RAMP, 55.0)
     assert r["pitch_end_deg"] > 5.0 and r["omega_end_pu"] < 0.8
+    r = nonlinear_run("str", {"error_mode": "paper", "control_law": "eq34"}, RAMP, 55.0)
+    assert r["pitch_end_deg"] == 0.0 and abs(r["omega_end_pu"] - 0.90) < 0.01
 
 
 def test_extreme_operating_gust_str_vs_pi():
