@@ -98,7 +98,8 @@ def compare(t, v, rel, tr, settle=SETTLE_S):
 def read_cosim(rec, exchange_s: float):
     """(t, v {7, 8, 9: |V|}, rel) from a recording of the validation run: the TSA node's published retained-bus
     voltages and aggregate speeds. The TSA node's reply to exchange k (stamped t_k) is its state at t_k + one
-    exchange period, so t = t_k + exchange_s."""
+    exchange period, so t = t_k + exchange_s. Samples after T_END (the full TSA run's end) are left out: a run of
+    T_END at 8.35 ms has 1198 exchanges, up to 10.003 s."""
     from hil.runtime import mcapio
 
     buses = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")]
@@ -109,7 +110,8 @@ def read_cosim(rec, exchange_s: float):
     mn = machines[0].body["names"].split(",")
     sp = np.array([m.body["speed_pu"] for m in machines])
     rel = sp[:, mn.index("G3+G4")] - sp[:, mn.index("G1+G2")]
-    return t, v, rel
+    keep = t <= T_END + 1e-9
+    return t[keep], {b: x[keep] for b, x in v.items()}, rel[keep]
 
 
 def figures(t, v, rel, reference=None, exchange_s: float = 0.001) -> dict:
