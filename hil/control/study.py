@@ -141,8 +141,9 @@ def emt_proxy_run(name: str, params: dict | None, wind_cfg: dict, t_end_s: float
     """Offline proxy of the Kundur co-simulation's turbine: :class:`TurbinePlant` with the EMT's two-mass drive train
     and power limit (``EMT_PROXY_TURBINE``), driven by a hil.wind source; ``fault``: the delivered power limited to
     20 % for 0.1 s at 13 s (the bus-8 fault seen at the farm). Returns omega max, seconds above 1.25 pu, max command
-    rate, adaptive share, RMS of omega - 1.2 pu, flag counts and the record. The STR's adaptive share on it matches
-    the co-simulation's within a few % before issue 16 (28 % vs 30 %, docs/control.md 6.4)."""
+    rate, adaptive share, RMS of omega - 1.2 pu, blade travel, flag counts and the record. With the Kundur wind of
+    seed 1000 it reproduces the co-simulation's adaptive share of the STR before issue 16 (28 % vs 30 %); after it,
+    it is optimistic (68 % vs 52 %, docs/control.md 6.4): use it to rank changes, confirm with `hil run`."""
     from collections import Counter
 
     from hil.wind import WindSource
