@@ -22,6 +22,7 @@ from hil.runtime import bus as busmod
 STOP_GRACE_S = 10.0      # nodes (not the recorder) asked to stop get this long before SIGTERM, then SIGKILL
 ROUTER_START_S = 20.0    # the embedded router must listen within this
 RECORDER_STALL_S = 30.0  # a recorder that writes nothing for this long while asked to finish is stopped
+CPU_SAMPLE_S = 0.5       # CPU time of the run's processes sampled this often while the clock steps (bench figures)
 
 
 class NodeProcess:
@@ -101,6 +102,7 @@ class Launcher:
         self.interrupted = False
         self.died: dict[str, int] = {}
         self._cpu0 = self._cpu1 = None          # (clock steps, {process: CPU s}): first and last full sample
+        self._cpu_at = -1e9
         n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
         self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
         self.log_dir = Path(tempfile.mkdtemp(prefix=f"hil-{cfg['run']['id']}-"))
@@ -147,11 +149,14 @@ class Launcher:
         if msg.body["final"]:
             self.final_stats[node] = msg.body
         if node == self.cfg["clock"] and msg.body["steps"] >= self._cpu_from_step:
-            self._sample_cpu(msg.body["steps"])
+            now = time.monotonic()
+            if now - self._cpu_at >= CPU_SAMPLE_S:   # psutil on every process costs the launcher ~1 ms
+                self._cpu_at = now
+                self._sample_cpu(msg.body["steps"])
 
     def _sample_cpu(self, steps: int) -> None:
         """CPU time (user + system, every thread) of each process of the run, sampled with every stats message of
-        the clock while it steps (10 Hz), from its step _cpu_from_step on (1 s simulated, or a tenth of a shorter run:
+        the clock while it steps (every CPU_SAMPLE_S), from its step _cpu_from_step on (1 s simulated, or a tenth of a shorter run:
         the first exchanges load the JIT caches of the nodes' kernels). `cpu_us_per_exchange` is the difference
         between the first sample and the last one in which every process was still there, over the steps between:
         start-up and wind-down are left out. A figure far steadier than wall time on a shared machine."""

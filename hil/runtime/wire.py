@@ -250,7 +250,13 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
     fs = f.shape
     if fs is not None:
         ash = arr.shape
-        if len(ash) != len(fs) or any(s is not None and s != a for s, a in zip(fs, ash)):
+        ok = len(ash) == len(fs)
+        if ok:
+            for s, a in zip(fs, ash):
+                if s is not None and s != a:
+                    ok = False
+                    break
+        if not ok:
             raise WireError("bad_shape", f"{name}: shape {arr.shape} does not match {f.shape}")
     if f.finite and not (all(map(math.isfinite, arr.ravel().tolist())) if arr.size <= 64 else np.isfinite(arr).all()):
         raise WireError("non_finite", f"{name}: NaN or infinity in array")   # (small arrays: cheaper in Python)
@@ -302,6 +308,21 @@ def _check_value(name: str, raw, f: Field):
     return v
 
 
+def _header_error(mtype, mrun, src, k, t_s, wall_ns, seq, raw_body):
+    """Raise the WireError that names what is wrong with a header that failed decode's check."""
+    for key, ok in (("type", type(mtype) is str), ("run", type(mrun) is str), ("src", type(src) is str),
+                    ("k", type(k) is int), ("t_s", type(t_s) in _NUM), ("wall_ns", type(wall_ns) is int),
+                    ("seq", type(seq) is int), ("body", type(raw_body) is dict)):
+        if not ok:
+            raise WireError("header", f"{key} missing or of the wrong type")
+    if not math.isfinite(t_s):
+        raise WireError("non_finite", f"t_s = {t_s}")
+    for name, x, hi in (("k", k, K_MAX), ("t_s", t_s, math.inf), ("wall_ns", wall_ns, NS_MAX), ("seq", seq, SEQ_MAX)):
+        if not 0 <= x <= hi:
+            raise WireError("out_of_range", f"header {name} = {x!r} outside [0, {hi}]")
+    raise AssertionError("header check")   # pragma: no cover - decode's check and this one disagree
+
+
 def decode(payload: bytes, expect_type: str | None = None, run: str | None = None) -> Message:
     """Decode and validate one message; raise WireError with a reason from REASONS on anything wrong.
 
@@ -318,18 +339,11 @@ def decode(payload: bytes, expect_type: str | None = None, run: str | None = Non
         raise WireError("version", f"v={v!r}, this build speaks v={SCHEMA_VERSION}")
     mtype, mrun, src, k, t_s, wall_ns, seq, raw_body = (g("type"), g("run"), g("src"), g("k"), g("t_s"), g("wall_ns"),
                                                        g("seq"), g("body"))
-    for key, ok in (("type", type(mtype) is str), ("run", type(mrun) is str), ("src", type(src) is str),
-                    ("k", type(k) is int), ("t_s", type(t_s) in _NUM), ("wall_ns", type(wall_ns) is int),
-                    ("seq", type(seq) is int), ("body", type(raw_body) is dict)):
-        if not ok:
-            raise WireError("header", f"{key} missing or of the wrong type")
-    if not math.isfinite(t_s):
-        raise WireError("non_finite", f"t_s = {t_s}")
-    if not (0 <= k <= K_MAX and t_s >= 0 and 0 <= wall_ns <= NS_MAX and 0 <= seq <= SEQ_MAX):
-        for name, x, hi in (("k", k, K_MAX), ("t_s", t_s, math.inf), ("wall_ns", wall_ns, NS_MAX),
-                            ("seq", seq, SEQ_MAX)):
-            if not 0 <= x <= hi:
-                raise WireError("out_of_range", f"header {name} = {x!r} outside [0, {hi}]")
+    # the common case in one expression; the loops below only name what is wrong
+    if not (type(mtype) is str and type(mrun) is str and type(src) is str and type(k) is int and type(t_s) in _NUM
+            and type(wall_ns) is int and type(seq) is int and type(raw_body) is dict and math.isfinite(t_s)
+            and 0 <= k <= K_MAX and t_s >= 0 and 0 <= wall_ns <= NS_MAX and 0 <= seq <= SEQ_MAX):
+        _header_error(mtype, mrun, src, k, t_s, wall_ns, seq, raw_body)
     mt = MESSAGE_TYPES.get(mtype)
     if mt is None:
         raise WireError("unknown_type", repr(mtype)[:60])
