@@ -200,7 +200,9 @@ def run_scenario_bench(config_path: str, mode: str, duration_s: float, overrides
     res["cpu_us_per_exchange_total"] = round(sum(cpu.values()), 1)
     res["physics_us_per_exchange"] = dict(s["physics_us_per_exchange"])
     phys = sum(res["physics_us_per_exchange"].values())
-    res["physics_share_pct"] = round(100.0 * phys / res["cpu_us_per_exchange_total"], 1) if cpu else 0.0
+    tot = res["cpu_us_per_exchange_total"]
+    res["physics_share_pct"] = round(100.0 * phys / tot, 1) if tot > 0 else 0.0
+    res["cpu_exchanges"] = s["cpu_exchanges"]
     return res
 
 

@@ -68,6 +68,18 @@ class NodeProcess:
             return None
 
 
+def _process_cpu_s(pid: int) -> float | None:
+    """CPU time [s] of a process, user + system of all its threads, those already ended included (the kernel's
+    per-process figures, in 10 ms ticks); None when the process is gone."""
+    import psutil
+
+    try:
+        t = psutil.Process(pid).cpu_times()
+        return t.user + t.system
+    except psutil.Error:
+        return None
+
+
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the launcher dies (a `kill -9` of `hil run` takes its router and
     nodes with it; SIGTERM lets a recorder finish its file)."""
@@ -160,18 +172,13 @@ class Launcher:
         the first exchanges load the JIT caches of the nodes' kernels). `cpu_us_per_exchange` is the difference
         between the first sample and the last one in which every process was still there, over the steps between:
         start-up and wind-down are left out. A figure far steadier than wall time on a shared machine."""
-        import psutil
-
         procs = dict(self.procs) | ({"router": self.router} if self.router is not None else {})
         snap = {}
         for name, p in procs.items():
-            try:
-                t = psutil.Process(p.proc.pid).cpu_times()
-                snap[name] = t.user + t.system
-            except psutil.Error:   # gone already
-                pass
-        t = os.times()
-        snap["launcher"] = t.user + t.system
+            cpu = _process_cpu_s(p.proc.pid)
+            if cpu is not None:   # None: gone already
+                snap[name] = cpu
+        snap["launcher"] = _process_cpu_s(os.getpid())
         # the physics share: each node's CPU time in its physics object's calls so far (its latest stats, <= 0.1 s old)
         phys = {n: st["physics_us_total"] for n, st in self.last_stats.items()
                 if self.cfg["nodes"].get(n, {}).get("kind") not in ("recorder", "viewer") and "physics_us_total" in st}

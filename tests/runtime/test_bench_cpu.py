@@ -12,11 +12,12 @@ pytestmark = pytest.mark.integration
 
 
 def test_cpu_per_exchange_of_every_process_and_the_physics_share():
-    res = run_scenario_bench("configs/kundur_two_area.toml", "lockstep", 2.0, ["run.id=\"cpu\""], record=False)
+    res = run_scenario_bench("configs/kundur_two_area.toml", "lockstep", 4.0, ["run.id=\"cpu\""], record=False)
     assert res["rc"] == 0
     cpu, phys = res["cpu_us_per_exchange"], res["physics_us_per_exchange"]
     assert set(cpu) == {"emt", "tsa", "fdne", "controller", "router", "launcher"}
-    assert all(v > 0 for v in cpu.values()), cpu
+    assert all(cpu[n] > 0 for n in ("emt", "tsa", "fdne", "controller", "launcher")), cpu
+    assert cpu["router"] >= 0, cpu   # peers talk directly: the router may use less than one 10 ms tick
     assert res["cpu_us_per_exchange_total"] == pytest.approx(sum(cpu.values()), abs=0.5)
     assert set(phys) == {"emt", "tsa", "fdne", "controller"}
     for n, p in phys.items():
