@@ -152,6 +152,159 @@ def cmd_bench_bus(args) -> int:
     return 0
 
 
+PP_WARM = 200   # round trips before the measured ones (links, caches)
+
+
+def role_ping(endpoint: str, n: int, lowlat: bool, out: str) -> None:
+    """One side of the ping-pong: publish, wait for the echo, n times; CPU time of this process per round trip."""
+    b = busmod.Bus(RUN, "ping", {"connect": [endpoint], "mode": "peer", "lowlatency": lowlat})
+    pub = b.publisher("x", "bench", "loop")
+    inbox = b.inbox(f"hil/{RUN}/pong/x", expect_type="bench", capacity=64)
+    body = {"payload": np.zeros(30)}          # ~300 B on the wire, the size of a boundary message
+    b.wait_alive({"pong"}, 20.0)
+    while True:                               # a put before the peers know each other's subscription is not seen
+        pub.send(body, 0, 0.0)
+        time.sleep(0.05)
+        if inbox.get(False) is not None:
+            break
+    time.sleep(0.2)
+    while inbox.get(False) is not None:
+        pass
+    for k in range(1, PP_WARM + 1):
+        pub.send(body, k, 0.0)
+        inbox.get(True)
+    c0, w0 = time.process_time(), time.perf_counter()
+    for k in range(PP_WARM + 1, PP_WARM + n + 1):
+        pub.send(body, k, 0.0)
+        inbox.get(True)
+    c1, w1 = time.process_time(), time.perf_counter()
+    Path(out).write_text(json.dumps({"ping_cpu_us": 1e6 * (c1 - c0) / n, "rtt_us": 1e6 * (w1 - w0) / n}))
+    time.sleep(0.3)
+    b.close()
+
+
+def role_pong(endpoint: str, n: int, lowlat: bool, out: str) -> None:
+    """The echo side: every message back on its own key; CPU time per round trip over the measured ones."""
+    b = busmod.Bus(RUN, "pong", {"connect": [endpoint], "mode": "peer", "lowlatency": lowlat})
+    pub = b.publisher("x", "bench", "loop")
+    inbox = b.inbox(f"hil/{RUN}/ping/x", expect_type="bench", capacity=64)
+    b.declare_alive()
+    c0 = None
+    while True:
+        item = inbox.get(True)
+        if item is None:
+            continue
+        _, msg, _ = item
+        if msg.k == PP_WARM + 1:
+            c0 = time.process_time()
+        pub.send(msg.body, msg.k, 0.0)
+        if msg.k == PP_WARM + n:
+            break
+    Path(out).write_text(json.dumps({"pong_cpu_us": 1e6 * (time.process_time() - c0) / n}))
+    time.sleep(0.5)
+    b.close()
+
+
+def role_tcp(role: str, port: int, n: int, out: str) -> None:
+    """The same ping-pong over one raw loopback TCP socket (300 B, TCP_NODELAY): the floor of the operating system."""
+    import socket
+
+    size = 300
+    if role == "pong":
+        srv = socket.create_server(("127.0.0.1", port))
+        c, _ = srv.accept()
+    else:
+        t_end = time.monotonic() + 10.0
+        while True:
+            try:
+                c = socket.create_connection(("127.0.0.1", port))
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    raise
+                time.sleep(0.05)
+    c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    buf = bytearray(size)
+    view = memoryview(buf)
+
+    def recv_all():
+        got = 0
+        while got < size:
+            got += c.recv_into(view[got:], size - got)
+
+    data = bytes(size)
+    c0 = w0 = 0.0
+    for k in range(PP_WARM + n):
+        if k == PP_WARM:
+            c0, w0 = time.process_time(), time.perf_counter()
+        if role == "ping":
+            c.sendall(data)
+            recv_all()
+        else:
+            recv_all()
+            c.sendall(buf)
+    cpu, wall = 1e6 * (time.process_time() - c0) / n, 1e6 * (time.perf_counter() - w0) / n
+    Path(out).write_text(json.dumps({f"{role}_cpu_us": cpu} | ({"rtt_us": wall} if role == "ping" else {})))
+    c.close()
+
+
+def _wait_pair(*procs, timeout_s: float = 300.0) -> None:
+    """Wait for the two sides; a side that hangs (an echo lost) is killed and the bench fails, naming it."""
+    t_end = time.monotonic() + timeout_s
+    for p in procs:
+        try:
+            p.wait(max(0.1, t_end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            for q in procs:
+                q.kill()
+            raise RuntimeError(f"ping-pong: a side did not finish within {timeout_s:.0f} s (a message lost?)") from None
+        if p.returncode:
+            raise RuntimeError(f"ping-pong: a side exited with {p.returncode}")
+
+
+def run_pingpong(n: int, lowlat: bool) -> dict:
+    """CPU per round trip between two processes: through zenoh as the nodes do (Publisher, Inbox, wire checks; peers
+    of one embedded router) and over raw TCP. Their difference is what the bus costs per exchange, whatever the
+    physics: an exchange is one such round trip (EMT -> TSA -> EMT)."""
+    tmp = Path(tempfile.mkdtemp(prefix="hil-bench-"))
+    ep = f"tcp/127.0.0.1:{busmod.free_tcp_port()}"
+    argv = [sys.executable, "-m", "hil", "router", "--listen", ep] + (["--lowlatency"] if lowlat else [])
+    router = subprocess.Popen(argv, stderr=subprocess.DEVNULL)
+    busmod.wait_listening(ep)
+    res: dict = {"round_trips": n, "lowlatency": lowlat}
+    try:
+        _wait_pair(_spawn("pong", ep, n, int(lowlat), tmp / "pong.json"),
+                   _spawn("ping", ep, n, int(lowlat), tmp / "ping.json"))
+        z = json.loads((tmp / "ping.json").read_text()) | json.loads((tmp / "pong.json").read_text())
+        res |= {"zenoh_" + k: round(v, 1) for k, v in z.items()}
+    finally:
+        router.terminate()
+        router.wait(5)
+    port = busmod.free_tcp_port()
+    _wait_pair(_spawn("tcp", "pong", port, n, tmp / "tpong.json"), _spawn("tcp", "ping", port, n, tmp / "tping.json"))
+    t = json.loads((tmp / "tping.json").read_text()) | json.loads((tmp / "tpong.json").read_text())
+    res |= {"tcp_" + k: round(v, 1) for k, v in t.items()}
+    res["zenoh_cpu_us_per_round_trip"] = round(res["zenoh_ping_cpu_us"] + res["zenoh_pong_cpu_us"], 1)
+    res["tcp_cpu_us_per_round_trip"] = round(res["tcp_ping_cpu_us"] + res["tcp_pong_cpu_us"], 1)
+    res["zenoh_over_tcp"] = round(res["zenoh_cpu_us_per_round_trip"] / max(res["tcp_cpu_us_per_round_trip"], 1e-9), 1)
+    return res
+
+
+def cmd_bench_pingpong(args) -> int:
+    res = run_pingpong(args.round_trips, args.lowlatency)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    ll = " (zenoh low-latency transport)" if args.lowlatency else ""
+    print(f"ping-pong: {args.round_trips} round trips of ~300 B between two processes on loopback{ll}")
+    print(f"  zenoh, as the nodes publish and take : CPU {res['zenoh_ping_cpu_us']:6.1f} + {res['zenoh_pong_cpu_us']:6.1f} "
+          f"= {res['zenoh_cpu_us_per_round_trip']:6.1f} us per round trip (both processes), RTT {res['zenoh_rtt_us']:6.1f} us")
+    print(f"  raw TCP socket (the floor)            : CPU {res['tcp_ping_cpu_us']:6.1f} + {res['tcp_pong_cpu_us']:6.1f} "
+          f"= {res['tcp_cpu_us_per_round_trip']:6.1f} us per round trip, RTT {res['tcp_rtt_us']:6.1f} us")
+    print(f"  zenoh / TCP: {res['zenoh_over_tcp']:.1f}x the CPU")
+    return 0
+
+
 if __name__ == "__main__":
     role = sys.argv[1]
     a = sys.argv[2:]
@@ -161,6 +314,12 @@ if __name__ == "__main__":
         role_receiver(a[0], float(a[1]), a[2])
     elif role == "recorder":
         role_recorder(a[0], float(a[1]), a[2], a[3])
+    elif role == "ping":
+        role_ping(a[0], int(a[1]), bool(int(a[2])), a[3])
+    elif role == "pong":
+        role_pong(a[0], int(a[1]), bool(int(a[2])), a[3])
+    elif role == "tcp":
+        role_tcp(a[0], int(a[1]), int(a[2]), a[3])
 
 
 def run_scenario_bench(config_path: str, mode: str, duration_s: float, overrides: list[str], record: bool) -> dict:

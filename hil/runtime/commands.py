@@ -275,6 +275,13 @@ def register_bench(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     p.set_defaults(func=bench.cmd_bench_bus)
 
+    p = sub.add_parser("pingpong", help="CPU per round trip between two processes: zenoh as the nodes use it vs raw "
+                                        "TCP (what the bus costs per exchange)")
+    p.add_argument("--round-trips", type=int, default=5000, help="measured round trips (after 200 warm-up ones)")
+    p.add_argument("--lowlatency", action="store_true", help="zenoh's low-latency transport ([bus] lowlatency)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=bench.cmd_bench_pingpong)
+
     for mode in ("lockstep", "realtime"):
         p = sub.add_parser(mode, help=f"a whole scenario in {mode} mode with the recorder: speed and timing figures")
         p.add_argument("--config", default="configs/kundur_two_area.toml", help="scenario")

@@ -23,3 +23,17 @@ def test_cpu_per_exchange_of_every_process_and_the_physics_share():
     for n, p in phys.items():
         assert 0 < p <= cpu[n], (n, p, cpu[n])
     assert 0 < res["physics_share_pct"] < 100
+
+
+def test_pingpong_measures_both_paths_over_every_round_trip():
+    """`hil bench pingpong`: real processes, a real router, the nodes' publish/take path and a raw socket; each side
+    reports the CPU of exactly the measured round trips (the pong stops at the last one, so a lost echo would hang
+    the ping rather than give a figure)."""
+    from hil.runtime.bench import run_pingpong
+
+    res = run_pingpong(300, False)
+    for k in ("zenoh_ping_cpu_us", "zenoh_pong_cpu_us", "zenoh_rtt_us", "tcp_ping_cpu_us", "tcp_pong_cpu_us",
+              "tcp_rtt_us"):
+        assert res[k] > 0, (k, res)
+    assert res["zenoh_cpu_us_per_round_trip"] == pytest.approx(res["zenoh_ping_cpu_us"] + res["zenoh_pong_cpu_us"],
+                                                               abs=0.2)
