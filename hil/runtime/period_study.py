@@ -5,7 +5,7 @@ steps and the config validation refuses it; 8.35 ms = 167 steps is the nearest i
 - the settings that keep the other rates where the config has them (period_settings): everything counted in
   exchange steps is rescaled from its time at the config's own period: [nodes.<emt>] controller_period_steps
   (10 ms -> the nearest whole number of exchanges, at least 1), controller_delay_steps and fdne_delay_steps (5 ms ->
-  rounded up, at most their period, as the config checks require), fdne_reply_every with the FDNE node's
+  rounded up, at least 2 exchanges where the period allows, at most their period, as the config checks require), fdne_reply_every with the FDNE node's
   reply_every (both the same, a config check), the TSA node's publish_every (100 Hz); and the controller's sample
   time params.ts_s = controller_period_steps x T_x where it differs (a config check: the algorithm's discrete
   dynamics must match the measurement period). run.delay_steps (1) stays 1: the TSA's reply is due at the next
@@ -44,7 +44,11 @@ def period_settings(config_path: str, tx: float, base: list[str] | tuple = ()) -
     cfg = cfgmod.load(config_path, list(base))
     t0 = cfg["run"]["exchange_period_s"]
     per = lambda n: max(1, round(n * t0 / tx))                       # a period: nearest whole number of exchanges
-    lat = lambda n, top: min(top, max(1, math.ceil(n * t0 / tx - 1e-9)))   # a latency: rounded up, <= its period
+    # a latency: its time rounded up to whole exchanges, and at least 2 exchanges where its period allows (the
+    # reply to a message published at the end of the clock's step must be back by the start of step m + d; with d = 1
+    # at 5 ms the FDNE status (1.5 ms per block) and the controller were late in 15 % of the exchanges, with d = 2 in
+    # 0.9 %: docs/results.md), never more than its period (a config check)
+    lat = lambda n, top: min(top, max(2, math.ceil(n * t0 / tx - 1e-9)))
     over, shown = [f"run.exchange_period_s={tx!r}"], {}
 
     def put(key, value, old):
