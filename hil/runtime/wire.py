@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -223,13 +224,17 @@ def _is_num(x) -> bool:
 _NUM = (int, float)
 
 
+_F8 = np.dtype("<f8")
+_LITTLE = sys.byteorder == "little"   # then '<f8' bytes read as C doubles directly (the small arrays' finite check)
+
+
 def _decode_array(name: str, raw, f: Field) -> np.ndarray:
-    if isinstance(raw, dict):
+    if type(raw) is dict:
         shape, data = raw.get("shape"), raw.get("data")
-        if raw.get("dtype") != "<f8" or not isinstance(shape, list) or not isinstance(data, bytes):
+        if raw.get("dtype") != "<f8" or type(shape) is not list or type(data) is not bytes or len(shape) > 4:
+            if type(shape) is list and len(shape) > 4:
+                raise WireError("bad_shape", f"{name}: bad shape {shape!r}")
             raise WireError("bad_shape", f"{name}: array map needs dtype '<f8', shape list and data bytes")
-        if len(shape) > 4:
-            raise WireError("bad_shape", f"{name}: bad shape {shape!r}")
         n = 1
         for d in shape:
             if type(d) is not int or not 0 <= d < 1 << 24:
@@ -237,7 +242,13 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
             n *= d
         if len(data) != 8 * n:
             raise WireError("bad_shape", f"{name}: {len(data)} data bytes for shape {shape}")
-        arr = np.frombuffer(data, dtype="<f8").reshape(shape).astype(np.float64)
+        if f.finite and n <= 64 and _LITTLE:   # the common small message: checked before numpy sees it
+            if not all(map(math.isfinite, memoryview(data).cast("d"))):
+                raise WireError("non_finite", f"{name}: NaN or infinity in array")
+            finite_done = True
+        else:
+            finite_done = False
+        arr = np.frombuffer(data, dtype=_F8).reshape(shape).copy()
     elif isinstance(raw, list):
         try:
             arr = np.array(raw, dtype=np.float64)
@@ -245,6 +256,7 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
             raise WireError("bad_shape", f"{name}: list is not a rectangular array of numbers ({e})") from None
         if arr.dtype != np.float64 or any(isinstance(x, (bool, str, bytes)) for x in _flatten(raw)):
             raise WireError("bad_type", f"{name}: list holds non-numbers")
+        finite_done = False
     else:
         raise WireError("bad_type", f"{name}: expected an array, got {type(raw).__name__}")
     fs = f.shape
@@ -258,7 +270,8 @@ def _decode_array(name: str, raw, f: Field) -> np.ndarray:
                     break
         if not ok:
             raise WireError("bad_shape", f"{name}: shape {arr.shape} does not match {f.shape}")
-    if f.finite and not (all(map(math.isfinite, arr.ravel().tolist())) if arr.size <= 64 else np.isfinite(arr).all()):
+    if f.finite and not finite_done and not (all(map(math.isfinite, arr.ravel().tolist())) if arr.size <= 64
+                                             else np.isfinite(arr).all()):
         raise WireError("non_finite", f"{name}: NaN or infinity in array")   # (small arrays: cheaper in Python)
     return arr
 
