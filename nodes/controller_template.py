@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import msgpack
@@ -39,7 +40,9 @@ class MyController:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True, help="run id ([run] id of the scenario)")
-    ap.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
+    ap.add_argument("--connect", default=os.environ.get("HIL_ZENOH_CONNECT", "tcp/127.0.0.1:7447").split(",")[0],
+                    help="zenoh router endpoint (default: $HIL_ZENOH_CONNECT, else tcp/127.0.0.1:7447, where `hil run "
+                         "--controller external` listens)")
     ap.add_argument("--turbines", default="wt1", help="comma-separated turbine names")
     ap.add_argument("--name", default="controller", help="node name the scenario expects")
     ap.add_argument("--emt", default="emt", help="name of the node publishing turbine measurements")

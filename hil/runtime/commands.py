@@ -11,7 +11,7 @@ def _load(args):
 
     overrides = list(args.set or [])
     for flag, key in (("mode", "run.mode"), ("duration", "run.duration_s"), ("seed", "run.seed"),
-                      ("record", "run.record"), ("run_id", "run.id")):
+                      ("record", "run.record"), ("run_id", "run.id"), ("listen", "bus.router_listen")):
         v = getattr(args, flag, None)
         if v is not None:
             overrides.append(f"{key}={json.dumps(v)}")
@@ -162,6 +162,8 @@ def register(sub):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. run.mode=realtime")
     p.add_argument("--controller", choices=("str", "pi", "none", "external"),
                    help="pitch controller of the [nodes.controller] node; external: start your own")
+    p.add_argument("--listen", metavar="ENDPOINT", help="where the embedded router listens (bus.router_listen), e.g. "
+                   "tcp/127.0.0.1:7447; default a free port, or 7447 when the run has an external node")
     p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
                    help="live rerun view: a window (default), the web viewer (docker) or an .rrd file")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")

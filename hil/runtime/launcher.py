@@ -68,6 +68,17 @@ class NodeProcess:
             return None
 
 
+def _port_free(host: str, port: int) -> bool:
+    import socket
+
+    with socket.socket() as sk:
+        try:
+            sk.bind((host, port))
+            return True
+        except OSError:
+            return False
+
+
 def _process_cpu_s(pid: int) -> float | None:
     """CPU time [s] of a process, user + system of all its threads, those already ended included (the kernel's
     per-process figures, in 10 ms ticks); None when the process is gone."""
@@ -131,7 +142,11 @@ class Launcher:
         host_port = listen.split("/", 1)[-1]
         host, port = host_port.rsplit(":", 1)
         if port == "0":
-            listen = f"tcp/{host}:{busmod.free_tcp_port(host)}"
+            # a run with external nodes (your own controller) listens where they are told to connect by default
+            # (docs/protocol.md 5: tcp/127.0.0.1:7447), if that port is free; otherwise any free port, printed
+            fixed = busmod.DEFAULT_ROUTER_PORT if self._external_nodes() and _port_free(host,
+                                                                                     busmod.DEFAULT_ROUTER_PORT) else 0
+            listen = f"tcp/{host}:{fixed or busmod.free_tcp_port(host)}"
         env.pop(busmod.ENV_CONNECT, None)
         argv = [sys.executable, "-m", "hil", "router", "--listen", listen]
         if self.cfg["bus"]["users_file"]:
@@ -143,6 +158,7 @@ class Launcher:
         argv += ["--lease-ms", str(self.cfg["bus"]["lease_ms"])]
         self.router = NodeProcess("router", argv, self.log_dir, env, self.echo)
         self.cfg["bus"]["connect"] = [listen]
+        (self.log_dir / "endpoint").write_text(listen + "\n")   # where other processes reach this run's bus
         t_end = time.monotonic() + ROUTER_START_S
         while not busmod.wait_listening(listen, 0.5):
             rc = self.router.proc.poll()
@@ -152,6 +168,12 @@ class Launcher:
                 raise RuntimeError(f"the embedded zenoh router {why}; its log: {self.router.log_path}; fix: pick a "
                                    "free endpoint with --set bus.router_listen=\"tcp/127.0.0.1:0\", or run one and "
                                    f"point the run at it ([bus] connect or {busmod.ENV_CONNECT})")
+
+    def _external_nodes(self) -> list[str]:
+        """Nodes of the run that the launcher does not start (someone else's process takes the name)."""
+        from hil.runtime import registry
+
+        return [n for n, p in self.cfg["nodes"].items() if registry.resolve(p["kind"]).EXTERNAL]
 
     def _on_stats(self, key, msg, recv_ns):
         node = key.split("/")[2]
@@ -283,9 +305,12 @@ class Launcher:
                         self.session.wait_alive(set(self._recorders()), self.cfg["run"]["start_timeout_s"])
                 if registry.resolve(self.cfg["nodes"][name]["kind"]).EXTERNAL:
                     hint = self.cfg["nodes"][name].get("hint") or "your own process"
+                    eps = ", ".join(busmod.connect_endpoints(self.cfg["bus"]))
                     print(f"hil run: waiting for external node '{name}' ({hint}) on run '{run_id}', bus "
-                          f"{', '.join(busmod.connect_endpoints(self.cfg['bus']))}; it must declare "
-                          f"hil/{run_id}/alive/{name} within {self.cfg['run']['start_timeout_s']} s", file=sys.stderr)
+                          f"{eps}; it must declare hil/{run_id}/alive/{name} within "
+                          f"{self.cfg['run']['start_timeout_s']} s; e.g. {busmod.ENV_CONNECT}={eps.split(',')[0]} "
+                          f"python nodes/controller_template.py --run {run_id} (the endpoint is also in "
+                          f"{self.log_dir / 'endpoint'})", file=sys.stderr)
                     continue
                 argv = [sys.executable, "-m", "hil", "node", name, "--config", str(cfg_path)]
                 self.procs[name] = NodeProcess(name, argv, self.log_dir, env, self.echo)

@@ -60,3 +60,28 @@ def test_controller_template_runs_as_the_external_controller(tmp_path, run_id):
     assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
     c = np.array([x[1] for x in cmd])
     assert c.max() > 0.5 and np.all((c >= 0) & (c <= 27))
+
+
+def test_the_documented_external_controller_commands_work_as_written(tmp_path):
+    """docs/protocol.md section 5, verbatim (plus a short duration and a recording to check): `hil run CONFIG
+    --controller external` listens on tcp/127.0.0.1:7447, where `python nodes/controller_template.py --run kundur`
+    connects by default; every measurement gets the template's command, and the endpoint is in the log folder."""
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", busmod.DEFAULT_ROUTER_PORT))
+        except OSError:
+            pytest.skip("port 7447 is in use on this machine (the run would pick another one, as it says)")
+    rec = tmp_path / "ext.mcap"
+    env = {k: v for k, v in __import__("os").environ.items() if k != busmod.ENV_CONNECT}
+    run = popen_hil("run", "configs/kundur_two_area.toml", "--controller", "external", "--duration", "2",
+                    "--record", str(rec))
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{busmod.DEFAULT_ROUTER_PORT}", 60.0)
+    tmpl = subprocess.Popen([sys.executable, "nodes/controller_template.py", "--run", "kundur"], env=env)
+    out, err = run.communicate(timeout=300)
+    tmpl.wait(timeout=30)
+    assert run.returncode == 0, err
+    assert "e.g. HIL_ZENOH_CONNECT=tcp/127.0.0.1:7447 python nodes/controller_template.py --run kundur" in err
+    meas, cmd, _ = _series(rec, "kundur")
+    assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
