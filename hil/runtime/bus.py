@@ -508,4 +508,16 @@ def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.E
         while not stop.wait(0.5):
             pass
     finally:
-        session.close()
+        close_within(session, ROUTER_CLOSE_S)
+
+
+ROUTER_CLOSE_S = 5.0   # a router asked to stop closes its session within this, or is left to the process's exit
+
+
+def close_within(session, timeout_s: float) -> bool:
+    """Close a zenoh session, waiting at most timeout_s [s]; False if it did not finish (a close can wait on links
+    to peers that are stopped or dying with it: the router of a killed `hil run` must still go)."""
+    th = threading.Thread(target=session.close, name="zenoh-close", daemon=True)
+    th.start()
+    th.join(timeout_s)
+    return not th.is_alive()

@@ -75,7 +75,8 @@ def cmd_router(args) -> int:
         print(f"hil router: ERROR cannot open a router on {', '.join(args.listen)}: {e}; fix: another endpoint "
               "(--listen tcp/127.0.0.1:0 picks a free port)", file=sys.stderr)
         return 2
-    return 0
+    sys.stdout.flush(), sys.stderr.flush()
+    os._exit(0)   # whatever zenoh still holds (a close that did not finish): a stopped router is gone
 
 
 def cmd_status(args) -> int:
