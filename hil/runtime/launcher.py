@@ -125,6 +125,7 @@ class Launcher:
         self.interrupted = False
         self.died: dict[str, int] = {}
         self._cpu0 = self._cpu1 = None          # (clock steps, {process: CPU s}): first and last full sample
+        self.events: dict[tuple[str, str], list] = {}   # warnings and errors of the nodes (_on_event)
         self._cpu_at = -1e9
         n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
         self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
@@ -174,6 +175,15 @@ class Launcher:
         from hil.runtime import registry
 
         return [n for n, p in self.cfg["nodes"].items() if registry.resolve(p["kind"]).EXTERNAL]
+
+    def _on_event(self, key, msg, recv_ns):
+        """Warnings and errors of the nodes (a lost node, the EMT's safety pitch taking over and handing back, a
+        fallback), tallied for the summary: {(node, code): [count, first t_s, first text]}."""
+        node = key.split("/")[2]
+        if node not in self.cfg["nodes"] or msg.src != node or msg.body["level"] not in ("warning", "error"):
+            return
+        e = self.events.setdefault((node, msg.body["code"]), [0, msg.t_s, msg.body["text"]])
+        e[0] += 1
 
     def _on_stats(self, key, msg, recv_ns):
         node = key.split("/")[2]
@@ -288,6 +298,7 @@ class Launcher:
                                "embedded router (--set bus.router_listen=\"tcp/127.0.0.1:0\"), or a running router "
                                f"at [bus] connect / {busmod.ENV_CONNECT}") from None
         self.session.subscribe(f"hil/{run_id}/*/stats", self._on_stats, expect_type="stats")
+        self.session.subscribe(f"hil/{run_id}/*/event", self._on_event, expect_type="event")
         clock_name = self.cfg["clock"]
         order = sorted(self.cfg["nodes"], key=lambda n: (n == clock_name, self.cfg["nodes"][n]["kind"] != "recorder"))
         old_int = signal.signal(signal.SIGINT, self._on_interrupt)
@@ -454,6 +465,7 @@ class Launcher:
             "failed_error": (self.procs[failed[0]].last_error() if failed and failed[0] in self.procs else None),
             "recording": rec or None, "logs": str(self.log_dir),
             "nodes": {n: self.final_stats.get(n) or self.last_stats.get(n) for n in self.procs},
+            "events": {f"{n}/{c}": e[0] for (n, c), e in self.events.items()},
             "cpu_us_per_exchange": self.cpu_us_per_exchange, "physics_us_per_exchange": self.physics_us_per_exchange,
             "cpu_exchanges": self._cpu1[0] - self._cpu0[0] if self._cpu1 else 0,
         }
@@ -484,6 +496,10 @@ class Launcher:
             print(f"  {n:<12}{st['steps']:>9}{st['compute_us_p50']:>9.1f}/{st['compute_us_p99']:.1f}/"
                   f"{st['compute_us_max']:<6.0f}{st['latency_us_p50']:>8.0f}/{st['latency_us_p99']:<8.0f}"
                   f"{st['lateness_us_p99']:>12.0f}{st['deadline_misses']:>8}{st['stale_inputs']:>7}  {rej}", file=out)
+        if self.events:   # what went wrong during the run, once per kind: count, first time, first text
+            print("  warnings and errors of the nodes:", file=out)
+            for (n, c), (count, t_s, text) in sorted(self.events.items(), key=lambda x: x[1][1]):
+                print(f"    {n} {c} x{count}, first at t = {t_s:.3f} s: {text}", file=out)
         cst = self.final_stats.get(self.cfg["clock"]) or {}
         if cst.get("nondeterministic_from_k", -1) >= 0:
             print(f"  NOT DETERMINISTIC from step {cst['nondeterministic_from_k']}: node(s) {cst.get('lost')} lost, "

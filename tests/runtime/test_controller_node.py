@@ -85,3 +85,29 @@ def test_the_documented_external_controller_commands_work_as_written(tmp_path):
     assert "e.g. HIL_ZENOH_CONNECT=tcp/127.0.0.1:7447 python nodes/controller_template.py --run kundur" in err
     meas, cmd, _ = _series(rec, "kundur")
     assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
+
+
+def test_a_controller_lost_mid_run_is_in_the_summary(tmp_path, run_id):
+    """Realtime, the controller killed mid-run: the launcher ends the run naming it (a node died: exit 1), and the
+    summary says what the EMT did meanwhile (node lost, safety pitch on: count, first time, text), not only the
+    nodes' log lines."""
+    import os
+    import signal
+
+    import psutil
+
+    from tests.runtime.conftest import wait_steps_on_bus
+
+    port = busmod.free_tcp_port()
+    run = popen_hil("run", "configs/kundur_two_area.toml", "--mode", "realtime", "--duration", "8", "--run-id", run_id,
+                    "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"')
+    wait_steps_on_bus(port, run_id, 2000, node="emt")
+    ctrl = [k for k in psutil.Process(run.pid).children(recursive=True) if "controller" in " ".join(k.cmdline())]
+    assert len(ctrl) == 1
+    os.kill(ctrl[0].pid, signal.SIGKILL)
+    out, err = run.communicate(timeout=300)
+    assert run.returncode == 1 and "node 'controller'" in err, err[-3000:]
+    summary = err[err.index(f"run '{run_id}' (realtime)"):]
+    assert "warnings and errors of the nodes:" in summary, err[-3000:]
+    assert "emt safety_pitch_on x1, first at t = " in summary, summary
+    assert "emt node_lost x1" in summary, summary
