@@ -684,11 +684,24 @@ def run_node(name: str, cfg: dict) -> int:
     node = cls(name, params, ctx)                      # configure
     rt = Runtime(node, ctx)
 
+    signalled: list[int] = []
+
     def _on_signal(signum, frame):
-        rt.stop.set()
+        # no lock here: a handler runs in the main thread between two bytecodes, possibly inside Event.set or
+        # Event.wait holding the event's lock (a second signal during the first handler did that: the node hung
+        # forever); a plain append is safe, and the thread below turns it into rt.stop
+        signalled.append(signum)
+
+    def _signal_watch():
+        while not rt.stop.is_set():
+            if signalled:
+                rt.stop.set()
+                return
+            time.sleep(0.02)
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    threading.Thread(target=_signal_watch, name="signals", daemon=True).start()
     recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
     if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
         missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
