@@ -93,9 +93,10 @@ def _spawn(*args) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "hil.runtime.bench", *map(str, args)])
 
 
-def _router() -> tuple[subprocess.Popen, str]:
+def _router(lowlat: bool = False) -> tuple[subprocess.Popen, str]:
     ep = f"tcp/127.0.0.1:{busmod.free_tcp_port()}"
-    p = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", ep], stderr=subprocess.DEVNULL)
+    p = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", ep] + (["--lowlatency"] if lowlat else []),
+                         stderr=subprocess.DEVNULL)
     busmod.wait_listening(ep)
     return p, ep
 
@@ -267,10 +268,7 @@ def run_pingpong(n: int, lowlat: bool) -> dict:
     of one embedded router) and over raw TCP. Their difference is what the bus costs per exchange, whatever the
     physics: an exchange is one such round trip (EMT -> TSA -> EMT)."""
     tmp = Path(tempfile.mkdtemp(prefix="hil-bench-"))
-    ep = f"tcp/127.0.0.1:{busmod.free_tcp_port()}"
-    argv = [sys.executable, "-m", "hil", "router", "--listen", ep] + (["--lowlatency"] if lowlat else [])
-    router = subprocess.Popen(argv, stderr=subprocess.DEVNULL)
-    busmod.wait_listening(ep)
+    router, ep = _router(lowlat)
     res: dict = {"round_trips": n, "lowlatency": lowlat}
     try:
         _wait_pair(_spawn("pong", ep, n, int(lowlat), tmp / "pong.json"),

@@ -59,24 +59,13 @@ def cmd_node(args) -> int:
 
 
 def cmd_router(args) -> int:
-    import signal
     import threading
-    import time
 
     from hil.runtime import bus
+    from hil.runtime.node import stop_on_signals
 
     stop = threading.Event()
-    signalled: list[int] = []
-    # the handlers take no lock (one running inside Event.wait's lock would deadlock the router: hil/runtime/node.py)
-    signal.signal(signal.SIGINT, lambda *a: signalled.append(1))
-    signal.signal(signal.SIGTERM, lambda *a: signalled.append(1))
-
-    def _watch():
-        while not signalled:
-            time.sleep(0.05)
-        stop.set()
-
-    threading.Thread(target=_watch, name="signals", daemon=True).start()
+    stop_on_signals(stop)
     print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
     try:
         bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop,

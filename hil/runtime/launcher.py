@@ -199,9 +199,9 @@ class Launcher:
                 self._sample_cpu(msg.body["steps"])
 
     def _sample_cpu(self, steps: int) -> None:
-        """CPU time (user + system, every thread) of each process of the run, sampled with every stats message of
-        the clock while it steps (every CPU_SAMPLE_S), from its step _cpu_from_step on (1 s simulated, or a tenth of a shorter run:
-        the first exchanges load the JIT caches of the nodes' kernels). `cpu_us_per_exchange` is the difference
+        """CPU time (user + system, every thread) of each process of the run, sampled on the clock's stats messages
+        at most every CPU_SAMPLE_S while it steps, from its step _cpu_from_step on (1 s simulated, or a tenth of a
+        shorter run: the first exchanges load the JIT caches of the nodes' kernels). `cpu_us_per_exchange` is the difference
         between the first sample and the last one in which every process was still there, over the steps between:
         start-up and wind-down are left out. A figure far steadier than wall time on a shared machine."""
         procs = dict(self.procs) | ({"router": self.router} if self.router is not None else {})

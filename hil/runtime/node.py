@@ -656,6 +656,22 @@ class Runtime:
         self._stats_pub.send(self.stats.body(self.bus, final), self.stats.steps, self.stats.t_s)
 
 
+def stop_on_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set `stop`. The handlers take no lock: a handler runs in the main thread between two
+    bytecodes, possibly inside Event.set or Event.wait holding the event's lock (a second signal during the first
+    handler did that: the node hung forever); a plain append is safe, and a small thread turns it into the event."""
+    signalled: list[int] = []
+
+    def _watch():
+        while not signalled and not stop.is_set():
+            time.sleep(0.02)
+        stop.set()
+
+    signal.signal(signal.SIGINT, lambda signum, frame: signalled.append(signum))
+    signal.signal(signal.SIGTERM, lambda signum, frame: signalled.append(signum))
+    threading.Thread(target=_watch, name="signals", daemon=True).start()
+
+
 def run_node(name: str, cfg: dict) -> int:
     """Run one node of a resolved config in this process until the run is over or a signal arrives."""
     from hil.runtime import registry
@@ -684,24 +700,7 @@ def run_node(name: str, cfg: dict) -> int:
     node = cls(name, params, ctx)                      # configure
     rt = Runtime(node, ctx)
 
-    signalled: list[int] = []
-
-    def _on_signal(signum, frame):
-        # no lock here: a handler runs in the main thread between two bytecodes, possibly inside Event.set or
-        # Event.wait holding the event's lock (a second signal during the first handler did that: the node hung
-        # forever); a plain append is safe, and the thread below turns it into rt.stop
-        signalled.append(signum)
-
-    def _signal_watch():
-        while not rt.stop.is_set():
-            if signalled:
-                rt.stop.set()
-                return
-            time.sleep(0.02)
-
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    threading.Thread(target=_signal_watch, name="signals", daemon=True).start()
+    stop_on_signals(rt.stop)
     recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
     if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
         missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
