@@ -1,5 +1,6 @@
 """The external equivalent for the TSA and FDNE nodes: loaded from a file, or built from a reduction config on first
-use and cached (keyed by the config's content and the code version, so an edit rebuilds it)."""
+use and cached (keyed by the content of every input file, the reduction config and the case it names, and of the
+code that builds it, so an edit of any of them rebuilds it)."""
 from __future__ import annotations
 
 import fcntl
@@ -11,16 +12,30 @@ from hil.runtime.config import ConfigError, Spec
 
 PARAMS = {
     "equivalent": Spec(str, "", "equivalent file written by `hil reduce` ('' = build from reduce_config, cached)"),
-    "reduce_config": Spec(str, "configs/reduce/kundur.toml", "reduction config used when equivalent = ''"),
+    "reduce_config": Spec(str, "", "reduction config used when equivalent = '' (relative to the config file), e.g. "
+                          "'reduce/kundur.toml' beside configs/kundur_two_area.toml"),
     "cache_dir": Spec(str, "recordings/cache", "where built equivalents are cached"),
 }
 
 
+def input_files(reduce_config: str) -> list[Path]:
+    """The files an equivalent is built from: the reduction config and, unless it names a built-in case, its case
+    file (JSON)."""
+    from hil.grid.case import BUILTIN, resolve_case_path
+    from hil.reduce.config import ReduceConfig
+
+    case = ReduceConfig.load(reduce_config).case
+    return [Path(reduce_config)] + ([] if case in BUILTIN else [Path(resolve_case_path(case))])
+
+
 def cache_path(params: dict) -> Path:
-    """Cache file named by a hash of the reduction config, the code that builds it and the case data."""
+    """Cache file named by a hash of the content of every input file (input_files), the code that builds it and the
+    built-in case data."""
     import hil
 
-    h = hashlib.sha256(Path(params["reduce_config"]).read_bytes() + hil.__version__.encode())
+    h = hashlib.sha256(hil.__version__.encode())
+    for f in input_files(params["reduce_config"]):
+        h.update(str(f.name).encode() + b"\0" + f.read_bytes())
     root = Path(hil.__file__).parent
     for f in sorted([*root.glob("reduce/*.py"), *root.glob("grid/*.py"), *root.glob("grid/cases/*")]):
         h.update(f.read_bytes())
@@ -37,9 +52,14 @@ def check(params: dict, source: str, section: str) -> dict:
         if not Path(params["equivalent"]).exists():
             raise ConfigError(f"{source}: [{section}] equivalent = {params['equivalent']!r}: no such file; fix: run "
                               f"`hil reduce CONFIG --out {params['equivalent']}` or set equivalent = '' to build it")
+    elif not params["reduce_config"]:
+        raise ConfigError(f"{source}: [{section}] needs reduce_config (the reduction config its external equivalent "
+                          "is built from) or equivalent (a file from `hil reduce`); fix: e.g. reduce_config = "
+                          "'reduce/kundur.toml' in a config beside the shipped ones (`hil configs DIR` copies them)")
     elif not Path(params["reduce_config"]).exists():
         raise ConfigError(f"{source}: [{section}] reduce_config = {params['reduce_config']!r}: no such file; fix: "
-                          "give a reduction config, e.g. configs/reduce/kundur.toml")
+                          "give a reduction config, relative to the config file, e.g. 'reduce/kundur.toml' beside "
+                          "configs/kundur_two_area.toml")
     try:
         return declared(params["reduce_config"], params["equivalent"])
     except (OSError, ValueError) as e:    # ReductionError, EquivalentError, CaseError

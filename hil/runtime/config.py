@@ -9,10 +9,14 @@ import copy
 import difflib
 import json
 import math
+import os
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from hil.runtime import registry  # noqa: F401  (first: `import nodes` then finds the adapters, installed or not)
 
 
 class ConfigError(ValueError):
@@ -184,11 +188,76 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
+def shipped_configs() -> Path:
+    """The folder of the shipped configs: hil/configs in an installed package, configs/ in a checkout."""
+    here = Path(__file__).resolve().parent.parent
+    return here / "configs" if (here / "configs").is_dir() else here.parent / "configs"
+
+
+SHORT_NAMES = {"kundur": "kundur_two_area.toml", "ieee39": "ieee39.toml"}   # `hil run kundur`
+
+
+def find_config(path: str | Path) -> Path:
+    """A config file: the path as given (from the working directory), else a shipped config by short name
+    (`kundur`, `ieee39`), by its name in the shipped folder (`validation/kundur_fixed_injection`) or by its
+    path from the repository root (`configs/ieee39.toml`, the README's commands from any folder)."""
+    p = Path(path)
+    if p.exists():
+        return p
+    root = shipped_configs()
+    name = str(path).removeprefix("configs/")
+    for cand in (SHORT_NAMES.get(name, name), f"{name}.toml"):
+        if not p.is_absolute() and (root / cand).is_file():
+            print(f"hil: {path}: using the shipped config {root / cand}", file=sys.stderr)
+            return root / cand
+    names = ", ".join([*SHORT_NAMES, *sorted(str(f.relative_to(root)) for f in root.glob("*/*.toml")
+                                             if f.parent.name != "examples")])
+    raise ConfigError(f"{p}: no such config file; fix: give a path like configs/kundur_two_area.toml, a shipped "
+                      f"config ({names}), or copy them with `hil configs DIR`")
+
+
+def input_files(data: dict) -> list[tuple[dict, str]]:
+    """(table, key) of every key of a raw config that names a file the run reads: [bus] users_file and acl_file; a
+    node's reduce_config, equivalent, study_area_file, wind.<wtg>.csv, updates[i].equivalent, a replay's path.
+    Files a run writes (run.record, a recorder's or viewer's path, cache_dir) are not among them."""
+    out = []
+    bus = data.get("bus")
+    if isinstance(bus, dict):
+        out += [(bus, k) for k in ("users_file", "acl_file") if k in bus]
+    nodes = data.get("nodes")
+    for t in nodes.values() if isinstance(nodes, dict) else []:
+        if not isinstance(t, dict):
+            continue
+        keys = ["reduce_config", "equivalent", "study_area_file"] + (["path"] if t.get("kind") == "replay" else [])
+        out += [(t, k) for k in keys if k in t]
+        wind = t.get("wind")
+        out += [(w, "csv") for w in (wind.values() if isinstance(wind, dict) else []) if isinstance(w, dict) and "csv" in w]
+        ups = t.get("updates")
+        out += [(u, "equivalent") for u in (ups if isinstance(ups, list) else []) if isinstance(u, dict) and "equivalent" in u]
+    return out
+
+
+def resolve_paths(data: dict, base: Path, source: str = "", fallback: Path | None = None) -> dict:
+    """Make the relative input-file paths of a raw config absolute, against `base` (the config file's folder; the
+    working directory for --set values). With `fallback` (the working directory), a file found only there is taken
+    from there, with a warning: configs written before paths were relative to their file."""
+    for table, key in input_files(data):
+        v = table[key]
+        if not isinstance(v, str) or not v or os.path.isabs(v):
+            continue
+        p = (base / v).resolve()
+        if not p.exists() and fallback is not None and (fallback / v).exists():
+            p = (fallback / v).resolve()
+            print(f"hil: {source}: {key} = {v!r} is not in the config's folder ({base / v}); using {p} from the "
+                  f"working directory; fix: write the path relative to the config file ({os.path.relpath(p, base)})",
+                  file=sys.stderr)
+        table[key] = str(p)
+    return data
+
+
 def read_file(path: str | Path) -> dict:
     """Read a .toml (or a resolved .json) config file into a dict, with a clear error on syntax."""
-    p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: no such config file; fix: give a path like configs/kundur_two_area.toml")
+    p = find_config(path)
     if p.suffix == ".mcap":  # re-run a recording: its embedded config and seed (not its file, not its bus)
         from hil.runtime import mcapio
 
@@ -210,8 +279,12 @@ def read_file(path: str | Path) -> dict:
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
-    """Load, override and validate a scenario config; return the resolved dict (every default filled in)."""
-    raw = apply_overrides(read_file(path), overrides or [])
+    """Load, override and validate a scenario config; return the resolved dict (every default filled in).
+    Input-file paths in the file are relative to its folder, those of --set overrides to the working directory;
+    the resolved dict has them absolute (the nodes read it from another folder)."""
+    p = find_config(path)
+    raw = resolve_paths(read_file(p), p.resolve().parent, str(path), fallback=Path.cwd())
+    raw = resolve_paths(apply_overrides(raw, overrides or []), Path.cwd())
     return validate(raw, str(path))
 
 

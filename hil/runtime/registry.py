@@ -1,12 +1,34 @@
 """The one registry of node kinds. A config's `kind` is a name from NODE_KINDS or 'package.module:Class'.
 
 Every kind has an example config under configs/examples/<kind>.toml (checked by tests/runtime/test_registry.py).
+The node adapters are the repository's nodes/ folder, imported as `nodes`; an installed package has them in
+hil/nodes (no top-level `nodes` package in site-packages): _NodesFinder makes `import nodes` find them there.
 """
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import os
 import sys
+from pathlib import Path
+
+
+class _NodesFinder:
+    """`import nodes` is the adapters of this hil: hil/nodes (installed) or nodes/ beside hil/ (a checkout)."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name != "nodes":
+            return None
+        hil_dir = Path(__file__).resolve().parent.parent
+        for folder in (hil_dir, hil_dir.parent):
+            if (folder / "nodes" / "__init__.py").is_file() and (folder == hil_dir or (folder / "pyproject.toml").is_file()):
+                return importlib.machinery.PathFinder.find_spec("nodes", [str(folder)])
+        return None
+
+
+if _NodesFinder not in sys.meta_path:
+    sys.meta_path.insert(0, _NodesFinder)
 
 # kind -> "module:Class" (imported lazily, so listing kinds imports no physics)
 NODE_KINDS: dict[str, str] = {
