@@ -12,6 +12,9 @@ import json
 import os
 from dataclasses import dataclass, field
 
+from .governors import KEYS as GOVERNOR_KEYS
+from .governors import governor_class
+
 CASE_DIR = os.path.join(os.path.dirname(__file__), "cases")
 BUILTIN = ("kundur", "ieee39")
 
@@ -118,7 +121,7 @@ ALLOWED = {
     "exciter": {"model", "ka", "ta_s", "tb_s", "tc_s", "tr_s", "efd_max_pu", "efd_min_pu", "vr_max_pu", "vr_min_pu", "ke",
                 "te_s", "kf", "tf_s", "se_a", "se_b", "in_service", "note"},
     "pss": {"k", "tw_s", "t1_s", "t2_s", "t3_s", "t4_s", "vs_max_pu", "vs_min_pu", "in_service", "note"},
-    "governor": {"model", "r_pu", "t1_s", "t2_s", "t3_s", "v_max_pu", "v_min_pu", "dt_pu", "in_service", "note"},
+    "governor": set(GOVERNOR_KEYS),
 }
 
 
@@ -274,5 +277,30 @@ def _validate(case: Case, path: str):
     for g in case.generators:
         if g.bus not in s:
             raise CaseError(f"{path}: generator {g.name} at unknown bus {g.bus}")
+        if g.governor:
+            try:
+                governor_class(g.governor, f"{path}: generator {g.name}").values(g.governor,
+                                                                                 f"{path}: generator {g.name}")
+            except ValueError as e:
+                raise CaseError(str(e)) from None
     if sum(1 for b in case.buses if b.type == "slack") != 1:
         raise CaseError(f"{path}: need exactly one bus with type 'slack'")
+
+
+GOVERNOR_CHOICES = ("case", "off")
+
+
+def with_governors(case: Case, choice: str = "case", where: str = "governors") -> Case:
+    """The case with its governors as given ("case"), removed ("off"), or the case's `governor_types` entry `choice`
+    put on every generator (e.g. "tgov1_typical" for Kundur, whose Example 12.6 has none). Returns a copy unless
+    choice is "case"; an unknown name is a CaseError listing the allowed values."""
+    if choice == "case":
+        return case
+    types = case.raw.get("governor_types", {})
+    if choice != "off" and choice not in types:
+        raise CaseError(f"{where} = {choice!r}: not 'case', 'off' or a governor_types entry of case {case.name!r} "
+                        f"({sorted(types)}); fix: use one of {list(GOVERNOR_CHOICES) + sorted(types)}")
+    out = case.copy()
+    for g in out.generators:
+        g.governor = None if choice == "off" else dict(types[choice])
+    return out

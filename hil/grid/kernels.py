@@ -1,7 +1,9 @@
 """Compiled (numba) kernels of the phasor transient-stability engine.
 
 One flat state vector holds NS slots per machine (machine, exciter, governor, PSS); unused slots are frozen and left
-out of the Newton unknowns. Bus voltages are real/imag pairs. The DAE is integrated by the implicit trapezoidal rule,
+out of the Newton unknowns. Governor models (TGOV1, IEEEG1) are one small function each (`tgov1_f`, `ieeeg1_f`:
+derivatives of their states and the mechanical power); their parameters, units, defaults and initialisation are in
+hil/grid/governors.py. Bus voltages are real/imag pairs. The DAE is integrated by the implicit trapezoidal rule,
 solved simultaneously with the network by Newton's method with a finite-difference Jacobian that is reused across steps
 (refreshed after events, on step change or slow convergence).
 """
@@ -12,14 +14,18 @@ import math
 import numpy as np
 from numba import njit
 
-NS = 16
+NS = 20
 # state slots
 S_DELTA, S_OMEGA, S_EQ1, S_ED1, S_PSI1D, S_PSI2Q = 0, 1, 2, 3, 4, 5
 S_VM, S_XLL, S_VR, S_EFD, S_XRF = 6, 7, 8, 9, 10
 S_G0, S_G1 = 11, 12
 S_P0, S_P1, S_P2 = 13, 14, 15
+S_G2, S_G3, S_G4, S_G5 = 16, 17, 18, 19
+# governor slots: S_G0 valve (TGOV1) / gate position (IEEEG1), S_G1 lead-lag (TGOV1 turbine, IEEEG1 speed relay),
+# S_G2..S_G5 the IEEEG1 stages T4..T7 (all on machine base)
 STATE_NAMES = ("delta_rad", "omega_pu", "eq1_pu", "ed1_pu", "psi1d_pu", "psi2q_pu", "vm_pu", "xll_pu", "vr_pu",
-               "efd_pu", "xrf_pu", "gov_valve_pu", "gov_ll_pu", "pss_wo_pu", "pss_ll1_pu", "pss_ll2_pu")
+               "efd_pu", "xrf_pu", "gov_valve_pu", "gov_ll_pu", "pss_wo_pu", "pss_ll1_pu", "pss_ll2_pu",
+               "gov_l4_pu", "gov_l5_pu", "gov_l6_pu", "gov_l7_pu")
 
 # parameter columns
 PAR_NAMES = ("model", "h_s", "d_pu", "ra_pu", "xd_pu", "xq_pu", "xd1_pu", "xq1_pu", "xd2_pu", "xq2_pu", "xl_pu",
@@ -27,12 +33,16 @@ PAR_NAMES = ("model", "h_s", "d_pu", "ra_pu", "xd_pu", "xq_pu", "xd1_pu", "xq1_p
              "exc", "ka", "ta_s", "tb_s", "tc_s", "tr_s", "efd_max_pu", "efd_min_pu", "vr_max_pu", "vr_min_pu",
              "ke", "te_s", "kf", "tf_s", "se_a", "se_b", "vref_pu", "efd0_pu",
              "gov", "r_pu", "t1_s", "t2_s", "t3_s", "v_max_pu", "v_min_pu", "dt_pu", "pref_pu", "tm0_pu",
-             "pss", "ks", "tw_s", "pt1_s", "pt2_s", "pt3_s", "pt4_s", "vs_max_pu", "vs_min_pu")
+             "pss", "ks", "tw_s", "pt1_s", "pt2_s", "pt3_s", "pt4_s", "vs_max_pu", "vs_min_pu",
+             "gk_pu", "t4_s", "t5_s", "t6_s", "t7_s", "gk1", "gk2", "gk3", "gk4", "gk5", "gk6", "gk7", "gk8",
+             "uo_pu_s", "uc_pu_s")
 NPAR = len(PAR_NAMES)
 (P_MODEL, P_H, P_D, P_RA, P_XD, P_XQ, P_XD1, P_XQ1, P_XD2, P_XQ2, P_XL, P_TD01, P_TQ01, P_TD02, P_TQ02, P_SATA,
  P_SATB, P_SATT1, P_MSCALE, P_QAX, P_EXC, P_KA, P_TA, P_TB, P_TC, P_TR, P_EFMAX, P_EFMIN, P_VRMAX, P_VRMIN, P_KE,
  P_TE, P_KF, P_TF, P_SEA, P_SEB, P_VREF, P_EFD0, P_GOV, P_R, P_T1, P_T2, P_T3, P_VMAX, P_VMIN, P_DT, P_PREF, P_TM0,
- P_PSS, P_KS, P_TW, P_PT1, P_PT2, P_PT3, P_PT4, P_VSMAX, P_VSMIN) = range(NPAR)
+ P_PSS, P_KS, P_TW, P_PT1, P_PT2, P_PT3, P_PT4, P_VSMAX, P_VSMIN,
+ P_GK, P_T4, P_T5, P_T6, P_T7, P_GK1, P_GK2, P_GK3, P_GK4, P_GK5, P_GK6, P_GK7, P_GK8, P_UO, P_UC) = range(NPAR)
+GOV_TGOV1, GOV_IEEEG1 = 1.0, 2.0
 
 
 @njit(cache=True)
@@ -107,6 +117,67 @@ def field_voltage(x, P, m, vt):
 
 
 @njit(cache=True)
+def tgov1_f(x, P, m, o, dw, f):
+    """TGOV1 (machine base): valve lag 1/(1 + s T1) on Pref - dw/R, limited to [VMIN, VMAX] (non-windup, clip_states),
+    turbine lead-lag (1 + s T2)/(1 + s T3); returns Pm = lead-lag output - Dt dw. Writes f of S_G0, S_G1."""
+    f[o + S_G0] = ((P[m, P_PREF] - dw / P[m, P_R]) - x[o + S_G0]) / P[m, P_T1]
+    f[o + S_G1] = (x[o + S_G0] - x[o + S_G1]) / P[m, P_T3]
+    return P[m, P_T2] / P[m, P_T3] * x[o + S_G0] + (1.0 - P[m, P_T2] / P[m, P_T3]) * x[o + S_G1] - P[m, P_DT] * dw
+
+
+@njit(cache=True)
+def _stage(x, P, f, m, o, slot, col, u):
+    """First-order stage 1/(1 + s T) of the IEEEG1 turbine; T = 0 passes u through (slot frozen)."""
+    t = P[m, col]
+    if t > 0.0:
+        f[o + slot] = (u - x[o + slot]) / t
+        return x[o + slot]
+    return u
+
+
+@njit(cache=True)
+def ieeeg1_f(x, P, m, o, dw, f):
+    """IEEEG1 (IEEE 1973 / PSS/E, machine base): speed relay K (1 + s T2)/(1 + s T1) on the under-speed -dw, valve
+    servo (P0 + relay - gate)/T3 rate-limited to [UC, UO], integrated to the gate position limited to [PMIN, PMAX]
+    (non-windup, clip_states); four stages 1/(1 + s T4..T7); returns Pm = sum of the fractions K1..K8 (HP and LP on
+    this shaft) times the stage outputs. Writes f of S_G0, S_G1, S_G2..S_G5."""
+    u = -P[m, P_GK] * dw
+    t1 = P[m, P_T1]
+    if t1 > 0.0:
+        f[o + S_G1] = (u - x[o + S_G1]) / t1
+        y = P[m, P_T2] / t1 * u + (1.0 - P[m, P_T2] / t1) * x[o + S_G1]
+    else:
+        y = u
+    gate = x[o + S_G0]
+    f[o + S_G0] = _clip((P[m, P_PREF] + y - gate) / P[m, P_T3], P[m, P_UC], P[m, P_UO])
+    y4 = _stage(x, P, f, m, o, S_G2, P_T4, gate)
+    y5 = _stage(x, P, f, m, o, S_G3, P_T5, y4)
+    y6 = _stage(x, P, f, m, o, S_G4, P_T6, y5)
+    y7 = _stage(x, P, f, m, o, S_G5, P_T7, y6)
+    return ((P[m, P_GK1] + P[m, P_GK2]) * y4 + (P[m, P_GK3] + P[m, P_GK4]) * y5
+            + (P[m, P_GK5] + P[m, P_GK6]) * y6 + (P[m, P_GK7] + P[m, P_GK8]) * y7)
+
+
+@njit(cache=True)
+def governor_f(x, P, m, o, dw, f):
+    """Mechanical power (machine base) of machine m from its governor (constant tm0 without one)."""
+    gov = P[m, P_GOV]
+    if gov == GOV_TGOV1:
+        return tgov1_f(x, P, m, o, dw, f)
+    if gov == GOV_IEEEG1:
+        return ieeeg1_f(x, P, m, o, dw, f)
+    return P[m, P_TM0]
+
+
+@njit(cache=True)
+def mech_power(x, P, m):
+    """Mechanical power of machine m (machine base) at the present state."""
+    o = m * NS
+    f = np.zeros(x.shape[0])
+    return governor_f(x, P, m, o, x[o + S_OMEGA] - 1.0, f)
+
+
+@njit(cache=True)
 def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
     """Derivatives f (all slots) and machine current injections (system base, added into Ir, Ii)."""
     nm = P.shape[0]
@@ -120,12 +191,7 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
         w = x[o + S_OMEGA]
         dw = w - 1.0
         # governor
-        if P[m, P_GOV] != 0.0:
-            f[o + S_G0] = ((P[m, P_PREF] - dw / P[m, P_R]) - x[o + S_G0]) / P[m, P_T1]
-            f[o + S_G1] = (x[o + S_G0] - x[o + S_G1]) / P[m, P_T3]
-            tm = P[m, P_T2] / P[m, P_T3] * x[o + S_G0] + (1.0 - P[m, P_T2] / P[m, P_T3]) * x[o + S_G1] - P[m, P_DT] * dw
-        else:
-            tm = P[m, P_TM0]
+        tm = governor_f(x, P, m, o, dw, f)
         f[o + S_DELTA] = ws * dw
         f[o + S_OMEGA] = (tm - te - P[m, P_D] * dw) / (2.0 * P[m, P_H])
         # PSS
@@ -333,7 +399,8 @@ def fd_jacobian(u, x_old, f_old, h, act, P, mbus, ws, G, B, lbus, L, vbrk, iext,
 
 @njit(cache=True)
 def clip_states(x, P):
-    """Non-windup limits applied after each step (regulator output, valve position, ST1A efd with TA)."""
+    """Non-windup limits applied after each step (regulator output, ST1A efd with TA, governor valve / gate position:
+    TGOV1 [VMIN, VMAX], IEEEG1 [PMIN, PMAX], both in the P_VMIN / P_VMAX columns)."""
     nm = P.shape[0]
     changed = False
     for m in range(nm):

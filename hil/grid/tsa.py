@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import fsolve
 
+from . import governors as G
 from . import kernels as K
 from .case import Case, load_case
 from .powerflow import PowerFlowResult, build_ybus, solve_powerflow
@@ -142,13 +143,16 @@ class TransientSimulator:
     """Phasor TSA engine. Build with `from_case(case)` or directly from a `Network` and an operating point.
 
     v0: bus voltages (complex pu, network order); s_gen_pu: machine complex powers (system pu), machine order.
-    excitation: "case" (exciters as given) or "manual" (constant field voltage); pss: "case", "on" or "off".
+    excitation: "case" (exciters as given) or "manual" (constant field voltage); pss: "case", "on" or "off";
+    governor: "case" (governors as given) or "off" (constant mechanical power).
     load_model: None (as given), "z" (all loads constant impedance).
     """
 
     def __init__(self, network: Network, machines: list, loads: list, v0, s_gen_pu, dt_s: float = 0.001,
                  excitation: str = "case", pss: str = "case", load_model: str | None = None, vbrk_pu: float = 0.7,
-                 tol: float = 1e-8, max_iter: int = 12):
+                 tol: float = 1e-8, max_iter: int = 12, governor: str = "case"):
+        if governor not in ("case", "off"):
+            raise ValueError(f"governor {governor!r}: use 'case' or 'off'")
         if excitation not in ("case", "manual"):
             raise ValueError(f"excitation {excitation!r}: use 'case' or 'manual'")
         if pss not in ("case", "on", "off"):
@@ -183,7 +187,7 @@ class TransientSimulator:
         self.L = np.array(L, dtype=float).reshape(-1, 5)
         self.y_fault = np.zeros(nb, dtype=complex)
         self.iext = np.zeros((2, nb))
-        self._build_params(np.asarray(s_gen_pu, dtype=complex), excitation, pss)
+        self._build_params(np.asarray(s_gen_pu, dtype=complex), excitation, pss, governor)
         self._update_y()
         self.V = np.r_[v0.real, v0.imag]
         self.V_prev = self.V.copy()
@@ -228,7 +232,7 @@ class TransientSimulator:
         sim.pf = pf
         return sim
 
-    def _build_params(self, s_gen, excitation, pss_mode):
+    def _build_params(self, s_gen, excitation, pss_mode, governor="case"):
         nm = len(self.machines)
         base = self.net.base_mva
         P = np.zeros((nm, K.NPAR))
@@ -347,18 +351,11 @@ class TransientSimulator:
                 row[K.P_PT3], row[K.P_PT4] = _p(ps, "t3_s"), _p(ps, "t4_s")
                 row[K.P_VSMAX], row[K.P_VSMIN] = _p(ps, "vs_max_pu", 0.2), _p(ps, "vs_min_pu", -0.2)
                 act += [o + K.S_P0, o + K.S_P1, o + K.S_P2]
-            # governor (TGOV1)
-            gv = ms.governor
+            # governor (hil/grid/governors.py: TGOV1, IEEEG1)
+            gv = ms.governor if governor == "case" else None
             if gv and gv.get("in_service", True):
-                row[K.P_GOV] = 1.0
-                row[K.P_R] = _p(gv, "r_pu")
-                row[K.P_T1], row[K.P_T2], row[K.P_T3] = _p(gv, "t1_s"), _p(gv, "t2_s"), _p(gv, "t3_s")
-                row[K.P_VMAX], row[K.P_VMIN] = _p(gv, "v_max_pu", 99.0), _p(gv, "v_min_pu", -99.0)
-                row[K.P_DT] = _p(gv, "dt_pu", 0.0)
-                row[K.P_PREF] = te
-                x[o + K.S_G0] = te
-                x[o + K.S_G1] = te
-                act += [o + K.S_G0, o + K.S_G1]
+                G.governor_class(gv, f"machine {ms.name}").setup(gv, row, x, o, act, te, mbase, K,
+                                                                 f"machine {ms.name}")
         self.P = P
         self.x = x
         self.act = np.array(sorted(act), dtype=np.int64)
@@ -550,7 +547,8 @@ class TransientSimulator:
             i_net = (i_d + 1j * i_q) * np.exp(1j * (delta - np.pi / 2)) * self.P[k, K.P_MSCALE]
             s = V[self.mbus[k]] * np.conj(i_net)
             d["efd_pu"] = float(K.field_voltage(self.x, self.P, k, abs(V[self.mbus[k]])))
-            d.update(pe_pu=float(s.real), qe_pu=float(s.imag), te_pu=float(te))
+            d.update(pe_pu=float(s.real), qe_pu=float(s.imag), te_pu=float(te),
+                     pm_pu=float(K.mech_power(self.x, self.P, k)))
             out[nm] = d
         return out
 

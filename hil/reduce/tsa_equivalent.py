@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.grid import kernels as K
 from hil.grid.tsa import LoadSpec, MachineSpec, Network, TransientSimulator
 
 from .partition import ReductionError
@@ -146,7 +147,7 @@ class TsaEquivalent:
         ib = self.boundary_current() if self.interface == "voltage" else self._ib
         iN = ib - self.y_fdne0 @ self._vb
         V = self._inner_voltages()
-        ms = self.sim.x.reshape(-1, 16)
+        ms = self.sim.x.reshape(-1, K.NS)
         names = self.sim.names
         return ExchangeResult(self.sim.t_s, dict(zip(self.boundary, map(complex, iN))),
                               dict(zip(self.boundary, map(complex, ib))),

@@ -1,0 +1,181 @@
+"""Turbine-governor models of the TSA engine, one class per model (parameters with units and defaults, states,
+initialisation); their equations are the compiled functions `kernels.tgov1_f` and `kernels.ieeeg1_f`.
+
+Per-unit bases: a governor's power-like parameters are on its turbine rating `tn_mva` (default: the machine's
+`mbase_mva`), as in PSS/E and ANDES (`Tn`). `setup` converts them to the machine base the kernel works on with
+scale = tn_mva / mbase_mva: power quantities (limits, rates, gains K, damping Dt) times scale, droops R divided by it.
+Time constants in s. The speed deviation is omega - 1 (pu), Pm is taken as the mechanical torque (omega ~ 1).
+
+No numba import here (hil.grid.case reads the key sets); kernel columns are named by kernels.PAR_NAMES entries.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Param:
+    """key in the case's governor dict, unit, default (None = required), description, kernel column name,
+    base conversion ("power": times tn/mbase, "ipower": divided by it, "": none), lower bound, strict (> lo)."""
+    key: str
+    unit: str
+    default: float | None
+    info: str
+    col: str
+    base: str = ""
+    lo: float | None = None
+    strict: bool = False
+
+
+COMMON = {"model", "tn_mva", "in_service", "note"}
+
+
+class Governor:
+    model = ""
+    code = 0.0
+    params: tuple = ()
+    states: tuple = ()          # kernel slot names (kernels.STATE_NAMES)
+
+    @classmethod
+    def keys(cls) -> set:
+        return COMMON | {p.key for p in cls.params}
+
+    @classmethod
+    def values(cls, gv: dict, where: str) -> dict:
+        """Validated parameter values (their own bases) with defaults filled in."""
+        bad = sorted(set(gv) - cls.keys())
+        if bad:
+            raise ValueError(f"{where}: governor {cls.model}: unknown key(s) {bad}; allowed {sorted(cls.keys())}")
+        out = {}
+        for p in cls.params:
+            v = gv.get(p.key, p.default)
+            if v is None:
+                raise ValueError(f"{where}: governor {cls.model}: missing parameter {p.key!r} ({p.info}, {p.unit})")
+            v = float(v)
+            if p.lo is not None and (v <= p.lo if p.strict else v < p.lo):
+                raise ValueError(f"{where}: governor {cls.model}: {p.key} = {v}: must be {'>' if p.strict else '>='} "
+                                 f"{p.lo} ({p.info})")
+            out[p.key] = v
+        return out
+
+    @classmethod
+    def setup(cls, gv: dict, row, x, o: int, act: list, tm0: float, mbase_mva: float, K, where: str):
+        """Fill the kernel parameter row and the initial states (steady state at mechanical power tm0, machine
+        base), append the active state slots to act."""
+        v = cls.values(gv, where)
+        tn = float(gv.get("tn_mva") or mbase_mva)
+        if tn <= 0:
+            raise ValueError(f"{where}: governor {cls.model}: tn_mva = {tn}: must be > 0")
+        scale = tn / mbase_mva
+        row[K.P_GOV] = cls.code
+        for p in cls.params:
+            val = v[p.key] * (scale if p.base == "power" else 1.0 / scale if p.base == "ipower" else 1.0)
+            row[K.PAR_NAMES.index(p.col)] = val
+        row[K.P_PREF] = tm0
+        cls.init_states(row, x, o, act, tm0, K, where)
+
+    @classmethod
+    def init_states(cls, row, x, o, act, tm0, K, where):
+        raise NotImplementedError
+
+
+class Tgov1(Governor):
+    """TGOV1 (IEEE PES TR-1 2013; PSS/E TGOV1): steam turbine with droop R, valve lag T1 and limits, reheat lead-lag
+    (1 + s T2)/(1 + s T3), turbine damping Dt. Pm = LL(valve) - Dt dw, valve' = (Pref - dw/R - valve)/T1."""
+    model = "tgov1"
+    code = 1.0
+    params = (
+        Param("r_pu", "pu (turbine base)", None, "permanent droop R", "r_pu", "ipower", 0.0, True),
+        Param("t1_s", "s", None, "valve time constant T1", "t1_s", "", 0.0, True),
+        Param("t2_s", "s", None, "lead time constant T2", "t2_s", "", 0.0),
+        Param("t3_s", "s", None, "lag time constant T3", "t3_s", "", 0.0, True),
+        Param("v_max_pu", "pu (turbine base)", 99.0, "valve upper limit VMAX", "v_max_pu", "power"),
+        Param("v_min_pu", "pu (turbine base)", -99.0, "valve lower limit VMIN", "v_min_pu", "power"),
+        Param("dt_pu", "pu (turbine base)", 0.0, "turbine damping Dt", "dt_pu", "power", 0.0),
+    )
+    states = ("gov_valve_pu", "gov_ll_pu")
+
+    @classmethod
+    def init_states(cls, row, x, o, act, tm0, K, where):
+        if not (row[K.P_VMIN] - 1e-9 <= tm0 <= row[K.P_VMAX] + 1e-9):
+            raise ValueError(f"{where}: governor tgov1: initial valve position {tm0:.4f} pu (machine base) outside "
+                             f"[{row[K.P_VMIN]:.4f}, {row[K.P_VMAX]:.4f}]; fix: v_min_pu / v_max_pu or tn_mva")
+        x[o + K.S_G0] = tm0
+        x[o + K.S_G1] = tm0
+        act += [o + K.S_G0, o + K.S_G1]
+
+
+class Ieeeg1(Governor):
+    """IEEEG1 (IEEE Committee Report 1973, "Dynamic models for steam and hydro turbines"; PSS/E IEEEG1): speed relay
+    K (1 + s T2)/(1 + s T1), valve servo 1/T3 with opening/closing rates UO/UC, gate position limits PMIN/PMAX,
+    four cascaded stages 1/(1 + s T4..T7) (steam chest, reheater, crossover, second reheat) tapped with fractions
+    K1..K8 (HP: odd, LP: even). One shaft: Pm = HP + LP. The fractions must sum to 1 (checked, then normalised)."""
+    model = "ieeeg1"
+    code = 2.0
+    params = (
+        Param("k_pu", "pu (turbine base)", None, "gain K = 1/R", "gk_pu", "power", 0.0, True),
+        Param("t1_s", "s", 0.0, "speed-relay lag T1 (0: no lead-lag)", "t1_s", "", 0.0),
+        Param("t2_s", "s", 0.0, "speed-relay lead T2", "t2_s", "", 0.0),
+        Param("t3_s", "s", None, "valve servo time constant T3", "t3_s", "", 0.0, True),
+        Param("uo_pu_s", "pu/s (turbine base)", 99.0, "maximum opening rate UO", "uo_pu_s", "power", 0.0, True),
+        Param("uc_pu_s", "pu/s (turbine base)", -99.0, "maximum closing rate UC (negative)", "uc_pu_s", "power"),
+        Param("p_max_pu", "pu (turbine base)", 99.0, "gate upper limit PMAX", "v_max_pu", "power"),
+        Param("p_min_pu", "pu (turbine base)", 0.0, "gate lower limit PMIN", "v_min_pu", "power"),
+        Param("t4_s", "s", 0.0, "steam chest T4 (0: none)", "t4_s", "", 0.0),
+        Param("t5_s", "s", 0.0, "reheater T5 (0: none)", "t5_s", "", 0.0),
+        Param("t6_s", "s", 0.0, "crossover T6 (0: none)", "t6_s", "", 0.0),
+        Param("t7_s", "s", 0.0, "second reheater T7 (0: none)", "t7_s", "", 0.0),
+        Param("k1", "", 1.0, "HP fraction after T4", "gk1", "", 0.0),
+        Param("k2", "", 0.0, "LP fraction after T4", "gk2", "", 0.0),
+        Param("k3", "", 0.0, "HP fraction after T5", "gk3", "", 0.0),
+        Param("k4", "", 0.0, "LP fraction after T5", "gk4", "", 0.0),
+        Param("k5", "", 0.0, "HP fraction after T6", "gk5", "", 0.0),
+        Param("k6", "", 0.0, "LP fraction after T6", "gk6", "", 0.0),
+        Param("k7", "", 0.0, "HP fraction after T7", "gk7", "", 0.0),
+        Param("k8", "", 0.0, "LP fraction after T7", "gk8", "", 0.0),
+    )
+    states = ("gov_valve_pu", "gov_ll_pu", "gov_l4_pu", "gov_l5_pu", "gov_l6_pu", "gov_l7_pu")
+
+    @classmethod
+    def init_states(cls, row, x, o, act, tm0, K, where):
+        ks = [K.P_GK1, K.P_GK2, K.P_GK3, K.P_GK4, K.P_GK5, K.P_GK6, K.P_GK7, K.P_GK8]
+        tot = float(sum(row[c] for c in ks))
+        if abs(tot - 1.0) > 1e-3:
+            raise ValueError(f"{where}: governor ieeeg1: k1 + ... + k8 = {tot:.4f}: must be 1 (fractions of the "
+                             f"turbine power); fix the fractions")
+        for c in ks:
+            row[c] /= tot
+        if row[K.P_UC] > 0:
+            raise ValueError(f"{where}: governor ieeeg1: uc_pu_s = {row[K.P_UC]}: the closing rate must be <= 0")
+        if row[K.P_T1] == 0 and row[K.P_T2] > 0:
+            raise ValueError(f"{where}: governor ieeeg1: t2_s > 0 needs t1_s > 0 (a pure lead is not proper)")
+        if not (row[K.P_VMIN] - 1e-9 <= tm0 <= row[K.P_VMAX] + 1e-9):
+            raise ValueError(f"{where}: governor ieeeg1: initial gate position {tm0:.4f} pu (machine base) outside "
+                             f"[{row[K.P_VMIN]:.4f}, {row[K.P_VMAX]:.4f}]; fix: p_min_pu / p_max_pu or tn_mva")
+        x[o + K.S_G0] = tm0
+        act.append(o + K.S_G0)
+        if row[K.P_T1] > 0:
+            x[o + K.S_G1] = 0.0
+            act.append(o + K.S_G1)
+        for slot, col in ((K.S_G2, K.P_T4), (K.S_G3, K.P_T5), (K.S_G4, K.P_T6), (K.S_G5, K.P_T7)):
+            x[o + slot] = tm0
+            if row[col] > 0:
+                act.append(o + slot)
+
+
+MODELS = {c.model: c for c in (Tgov1, Ieeeg1)}
+KEYS = set().union(*(c.keys() for c in MODELS.values()))
+
+
+def governor_class(gv: dict, where: str):
+    model = gv.get("model", "tgov1")
+    if model not in MODELS:
+        raise ValueError(f"{where}: governor model {model!r} not one of {sorted(MODELS)}")
+    return MODELS[model]
+
+
+def gain_pu(gv: dict) -> float:
+    """Steady-state droop gain 1/R of a governor on its turbine base (tgov1: 1/r_pu, ieeeg1: k_pu)."""
+    cls = governor_class(gv, "governor")
+    v = cls.values(gv, "governor")
+    return 1.0 / v["r_pu"] if cls is Tgov1 else v["k_pu"]
