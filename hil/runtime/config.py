@@ -76,10 +76,12 @@ BUS_SPEC = {
     "lease_ms": Spec(int, 60000, "zenoh link lease [ms]: a process stalled (stopped, paged out, starved) for less than "
                      "this keeps its links and liveliness, and a publisher blocked by a slow subscriber waits as "
                      "long; a process that dies is seen at once (its links close)", lo=100, hi=3600000),
-    "users_file": Spec(str, "", "zenoh usrpwd authentication: `user:password` lines; every node logs in as its name "
-                       "(configs/security/users.txt)"),
-    "acl_file": Spec(str, "", "zenoh access control (JSON5) enforced by the launcher's router; nodes then run as "
-                     "clients (configs/security/acl.json5)"),
+    "auth": Spec(bool, False, "authentication and access control on the bus (docs/security.md): the launcher gives "
+                 "every node its own identity and random password, and its router enforces the access control list "
+                 "generated from this config (`hil acl CONFIG`); nodes run as clients of the router"),
+    "users_file": Spec(str, "", "auth with fixed passwords: the router's `user:password` dictionary (from `hil secrets "
+                       "CONFIG DIR`); each node still gets only its own line; implies auth"),
+    "acl_file": Spec(str, "", "your own zenoh access control (JSON5) instead of the generated one; implies auth"),
     "lowlatency": Spec(bool, False, "zenoh's low-latency unicast transport (no transmission queue, QoS off) on every "
                        "session of the run, the embedded router included; all sessions of a run must agree"),
     "impair": Spec(list, [], "robustness tests: [{link, delay_ms, jitter_ms, drop, dup, reorder, seed}] on received "
@@ -197,7 +199,7 @@ def shipped_configs() -> Path:
 SHORT_NAMES = {"kundur": "kundur_two_area.toml", "ieee39": "ieee39.toml"}   # `hil run kundur`
 
 
-def find_config(path: str | Path) -> Path:
+def find_config(path: str | Path, quiet: bool = False) -> Path:
     """A config file: the path as given (from the working directory), else a shipped config by short name
     (`kundur`, `ieee39`), by its name in the shipped folder (`validation/kundur_fixed_injection`) or by its
     path from the repository root (`configs/ieee39.toml`, the README's commands from any folder)."""
@@ -208,7 +210,8 @@ def find_config(path: str | Path) -> Path:
     name = str(path).removeprefix("configs/")
     for cand in (SHORT_NAMES.get(name, name), f"{name}.toml"):
         if not p.is_absolute() and (root / cand).is_file():
-            print(f"hil: {path}: using the shipped config {root / cand}", file=sys.stderr)
+            if not quiet:
+                print(f"hil: {path}: using the shipped config {root / cand}", file=sys.stderr)
             return root / cand
     names = ", ".join([*SHORT_NAMES, *sorted(str(f.relative_to(root)) for f in root.glob("*/*.toml")
                                              if f.parent.name != "examples")])
@@ -253,6 +256,33 @@ def resolve_paths(data: dict, base: Path, source: str = "", fallback: Path | Non
                   file=sys.stderr)
         table[key] = str(p)
     return data
+
+
+def environment_overrides(raw: dict, env, controller_flag: str | None = None) -> list[str]:
+    """What HIL_* environment variables change in a raw config, one line each (nothing when they change nothing):
+    HIL_CONTROLLER (the controller, unless --controller is given), HIL_ZENOH_CONNECT ([bus] connect: no embedded
+    router), HIL_ZENOH_LOWLATENCY=1 ([bus] lowlatency)."""
+    notes = []
+    bus = raw.get("bus") if isinstance(raw.get("bus"), dict) else {}
+    ctrl = env.get("HIL_CONTROLLER") or None
+    table = (raw.get("nodes") or {}).get("controller")
+    if ctrl and controller_flag is None:
+        if not isinstance(table, dict):
+            had = "no [nodes.controller]"
+        else:
+            had = repr("external" if table.get("kind") == "external" else table.get("controller", "str"))
+        if had != repr(ctrl):
+            notes.append(f"HIL_CONTROLLER={ctrl} in the environment sets the controller to {ctrl!r} (the config has "
+                         f"{had}); to use the config's, unset HIL_CONTROLLER or give --controller")
+    eps = [e.strip() for e in env.get("HIL_ZENOH_CONNECT", "").split(",") if e.strip()]
+    if eps and eps != list(bus.get("connect", [])):
+        notes.append(f"HIL_ZENOH_CONNECT={','.join(eps)} in the environment: the nodes connect there (the config has "
+                     f"[bus] connect = {bus.get('connect', [])}{', the embedded router' if not bus.get('connect') else ''}); "
+                     "to use the config's, unset HIL_ZENOH_CONNECT")
+    if env.get("HIL_ZENOH_LOWLATENCY", "") == "1" and not bus.get("lowlatency", False):
+        notes.append("HIL_ZENOH_LOWLATENCY=1 in the environment turns on [bus] lowlatency (the config has false); to "
+                     "use the config's, unset HIL_ZENOH_LOWLATENCY")
+    return notes
 
 
 def read_file(path: str | Path) -> dict:
