@@ -475,12 +475,29 @@ class Launcher:
         st = self.final_stats.get(self.cfg["clock"]) or self.last_stats.get(self.cfg["clock"]) or {}
         return st.get("steps", 0) * self.cfg["run"]["exchange_period_s"]
 
+    def query_causes(self, name: str) -> list[str]:
+        """A node that failed for want of a query answer ("no answer from the TSA node's queryable"): the failures to
+        answer it that the other nodes logged (hil.runtime.bus serve: "handler: serving <signal>: <error>")."""
+        if "queryable" not in self.procs[name].last_error():
+            return []
+        causes = []
+        for n, p in self.procs.items():
+            try:
+                lines = p.log_path.read_text(errors="replace").splitlines()
+            except OSError:
+                continue
+            hits = [ln.split(" (handler: ", 1)[1].rsplit(");", 1)[0] for ln in lines if " (handler: serving " in ln]
+            causes += [f"node '{n}' could not answer: {h}" for h in dict.fromkeys(hits)]
+        return causes
+
     def print_summary(self, failed=None) -> None:
         out = sys.stderr
         run = self.cfg["run"]
         if failed:
             name, rc = failed
             print(f"hil run: node '{name}' {_describe_rc(rc)}: {self.procs[name].last_error()}", file=out)
+            for cause in self.query_causes(name):
+                print(f"  cause: {cause}", file=out)
             print(f"  full log: {self.procs[name].log_path}", file=out)
         print(f"run '{run['id']}' ({run['mode']}): {self.simulated_s():.3f} s of {run['duration_s']} s simulated "
               f"in {getattr(self, 'wall_s', 0.0):.2f} s wall" + (" (interrupted)" if self.interrupted else ""), file=out)
