@@ -100,30 +100,149 @@ def _where(source: str, section: str, key: str) -> str:
     return f"{source}: [{section}] {key}"
 
 
-def check_value(source: str, section: str, key: str, value: Any, spec: Spec) -> Any:
-    """Check one value against its Spec; return it coerced (int -> float where a float is expected)."""
+def toml_value(v: Any) -> str:
+    """A value as written in TOML (true, "text", [1, 2], { a = 1 })."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + " }"
+    return repr(v)
+
+
+def fix_for(section: str, key: str, spec: Spec, hint: str = "") -> str:
+    """The fix of a bad value: what to put, with an example, e.g.
+    'fix: set run.duration_s to a number in [0.0, 1000000.0], e.g. run.duration_s = 10.0'."""
+    what = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
+            dict: "a table"}.get(spec.type, spec.type.__name__)
+    if spec.choices is not None:
+        what = "one of " + ", ".join(toml_value(c) for c in spec.choices)
+    elif spec.lo is not None and spec.hi is not None:
+        what += f" in [{spec.lo}, {spec.hi}]"
+    elif spec.lo is not None or spec.hi is not None:
+        what += f" >= {spec.lo}" if spec.lo is not None else f" <= {spec.hi}"
+    eg = spec.default if spec.default not in (None, "", [], {}) else (spec.choices or [None])[0]
+    if isinstance(eg, (int, float)) and not isinstance(eg, bool) and spec.lo is not None and eg < spec.lo:
+        eg = spec.lo
+    example = f", e.g. {section}.{key} = {toml_value(eg)}" if eg is not None and spec.type is not bool else ""
+    return f"fix: set {section}.{key} to {what}{example}" + (f"; {hint}" if hint else "")
+
+
+def check_value(source: str, section: str, key: str, value: Any, spec: Spec, hint: str = "") -> Any:
+    """Check one value against its Spec; return it coerced (int -> float where a float is expected). Errors:
+    '<file>: [section] key = value <what is wrong> (<doc>); fix: set section.key to <what>, e.g. ...'."""
     w = _where(source, section, key)
     t = spec.type
+    doc = f" ({spec.doc})" if spec.doc else ""
+    fix = fix_for(section, key, spec, hint)
     if t is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if t is float and isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{w} = {value} is not a finite number; fix: give a number")
+        raise ConfigError(f"{w} = {value} is not a finite number{doc}; {fix}")
     if not isinstance(value, t) or (t in (int, float) and isinstance(value, bool)):
-        raise ConfigError(f"{w} = {value!r} has type {type(value).__name__}, expected {t.__name__}; "
-                          f"fix: {spec.doc or 'see docs/architecture.md'}")
+        raise ConfigError(f"{w} = {value!r} has type {type(value).__name__}, expected {t.__name__}{doc}; {fix}")
     if spec.choices is not None and value not in spec.choices:
         allowed = ", ".join(repr(c) for c in spec.choices)
-        raise ConfigError(f"{w} = {value!r} is not allowed (allowed: {allowed}); fix: set {section}.{key} to one of them")
+        raise ConfigError(f"{w} = {value!r} is not allowed (allowed: {allowed}); {fix}")
     if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
-        raise ConfigError(f"{w} = {value!r} is out of range [{spec.lo}, {spec.hi}]; fix: {spec.doc}")
+        raise ConfigError(f"{w} = {value!r} is out of range [{spec.lo}, {spec.hi}]{doc}; {fix}")
     if t is list and spec.item is not None:
         for i, v in enumerate(value):
             if not isinstance(v, spec.item):
-                raise ConfigError(f"{w}[{i}] = {v!r} must be {spec.item.__name__}")
+                raise ConfigError(f"{w}[{i}] = {v!r} must be {spec.item.__name__}; fix: give {section}.{key} a list "
+                                  f"of {spec.item.__name__} values")
     return value
 
 
-def check_table(source: str, section: str, table: Any, specs: dict[str, Spec]) -> dict:
+# Hints added to the fix of a value of a built-in kind: (kind, key) -> text
+HINTS = {("controller", "controller"): "for a controller of your own (another process): [nodes.controller] kind = "
+                                       "'external' (what `--controller external` sets)"}
+
+# Nested tables of the built-in kinds, checked (present keys only) before the kind's own checks, with the same errors
+STUDY_AREA_SPEC = {
+    "name": Spec(str, "study-area", "study-area name"),
+    "dt_s": Spec(float, 50e-6, "EMT time step [s]", lo=1e-8, hi=1e-3),
+    "f0_hz": Spec(float, 60.0, "nominal frequency [Hz]", lo=1.0, hi=1000.0),
+    "s_base_mva": Spec(float, 100.0, "per-unit power base [MVA]", lo=1e-3, hi=1e6),
+    "warmup_s": Spec(float, 0.1, "initialisation run before t = 0 [s]", lo=0.0, hi=60.0),
+    "fdne_max_order": Spec(int, 8, "largest FDNE order the EMT kernel takes", lo=1, hi=200),
+}
+TURBINE_SPEC = {
+    "name": Spec(str, "wt1", "turbine name"),
+    "pcc_kv": Spec(float, 230.0, "line-to-line voltage of the PCC [kV]", lo=1e-3, hi=2000.0),
+    "wind_mps": Spec(float, 12.0, "initial wind [m/s]", lo=0.0, hi=100.0),
+    "pitch_deg": Spec(float, 0.0, "initial pitch [deg]", lo=-5.0, hi=90.0),
+}
+WIND_SPEC = {
+    "mean_mps": Spec(float, 15.0, "mean wind speed [m/s]", lo=0.0, hi=100.0),
+    "min_mps": Spec(float, 0.0, "lowest wind applied [m/s]", lo=0.0, hi=100.0),
+    "csv": Spec(str, "wind.csv", "CSV file of time [s], wind [m/s] (relative to the config file)"),
+    "turbulence": Spec(dict, {}, "IEC 61400-1 turbulence: category, duration_s, dt_s, hub_height_m, ..."),
+    "events": Spec(list, [], "gusts, ramps and steps", item=dict),
+}
+TURBULENCE_SPEC = {
+    "category": Spec(str, "A", "IEC 61400-1 turbulence category", choices=("A+", "A", "B", "C")),
+    "i_ref": Spec(float, 0.16, "reference turbulence intensity", lo=0.0, hi=1.0),
+    "seed": Spec(int, 0, "random seed (default: from the run seed)", lo=0, hi=2**63 - 1),
+    "duration_s": Spec(float, 600.0, "length of the generated series [s]", lo=1e-3, hi=1e6),
+    "dt_s": Spec(float, 0.05, "time step of the series [s]", lo=1e-4, hi=10.0),
+    "hub_height_m": Spec(float, 80.0, "hub height [m]", lo=1.0, hi=500.0),
+    "rotor_diameter_m": Spec(float, 71.0, "rotor diameter [m] (rotor-effective wind)", lo=1.0, hi=500.0),
+    "v_hub_mps": Spec(float, 15.0, "hub wind speed of the turbulence model [m/s]", lo=1e-3, hi=100.0),
+    "scale_to_sigma": Spec(bool, True, "scale the series to the IEC standard deviation"),
+}
+
+
+def _controller_specs(name: str) -> dict[str, Spec]:
+    """The parameters of a pitch-control algorithm (hil.control Param) as Specs (numbers, booleans, choices)."""
+    from hil.control import CONTROLLERS
+
+    specs = {}
+    for key, p in getattr(CONTROLLERS.get(name), "PARAMS", {}).items():
+        if p.kind in ("float", "int") and not (p.lo_open or p.hi_open):
+            specs[key] = Spec(float if p.kind == "float" else int, p.default, p.doc, lo=p.lo, hi=p.hi)
+        elif p.kind == "bool":
+            specs[key] = Spec(bool, p.default, p.doc)
+        elif p.kind == "choice":
+            specs[key] = Spec(str, p.default, p.doc, choices=tuple(p.choices))
+    return specs
+
+
+def check_nested(source: str, section: str, kind: str, params: dict) -> None:
+    """Check the nested tables of a built-in kind's node (present keys only; the kind checks the rest): an EMT
+    node's study_area (and its turbines) and wind.<wtg> (and its turbulence), a controller node's params and
+    params_by_controller.<its algorithm>."""
+    def table(prefix: str, t: Any, specs: dict[str, Spec]) -> None:
+        if not isinstance(t, dict):
+            raise ConfigError(f"{_where(source, section, prefix[:-1])} = {t!r} must be a table; fix: write it as "
+                              f"[{section}.{prefix[:-1]}] or {{ key = value }}")
+        for k, v in t.items():
+            if k in specs:
+                check_value(source, section, prefix + k, v, specs[k])
+
+    if kind == "emt":
+        if not params.get("study_area_file"):
+            sa = params.get("study_area", {})
+            table("study_area.", sa, STUDY_AREA_SPEC)
+            for i, t in enumerate(sa.get("turbines", []) if isinstance(sa.get("turbines"), list) else []):
+                if isinstance(t, dict):
+                    table(f"study_area.turbines[{i}].", t, TURBINE_SPEC)
+        for w, wc in params.get("wind", {}).items():
+            table(f"wind.{w}.", wc, WIND_SPEC)
+            if isinstance(wc.get("turbulence"), dict):
+                table(f"wind.{w}.turbulence.", wc["turbulence"], TURBULENCE_SPEC)
+    elif kind == "controller":
+        specs = _controller_specs(params.get("controller", ""))
+        table("params.", params.get("params", {}), specs)
+        extra = params.get("params_by_controller", {}).get(params.get("controller"))
+        if extra is not None:
+            table(f"params_by_controller.{params['controller']}.", extra, specs)
+
+
+def check_table(source: str, section: str, table: Any, specs: dict[str, Spec], kind: str = "") -> dict:
     """Validate a table: unknown keys fail (with a suggestion), missing keys take defaults or fail if required."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [{section}] must be a table, not {type(table).__name__}")
@@ -133,11 +252,12 @@ def check_table(source: str, section: str, table: Any, specs: dict[str, Spec]) -
             close = difflib.get_close_matches(key, specs, n=1)
             hint = f" Did you mean '{close[0]}'?" if close else ""
             raise ConfigError(f"{source}: unknown key [{section}] {key}; allowed keys: {', '.join(sorted(specs))}.{hint}")
-        out[key] = check_value(source, section, key, value, specs[key])
+        out[key] = check_value(source, section, key, value, specs[key], HINTS.get((kind, key), ""))
     for key, spec in specs.items():
         if key not in out:
             if spec.required:
-                raise ConfigError(f"{source}: [{section}] {key} is required; {spec.doc}")
+                raise ConfigError(f"{source}: [{section}] {key} is required ({spec.doc}); fix: add {key} = ... "
+                                  f"to [{section}]")
             out[key] = copy.deepcopy(spec.default)
     return out
 
@@ -363,7 +483,8 @@ def validate(raw: dict, source: str = "<config>") -> dict:
                               f"{', '.join(registry.kinds())}, or 'package.module:Class'")
         cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
         specs = {**NODE_COMMON, **cls.PARAMS}
-        params = check_table(source, section, table, specs)
+        params = check_table(source, section, table, specs, kind=table["kind"])
+        check_nested(source, section, table["kind"], params)
         cls.check_params(params, source, section)
         cfg["nodes"][name] = params
         classes[name] = cls
