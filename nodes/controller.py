@@ -110,8 +110,9 @@ class ControllerNode(Responder):
         algo = self.algorithm_params(params)
         self.ctrls = {w: build_controller(params["controller"], algo) for w in params["turbines"]}
 
-    def subscriptions(self):
-        return {f"{self.params['emt']}/turbine/{w}": "turbine" for w in self.params["turbines"]}
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['emt']}/turbine/{w}": "turbine" for w in params["turbines"]}
 
     def stream_period(self, rel):
         """The turbine measurements come every controller_period_steps of the EMT node (None: another clock kind,

@@ -265,6 +265,19 @@ class EmtNode(ClockNode):
         self._vi_v, self._vi_i, self._vi_base = [], [], None   # v/i samples not yet sent to the FDNE node
 
     # --- bus wiring
+    @classmethod
+    def reads(cls, name, params, cfg):
+        out = {}
+        if params["boundary_model"] == "fdne":
+            out.update({f"{params['tsa']}/norton": "norton", f"{params['fdne']}/status": "fdne_status"})
+        if params["controller"]:
+            out[f"{params['controller']}/pitch/*"] = "pitch_cmd"
+        return out
+
+    @classmethod
+    def queries(cls, name, params, cfg):
+        return [f"{params['fdne']}/model", f"{params['tsa']}/initial"] if params["boundary_model"] == "fdne" else []
+
     def inputs(self):
         ins = []
         if self.fdne_on:

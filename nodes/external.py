@@ -13,7 +13,15 @@ from hil.runtime.node import NodeBase
 class ExternalNode(NodeBase):
     KIND = "external"
     EXTERNAL = True
-    PARAMS = {"hint": Spec(str, "", "how to start it (printed by the launcher while it waits)")}
+    PARAMS = {"hint": Spec(str, "", "how to start it (printed by the launcher while it waits)"),
+              "reads": Spec(list, [], "with authentication (hil acl): keys it may read besides the clock's turbine "
+                            "measurements, relative to hil/<run>/ as they travel (e.g. 'emt/wind/*', "
+                            "'emt/@x/boundary')", item=str)}
+
+    @classmethod
+    def reads(cls, name, params, cfg):
+        """A controller of yours reads the clock's turbine measurements (docs/protocol.md), and what you add."""
+        return {f"{cfg['clock']}/turbine/*": "turbine", **{k: None for k in params.get("reads", [])}}
 
     def run(self, rt):
         raise RuntimeError("an external node is started by you, not by hil (see nodes/external.py)")

@@ -160,8 +160,9 @@ class FdneNode(Responder):
     def setup(self, rt):
         rt.bus.serve("model", "fdne_model", self._model_bodies)
 
-    def subscriptions(self):
-        return {f"{self.params['emt']}/vi": "vi_block"}
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['emt']}/vi": "vi_block"}
 
     def stream_period(self, rel):
         """The EMT node sends a v/i block every fdne_reply_every exchanges."""

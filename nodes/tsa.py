@@ -120,8 +120,9 @@ class TsaNode(Responder):
         rt.bus.serve("initial", "norton_initial", lambda: {
             "i_norton_pu": rows(iN), "v_pu": rows(self.tsa.vb0), "ports": ",".join(map(str, self.boundary))})
 
-    def subscriptions(self):
-        return {f"{self.params['emt']}/boundary": "boundary"}
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['emt']}/boundary": "boundary"}
 
     def stream_period(self, rel):
         """The boundary phasors come every exchange."""

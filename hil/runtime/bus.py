@@ -15,7 +15,7 @@ import time
 
 import zenoh
 
-from hil.runtime import wire
+from hil.runtime import security, wire
 
 ENV_CONNECT = "HIL_ZENOH_CONNECT"
 ENV_LOWLATENCY = "HIL_ZENOH_LOWLATENCY"   # "1": [bus] lowlatency for this process (docker, external nodes)
@@ -91,7 +91,7 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     elif (mode or bus_cfg.get("mode", "peer")) == "peer":
         conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus_cfg.get("multicast_scouting", False))))
-    user, pw = credentials(bus_cfg, bus_cfg.get("_node"))
+    user, pw = security.credentials(bus_cfg)
     if user:
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": pw}))
     if lowlatency(bus_cfg):
@@ -115,28 +115,7 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     return conf
 
 
-def read_users(path: str) -> dict[str, str]:
-    """`user:password` lines (the zenoh usrpwd dictionary format)."""
-    out = {}
-    for line in open(path).read().splitlines():
-        if line.strip() and not line.startswith("#") and ":" in line:
-            u, p = line.split(":", 1)
-            out[u.strip()] = p.strip()
-    return out
-
-
-def credentials(bus_cfg: dict, node: str | None) -> tuple[str | None, str | None]:
-    """This session's zenoh identity: HIL_ZENOH_USER / HIL_ZENOH_PASSWORD, else the node's name with its password
-    from [bus] users_file; (None, None) without authentication."""
-    user = os.environ.get("HIL_ZENOH_USER")
-    if user:
-        return user, os.environ.get("HIL_ZENOH_PASSWORD", "")
-    users_file = bus_cfg.get("users_file", "")
-    if users_file and node:
-        users = read_users(users_file)
-        if node in users:
-            return node, users[node]
-    return None, None
+read_users = security.read_users
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -211,8 +190,15 @@ class Bus:
 
     def __init__(self, run: str, node: str, bus_cfg: dict, mode: str | None = None):
         self.run, self.node = run, node
-        if bus_cfg.get("acl_file"):
+        if security.auth_on(bus_cfg):
             mode = "client"   # with access control every message passes the router, which enforces it
+            user, _ = security.credentials(bus_cfg)
+            if user is None:
+                raise security.SecurityError(
+                    f"{node}: the run's bus has authentication on but this process has no credentials; fix: "
+                    f"{security.ENV_CREDENTIALS}=<file with this node's user:password line> (`hil run` gives its "
+                    f"nodes theirs; `hil secrets CONFIG DIR` writes one per node), or {security.ENV_USER} and "
+                    f"{security.ENV_PASSWORD}")
         self.session = open_session(lambda: zenoh_config({**bus_cfg, "_node": node}, mode=mode))
         self.rejects = wire.RejectCounter(node)
         self.published: dict[str, int] = {}

@@ -67,6 +67,10 @@ def cmd_router(args) -> int:
     stop = threading.Event()
     stop_on_signals(stop)
     print(f"hil router: listening on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
+    from hil.runtime import security
+
+    for w in security.warnings({"users_file": args.users or "", "acl_file": args.acl or ""}, args.listen):
+        print(f"hil router: WARNING {w}", file=sys.stderr)
     try:
         bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop,
                        users_file=args.users or "", acl_file=args.acl or "")
@@ -258,11 +262,58 @@ def register(sub):
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
 
+    p = sub.add_parser("acl", help="print the bus access control list generated from a config (docs/security.md)")
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("--run-id", help="override run.id")
+    p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
+    p.set_defaults(func=cmd_acl)
+
+    p = sub.add_parser("secrets", help="write one random identity per node, the router's users file and the ACL")
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("dir", help="folder to write (mode 0700, files 0600)")
+    p.add_argument("--run-id", help="override run.id")
+    p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
+    p.set_defaults(func=cmd_secrets)
+
 
 def _default_listen(args):
     if not args.listen:
-        args.listen = ["tcp/0.0.0.0:7447"]
+        args.listen = ["tcp/127.0.0.1:7447"]   # loopback unless told otherwise (docs/security.md)
     return args
+
+
+def cmd_acl(args) -> int:
+    """Print the access control list generated from a config (what `hil run` with bus.auth enforces)."""
+    from hil.runtime import security
+    from hil.runtime.config import ConfigError
+
+    try:
+        cfg = _load(args)
+        print(json.dumps(security.acl(cfg), indent=1))
+    except ConfigError as e:
+        print(f"hil acl: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_secrets(args) -> int:
+    """Write one identity per node of a config, for a router and nodes you start yourself (docker compose, two
+    hosts): DIR/users.txt (the router's dictionary), DIR/<name>.cred (each node's own line), DIR/acl.json5."""
+    from hil.runtime import security
+    from hil.runtime.config import ConfigError
+
+    try:
+        cfg = _load(args)
+    except ConfigError as e:
+        print(f"hil secrets: {e}", file=sys.stderr)
+        return 2
+    names = security.identities(cfg)
+    folder = security.write_secrets(args.dir, security.new_passwords(names), security.acl(cfg))
+    print(f"hil secrets: {folder}: users.txt (for `hil router --users`), acl.json5 (`--acl`), and "
+          f"{', '.join(n + '.cred' for n in names)}: give each node only its own, as {security.ENV_CREDENTIALS}=FILE")
+    return 0
 
 
 def register_bench(sub):

@@ -130,6 +130,7 @@ class Launcher:
         n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
         self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
         self.log_dir = Path(tempfile.mkdtemp(prefix=f"hil-{cfg['run']['id']}-"))
+        self.secrets: Path | None = None   # with authentication: the private folder of identities (_prepare_secrets)
 
     def _env(self) -> dict:
         env = dict(os.environ)
@@ -150,10 +151,8 @@ class Launcher:
             listen = f"tcp/{host}:{fixed or busmod.free_tcp_port(host)}"
         env.pop(busmod.ENV_CONNECT, None)
         argv = [sys.executable, "-m", "hil", "router", "--listen", listen]
-        if self.cfg["bus"]["users_file"]:
-            argv += ["--users", self.cfg["bus"]["users_file"]]
-        if self.cfg["bus"]["acl_file"]:
-            argv += ["--acl", self.cfg["bus"]["acl_file"]]
+        if self.secrets is not None:
+            argv += ["--users", str(self.secrets / "users.txt"), "--acl", str(self.secrets / "acl.json5")]
         if self.cfg["bus"]["lowlatency"]:
             argv += ["--lowlatency"]
         argv += ["--lease-ms", str(self.cfg["bus"]["lease_ms"])]
@@ -169,6 +168,11 @@ class Launcher:
                 raise RuntimeError(f"the embedded zenoh router {why}; its log: {self.router.log_path}; fix: pick a "
                                    "free endpoint with --set bus.router_listen=\"tcp/127.0.0.1:0\", or run one and "
                                    f"point the run at it ([bus] connect or {busmod.ENV_CONNECT})")
+
+    def _creds_hint(self, name: str) -> str:
+        from hil.runtime import security
+
+        return "" if self.secrets is None else f"{security.ENV_CREDENTIALS}={self.secrets / (name + '.cred')} "
 
     def _external_nodes(self) -> list[str]:
         """Nodes of the run that the launcher does not start (someone else's process takes the name)."""
@@ -248,13 +252,58 @@ class Launcher:
                       f"(once; cached in {full['cache_dir']})", file=sys.stderr)
                 equivalent_cache.load(full, lambda m: print(f"  {m}", file=sys.stderr))
 
+    def _prepare_secrets(self) -> None:
+        """With authentication: one identity per node (its own credentials file, nothing else), the router's
+        dictionary and the access control list generated from the config (or the user's), in a private folder of
+        the log directory (docs/security.md)."""
+        from hil.runtime import security
+
+        bus = self.cfg["bus"]
+        self.secrets = None
+        if not security.auth_on(bus):
+            return
+        names = security.identities(self.cfg)
+        if bus["users_file"]:
+            passwords = security.read_users(bus["users_file"])
+            missing = [n for n in names if n not in passwords]
+            if missing:
+                raise RuntimeError(f"[bus] users_file = {bus['users_file']}: no password for {', '.join(missing)}; "
+                                   "fix: `hil secrets CONFIG DIR` writes one for every identity of the config")
+        elif busmod.connect_endpoints(bus):
+            raise RuntimeError("[bus] auth = true with a router of yours ([bus] connect): it needs the passwords; fix: "
+                               "`hil secrets CONFIG DIR`, start it with `hil router --users DIR/users.txt --acl "
+                               "DIR/acl.json5`, and run with --set bus.users_file=\"DIR/users.txt\"")
+        else:
+            passwords = security.new_passwords(names)
+        acl = None if bus["acl_file"] else security.acl(self.cfg)
+        self.secrets = security.write_secrets(self.log_dir / "secrets", {n: passwords[n] for n in names}, acl)
+        if bus["acl_file"]:
+            import shutil
+            shutil.copyfile(bus["acl_file"], self.secrets / "acl.json5")
+
+    def _node_env(self, env: dict, name: str) -> dict:
+        """A node's environment: its own credentials file only (with authentication)."""
+        from hil.runtime import security
+
+        if self.secrets is None:
+            return env
+        env = {k: v for k, v in env.items() if k not in (security.ENV_USER, security.ENV_PASSWORD)}
+        env[security.ENV_CREDENTIALS] = str(self.secrets / f"{name}.cred")
+        return env
+
     def run(self) -> int:
+        from hil.runtime import security
+
         env = self._env()
         self._prebuild_equivalents()
+        self._prepare_secrets()
         t_start = time.monotonic()
         try:
             if not busmod.connect_endpoints(self.cfg["bus"]):
                 self._start_router(env)
+            b = self.cfg["bus"]
+            for w in security.warnings(b, [*busmod.connect_endpoints(b), *b["listen"]]):
+                print(f"hil run: WARNING {w}", file=sys.stderr)
             failed, t_start = self._run_nodes(env)
         finally:
             if self.router is not None:
@@ -287,7 +336,8 @@ class Launcher:
         cfg_path.write_text(json.dumps({k: self.cfg[k] for k in ("run", "bus", "nodes", "meta")}, indent=1))
         run_id = self.cfg["run"]["id"]
         try:
-            self.session = busmod.Bus(run_id, "launcher", self.cfg["bus"], mode="client")
+            own = {} if self.secrets is None else {"_credentials_file": str(self.secrets / "launcher.cred")}
+            self.session = busmod.Bus(run_id, "launcher", {**self.cfg["bus"], **own}, mode="client")
         except Exception as e:   # zenoh.ZError: nothing answers at the endpoint (or the router just died)
             eps = ", ".join(busmod.connect_endpoints(self.cfg["bus"]))
             why = ""
@@ -320,11 +370,11 @@ class Launcher:
                     print(f"hil run: waiting for external node '{name}' ({hint}) on run '{run_id}', bus "
                           f"{eps}; it must declare hil/{run_id}/alive/{name} within "
                           f"{self.cfg['run']['start_timeout_s']} s; e.g. {busmod.ENV_CONNECT}={eps.split(',')[0]} "
-                          f"python nodes/controller_template.py --run {run_id} (the endpoint is also in "
-                          f"{self.log_dir / 'endpoint'})", file=sys.stderr)
+                          f"{self._creds_hint(name)}python nodes/controller_template.py --run {run_id} (the "
+                          f"endpoint is also in {self.log_dir / 'endpoint'})", file=sys.stderr)
                     continue
                 argv = [sys.executable, "-m", "hil", "node", name, "--config", str(cfg_path)]
-                self.procs[name] = NodeProcess(name, argv, self.log_dir, env, self.echo)
+                self.procs[name] = NodeProcess(name, argv, self.log_dir, self._node_env(env, name), self.echo)
             failed = self._supervise(clock_name, t_start)
         finally:
             self._stop_all()

@@ -176,8 +176,20 @@ class NodeBase:
         """Cross-node checks against the whole resolved config (cfg: run, bus, nodes, clock), after every node table
         passed check_params; raise ConfigError naming the file, the key, the bad value and a fix."""
 
+    @classmethod
+    def reads(cls, name: str, params: dict, cfg: dict) -> dict[str, str | None]:
+        """What a node of this kind subscribes to, from its config alone: {'<node>/<signal>' (wildcards allowed):
+        message type (None: any, and no exchange key)}. The clock's control and the liveliness tokens come on top.
+        The generated access control list (hil acl) lets the node read these keys and nothing else."""
+        return {}
+
+    @classmethod
+    def queries(cls, name: str, params: dict, cfg: dict) -> list[str]:
+        """The queryables ('<node>/<signal>') a node of this kind gets from (hil acl)."""
+        return []
+
     def outputs(self) -> dict[str, Output]:
-        """Signals this node publishes: {signal: Output}."""
+        """Signals this node publishes: {signal: Output} (always under its own name: hil/<run>/<name>/...)."""
         return {}
 
     def setup(self, rt: "Runtime") -> None:
@@ -503,8 +515,8 @@ class Responder(NodeBase):
     """A node that reacts to messages. Subclasses define subscriptions() and handle(key, msg) -> {signal: body}."""
 
     def subscriptions(self) -> dict[str, str]:
-        """{'<node>/<signal>' key (wildcards allowed): message type}."""
-        return {}
+        """{'<node>/<signal>' key (wildcards allowed): message type}: what the kind reads (NodeBase.reads)."""
+        return self.reads(self.name, self.params, self.ctx.cfg)
 
     def stream_period(self, rel: str) -> int | None:
         """Period [exchange steps] of the clock's stream on subscription key `rel`, if the node knows it: in lockstep

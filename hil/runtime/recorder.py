@@ -190,6 +190,10 @@ class RecorderNode(NodeBase):
                        "log_time is when a message was taken, within poll_s of its arrival [s]", lo=0.0002, hi=0.1),
     }
 
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {"**": None}   # every key but the exchange's (their copies come in the loop nodes' taps)
+
     def run(self, rt) -> None:
         meta = {
             "run_id": self.ctx.run_id, "mode": self.ctx.mode, "seed": str(self.ctx.seed),

@@ -125,6 +125,10 @@ class ReplayClockNode(ClockNode):
         self.period = int(np.median(np.diff(ks))) if len(ks) > 1 else 1
         self.wtgs = sorted(wtgs)
 
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['controller']}/pitch/*": "pitch_cmd"}
+
     def inputs(self):
         return [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.period) for w in self.wtgs]
 

@@ -172,6 +172,10 @@ class ViewerNode(NodeBase):
         "flush_s": Spec(float, 0.033, "batching period [s] (20-50 ms)", lo=0.005, hi=1.0),
     }
 
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {"**": None}   # every key but the exchange's (their copies come in the loop nodes' taps)
+
     def run(self, rt) -> None:
         p = self.params
         self.rec = open_stream(p["sink"], p["path"], p["web_port"])
