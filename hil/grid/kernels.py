@@ -35,13 +35,14 @@ PAR_NAMES = ("model", "h_s", "d_pu", "ra_pu", "xd_pu", "xq_pu", "xd1_pu", "xq1_p
              "gov", "r_pu", "t1_s", "t2_s", "t3_s", "v_max_pu", "v_min_pu", "dt_pu", "pref_pu", "tm0_pu",
              "pss", "ks", "tw_s", "pt1_s", "pt2_s", "pt3_s", "pt4_s", "vs_max_pu", "vs_min_pu",
              "gk_pu", "t4_s", "t5_s", "t6_s", "t7_s", "gk1", "gk2", "gk3", "gk4", "gk5", "gk6", "gk7", "gk8",
-             "uo_pu_s", "uc_pu_s")
+             "uo_pu_s", "uc_pu_s", "gov_hold")
 NPAR = len(PAR_NAMES)
 (P_MODEL, P_H, P_D, P_RA, P_XD, P_XQ, P_XD1, P_XQ1, P_XD2, P_XQ2, P_XL, P_TD01, P_TQ01, P_TD02, P_TQ02, P_SATA,
  P_SATB, P_SATT1, P_MSCALE, P_QAX, P_EXC, P_KA, P_TA, P_TB, P_TC, P_TR, P_EFMAX, P_EFMIN, P_VRMAX, P_VRMIN, P_KE,
  P_TE, P_KF, P_TF, P_SEA, P_SEB, P_VREF, P_EFD0, P_GOV, P_R, P_T1, P_T2, P_T3, P_VMAX, P_VMIN, P_DT, P_PREF, P_TM0,
  P_PSS, P_KS, P_TW, P_PT1, P_PT2, P_PT3, P_PT4, P_VSMAX, P_VSMIN,
- P_GK, P_T4, P_T5, P_T6, P_T7, P_GK1, P_GK2, P_GK3, P_GK4, P_GK5, P_GK6, P_GK7, P_GK8, P_UO, P_UC) = range(NPAR)
+ P_GK, P_T4, P_T5, P_T6, P_T7, P_GK1, P_GK2, P_GK3, P_GK4, P_GK5, P_GK6, P_GK7, P_GK8, P_UO, P_UC,
+ P_GHOLD) = range(NPAR)
 GOV_TGOV1, GOV_IEEEG1 = 1.0, 2.0
 
 
@@ -117,10 +118,31 @@ def field_voltage(x, P, m, vt):
 
 
 @njit(cache=True)
+def _windup(v, dv, P, m):
+    """Non-windup limit of a governor valve / gate state on [P_VMIN, P_VMAX]: a state that starts the step on a limit
+    (P_GHOLD = +1 upper, -1 lower, set by gov_hold at each step start) gets no derivative outward during the step;
+    one that crosses a limit within the step is clipped onto it afterwards (clip_states). Deciding from the step's
+    start keeps the Newton residual smooth while the limit is entered (an iterate-dependent switch chatters)."""
+    hold = P[m, P_GHOLD]
+    if (hold > 0.0 and dv > 0.0) or (hold < 0.0 and dv < 0.0):
+        return 0.0
+    return dv
+
+
+@njit(cache=True)
+def gov_hold(x, P):
+    """P_GHOLD of every governed machine from its valve / gate state at the start of a step."""
+    for m in range(P.shape[0]):
+        if P[m, P_GOV] != 0.0:
+            v = x[m * NS + S_G0]
+            P[m, P_GHOLD] = 1.0 if v >= P[m, P_VMAX] else (-1.0 if v <= P[m, P_VMIN] else 0.0)
+
+
+@njit(cache=True)
 def tgov1_f(x, P, m, o, dw, f):
-    """TGOV1 (machine base): valve lag 1/(1 + s T1) on Pref - dw/R, limited to [VMIN, VMAX] (non-windup, clip_states),
+    """TGOV1 (machine base): valve lag 1/(1 + s T1) on Pref - dw/R, limited to [VMIN, VMAX] (non-windup),
     turbine lead-lag (1 + s T2)/(1 + s T3); returns Pm = lead-lag output - Dt dw. Writes f of S_G0, S_G1."""
-    f[o + S_G0] = ((P[m, P_PREF] - dw / P[m, P_R]) - x[o + S_G0]) / P[m, P_T1]
+    f[o + S_G0] = _windup(x[o + S_G0], ((P[m, P_PREF] - dw / P[m, P_R]) - x[o + S_G0]) / P[m, P_T1], P, m)
     f[o + S_G1] = (x[o + S_G0] - x[o + S_G1]) / P[m, P_T3]
     return P[m, P_T2] / P[m, P_T3] * x[o + S_G0] + (1.0 - P[m, P_T2] / P[m, P_T3]) * x[o + S_G1] - P[m, P_DT] * dw
 
@@ -139,7 +161,7 @@ def _stage(x, P, f, m, o, slot, col, u):
 def ieeeg1_f(x, P, m, o, dw, f):
     """IEEEG1 (IEEE 1973 / PSS/E, machine base): speed relay K (1 + s T2)/(1 + s T1) on the under-speed -dw, valve
     servo (P0 + relay - gate)/T3 rate-limited to [UC, UO], integrated to the gate position limited to [PMIN, PMAX]
-    (non-windup, clip_states); four stages 1/(1 + s T4..T7); returns Pm = sum of the fractions K1..K8 (HP and LP on
+    (non-windup); four stages 1/(1 + s T4..T7); returns Pm = sum of the fractions K1..K8 (HP and LP on
     this shaft) times the stage outputs. Writes f of S_G0, S_G1, S_G2..S_G5."""
     u = -P[m, P_GK] * dw
     t1 = P[m, P_T1]
@@ -149,7 +171,7 @@ def ieeeg1_f(x, P, m, o, dw, f):
     else:
         y = u
     gate = x[o + S_G0]
-    f[o + S_G0] = _clip((P[m, P_PREF] + y - gate) / P[m, P_T3], P[m, P_UC], P[m, P_UO])
+    f[o + S_G0] = _windup(gate, _clip((P[m, P_PREF] + y - gate) / P[m, P_T3], P[m, P_UC], P[m, P_UO]), P, m)
     y4 = _stage(x, P, f, m, o, S_G2, P_T4, gate)
     y5 = _stage(x, P, f, m, o, S_G3, P_T5, y4)
     y6 = _stage(x, P, f, m, o, S_G4, P_T6, y5)
@@ -436,6 +458,7 @@ def run_steps(nsteps, h, x, V, V_prev, f_old, act, P, mbus, ws, G, B, lbus, L, v
     iters = 0
     fails = 0
     for s in range(nsteps):
+        gov_hold(x, P)
         for k in range(na):
             u[k] = x[act[k]] + h * f_old[act[k]]
         for i in range(2 * nb):
@@ -487,6 +510,7 @@ def run_steps(nsteps, h, x, V, V_prev, f_old, act, P, mbus, ws, G, B, lbus, L, v
             V_prev[i] = V[i]
             V[i] = u[na + i]
         if clip_states(x, P):
+            gov_hold(x, P)
             Vr = V[:nb].copy()
             Vi = V[nb:].copy()
             g = np.empty(2 * nb)
