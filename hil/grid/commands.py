@@ -1,8 +1,8 @@
 """CLI commands of hil.grid: `register(sub)` adds top-level commands, `register_bench(sub)` adds `hil bench ...` targets.
 
   hil powerflow CASE [--wind on|off] [--no-q-limits] [--json]
-  hil modes CASE [--excitation manual|case] [--pss on|off] [--wind on|off] [--json]
-  hil simulate CASE --events FILE --duration S --out FILE [--dt S] [--json]
+  hil modes CASE [--excitation manual|case] [--pss on|off] [--governor case|off|NAME] [--wind on|off] [--json]
+  hil simulate CASE --events FILE --duration S --out FILE [--dt S] [--governor case|off|NAME] [--json]
   hil bench tsa [--case kundur|ieee39|all] [--dt S] [--duration S] [--json]
 """
 from __future__ import annotations
@@ -19,8 +19,11 @@ def _case_args(p):
 
 
 def _load(args):
-    from .case import load_case
-    return load_case(args.case, wind=args.wind == "on")
+    from .case import load_case, with_governors
+    case = load_case(args.case, wind=args.wind == "on")
+    if getattr(args, "governor", "case") != "case":
+        case = with_governors(case, args.governor, "--governor")
+    return case
 
 
 def cmd_powerflow(args) -> int:
@@ -49,16 +52,22 @@ def cmd_powerflow(args) -> int:
 def cmd_modes(args) -> int:
     from .smallsignal import analyse
     from .tsa import TransientSimulator
-    case = _load(args)
+    from .case import CaseError
+    try:
+        case = _load(args)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     sim = TransientSimulator.from_case(case, excitation=args.excitation, pss=args.pss)
     lam, modes = analyse(sim)
-    out = {"case": case.name, "excitation": args.excitation, "pss": args.pss, "wind": args.wind,
-           "n_states": int(lam.size), "max_real_part_per_s": float(max(lam.real)),
+    out = {"case": case.name, "excitation": args.excitation, "pss": args.pss, "governor": args.governor,
+           "wind": args.wind, "n_states": int(lam.size), "max_real_part_per_s": float(max(lam.real)),
            "electromechanical_modes": [m.to_dict() for m in modes]}
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"{case.name}: excitation {args.excitation}, PSS {args.pss}, wind {args.wind}; {lam.size} states")
+    print(f"{case.name}: excitation {args.excitation}, PSS {args.pss}, governors {args.governor}, wind {args.wind}; "
+          f"{lam.size} states")
     print(f"{'freq_hz':>8} {'damping':>8} {'real_1/s':>9} {'imag_rad/s':>10}  dominant machines")
     for m in modes:
         print(f"{m.freq_hz:8.3f} {m.damping_ratio:8.4f} {m.eigenvalue.real:9.4f} {m.eigenvalue.imag:10.4f}  "
@@ -125,7 +134,12 @@ def write_mcap(tr, path: str, case_name: str, events: list, options: dict) -> No
 
 def cmd_simulate(args) -> int:
     from .tsa import TransientSimulator
-    case = _load(args)
+    from .case import CaseError
+    try:
+        case = _load(args)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     events = load_events(args.events) if args.events else []
     sim = TransientSimulator.from_case(case, dt_s=args.dt, excitation=args.excitation, pss=args.pss)
     t0 = time.perf_counter()
@@ -199,6 +213,8 @@ def register(sub):
     _case_args(p)
     p.add_argument("--excitation", choices=("manual", "case"), default="case")
     p.add_argument("--pss", choices=("on", "off"), default="off")
+    p.add_argument("--governor", default="case", help="governors: 'case' (as the case gives them), 'off', or the "
+                   "name of a governor_types entry put on every machine (e.g. tgov1_typical for kundur)")
     p.set_defaults(func=cmd_modes)
 
     p = sub.add_parser("simulate", help="full-system phasor transient-stability run of a grid case")
@@ -209,6 +225,8 @@ def register(sub):
     p.add_argument("--dt", type=float, default=0.001, help="integration step, s (default 0.001)")
     p.add_argument("--excitation", choices=("manual", "case"), default="case")
     p.add_argument("--pss", choices=("case", "on", "off"), default="case")
+    p.add_argument("--governor", default="case", help="governors: 'case' (as the case gives them), 'off', or the "
+                   "name of a governor_types entry put on every machine (e.g. tgov1_typical for kundur)")
     p.set_defaults(func=cmd_simulate)
 
 
