@@ -5,7 +5,10 @@ ideal phase-shifting transformers of ratio a_k = V_k / V_t fixed at the power-fl
 magnitude and angle of the terminal voltages), i.e. V_full = T V_new and Y_new = T^H Y T (power invariant). The
 group's machines move to bus t as one machine of rating S = sum S_k: H and D are rating-weighted (sum H_k S_k / S),
 reactances and resistances combine in parallel (S / x = sum S_k |a_k|^2 / x_k), time constants and control
-parameters are rating-weighted means; governor droops combine as S / R = sum S_k / R_k. Single-machine groups stay
+parameters are rating-weighted means. Governors (`aggregate_governor`): one of the model of the largest governed
+unit, on the summed turbine rating Tn = sum Tn_k (tn_mva, default the machine rating), with the droop gains added,
+Tn / R = sum Tn_k / R_k (IEEEG1: Tn K = sum Tn_k K_k), and every other parameter (time constants, limits and rates
+on the turbine base, IEEEG1 fractions) the Tn-weighted mean over the units of that model. Single-machine groups stay
 at their own terminal bus. Kron reduction then eliminates every external bus that is not a boundary bus, an extra
 retained bus or an aggregated/machine bus; loads at eliminated (or merged) buses become constant impedances at the
 power-flow voltage, loads at retained buses keep their ZIP model in the TSA. Loads at boundary buses are constant
@@ -42,6 +45,33 @@ def _agg_control(dicts, ratings, name):
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             vals = [float(d.get(k, v)) for d, _ in sel]
             out[k] = _wmean(vals, [s for _, s in sel])
+    out["note"] = f"aggregate of {name}"
+    return out
+
+
+def aggregate_governor(gens, ratings, name: str = "group"):
+    """Equivalent governor of coherent units (None if none has one in service): model of the largest governed unit
+    (turbine rating), tn_mva = sum of the governed units' ratings, droop gain Tn / R = sum Tn_k g_k (g = 1/R for
+    tgov1, K for ieeeg1: every governed unit contributes, whatever its model), the other parameters Tn-weighted means
+    over the units of the chosen model (defaults filled in). Units without a governor add no gain."""
+    from hil.grid.governors import Tgov1, gain_pu, governor_class
+
+    gov = [(g.governor, float(g.governor.get("tn_mva") or s)) for g, s in zip(gens, ratings)
+           if g.governor and g.governor.get("in_service", True)]
+    if not gov:
+        return None
+    big = int(np.argmax([tn for _, tn in gov]))
+    cls = governor_class(gov[big][0], name)
+    same = [(cls.values(d, name), tn) for d, tn in gov if governor_class(d, name) is cls]
+    tn_eq = float(sum(tn for _, tn in gov))
+    gain = float(sum(tn * gain_pu(d) for d, tn in gov)) / tn_eq
+    out = {"model": cls.model, "tn_mva": tn_eq}
+    for p in cls.params:
+        out[p.key] = _wmean([v[p.key] for v, _ in same], [tn for _, tn in same])
+    if cls is Tgov1:
+        out["r_pu"] = 1.0 / gain
+    else:
+        out["k_pu"] = gain
     out["note"] = f"aggregate of {name}"
     return out
 
@@ -83,9 +113,7 @@ def aggregate_group(gens, s_gen_pu, v_term, base_mva):
             m[k] = float(gens[big].machine[k])
     name = "+".join(g.name for g in gens)
     exc = _agg_control([g.exciter for g in gens], S, name)
-    gov = _agg_control([g.governor for g in gens], S, name)
-    if gov is not None and all(g.governor is not None and "r_pu" in g.governor for g in gens):
-        gov["r_pu"] = float(Stot / np.sum([s / float(g.governor["r_pu"]) for g, s in zip(gens, S)]))
+    gov = aggregate_governor(gens, S, name)
     pss = _agg_control([g.pss if g.pss_in_service else None for g in gens], S, name)
     if pss is None and gens[big].pss is not None:
         pss = dict(_agg_control([g.pss for g in gens], S, name), in_service=False)

@@ -23,6 +23,8 @@
     distributed_lines = true         # exact distributed-parameter lines (false: pi sections)
     [tsa]
     dt_s = 0.001; excitation = "case"; pss = "case"
+    governors = "case"               # "case" (as the case gives them), "off", or the name of one of the case's
+                                     # governor_types put on every machine (e.g. "tgov1_typical" for kundur)
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ SECTIONS = {
     "fdne": {"order", "dt_s", "f_lo_hz", "f_hi_hz", "sweep_s", "amplitude_pu", "forgetting", "p0", "prefilter_hz",
              "band_hz", "target_60hz", "target_band_rms", "distributed_lines", "r_max", "passivity_margin", "form",
              "vf_iters", "weight_hz", "vf_stride"},
-    "tsa": {"dt_s", "excitation", "pss"},
+    "tsa": {"dt_s", "excitation", "pss", "governors"},
 }
 
 
@@ -121,8 +123,15 @@ class ReduceConfig:
             err("tsa.excitation", f"{ts['excitation']!r}: allowed 'case', 'manual'")
         if ts.get("pss", "case") not in ("case", "on", "off"):
             err("tsa.pss", f"{ts['pss']!r}: allowed 'case', 'on', 'off'")
+        gov = ts.get("governors", "case")
+        if not isinstance(gov, str) or not gov:
+            err("tsa.governors", f"{gov!r}: allowed 'case', 'off' or the name of a governor_types entry of the case "
+                                 f"(e.g. \"tgov1_typical\" for kundur)")
+        self.governors = gov
         self.tsa_options = {"dt_s": float(ts.get("dt_s", 0.001)), "excitation": ts.get("excitation", "case"),
                             "pss": ts.get("pss", "case")}
+        if gov != "case":
+            self.tsa_options["governors"] = gov
 
     def _ints(self, v, key):
         if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
@@ -139,6 +148,17 @@ class ReduceConfig:
         except tomllib.TOMLDecodeError as e:
             raise ReductionError(f"{path}: invalid TOML ({e})") from e
         return cls(raw, path)
+
+
+def case_governors(case, cfg: "ReduceConfig"):
+    """The case with the governors of [tsa] governors (hil.grid.case.with_governors); ReductionError naming the file
+    and key on an unknown name."""
+    from hil.grid.case import CaseError, with_governors
+
+    try:
+        return with_governors(case, cfg.governors, f"{cfg.path}: tsa.governors")
+    except CaseError as e:
+        raise ReductionError(str(e)) from None
 
 
 def declared(reduce_config: str = "", equivalent: str = "") -> dict:
@@ -170,6 +190,7 @@ def declared(reduce_config: str = "", equivalent: str = "") -> dict:
         case = load_case(cfg.case, wind=cfg.wind)
     except CaseError as e:
         raise ReductionError(f"{reduce_config}: case = {cfg.raw['case']!r}: {e}") from None
+    case_governors(case, cfg)
     try:
         part = partition(case, cfg.study_buses, cfg.retained_buses, cfg.boundary_order)
     except ReductionError as e:

@@ -5,7 +5,7 @@ JSON object:
   created_utc, software {hil, numpy, scipy, numba, python}, groups, fit errors, config},
   tsa {bus_ids (retained order: boundary first, then extra retained, then machine buses), y_red_pu {re, im},
        v0_pu {re, im}, machines [{name, members, bus, machine, exciter, governor, pss, s_pu {re, im}}],
-       loads [{bus, p_mw, q_mvar, zip_p, zip_q}], study_voltages_pu {bus: {re, im}}, options {dt_s, excitation, pss}},
+       loads [{bus, p_mw, q_mvar, zip_p, zip_q}], study_voltages_pu {bus: {re, im}}, options {dt_s, excitation, pss[, governors]}},
   fdne [{dt_s, ports, a, b, order, err_60hz, err_band_rms, band_hz, stable, passive,
          max_pole_radius, min_re_eig_pu, passivity_added_pu, y_f0_pu {re, im}}]: a (n,), b (n+1, N, N) for the
          direct form (eq. 7), or a (S, M), b (S, M+1, N, N) for the parallel form (S sections summed; version 2).
@@ -315,7 +315,9 @@ def build_equivalent(cfg, progress=_noop, fit=True):
     from .partition import PassiveExternal, partition
 
     progress(f"case {cfg.case}: power flow")
-    case = load_case(cfg.case, wind=cfg.wind)
+    from .config import case_governors
+
+    case = case_governors(load_case(cfg.case, wind=cfg.wind), cfg)
     pf = solve_powerflow(case)
     if not pf.converged:
         raise ReductionError(f"power flow of {case.name} did not converge")
