@@ -7,5 +7,6 @@ COPY hil ./hil
 COPY nodes ./nodes
 COPY configs ./configs
 RUN pip install -e . && mkdir -p /app/recordings
-# numba compiles the EMT kernel on first use; the cache lives in the image layer of the running container
-ENV NUMBA_CACHE_DIR=/app/recordings/numba-cache
+# numba compiles the kernels on first use into NUMBA_CACHE_DIR: the compose file mounts a named volume there, so a
+# restarted container reuses them (without the volume the cache lives and dies with the container)
+ENV NUMBA_CACHE_DIR=/app/numba-cache

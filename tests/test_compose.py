@@ -16,8 +16,17 @@ from hil.runtime import mcapio
 COMPOSE = Path("docker-compose.yml")
 
 
-def _services(path=COMPOSE):
-    return yaml.safe_load(path.read_text())["services"]
+SECURE = Path("docker-compose.secure.yml")
+
+
+def _services(path=COMPOSE, override=None):
+    """The services, with an override file merged as compose does (its keys replace, its maps merge)."""
+    svcs = yaml.safe_load(path.read_text())["services"]
+    for name, extra in (yaml.safe_load(override.read_text())["services"] if override else {}).items():
+        svc = svcs[name]
+        for k, v in extra.items():
+            svc[k] = {**svc.get(k, {}), **v} if isinstance(v, dict) and isinstance(svc.get(k), dict) else v
+    return svcs
 
 
 def _subst(arg: str, env: dict) -> str:
@@ -34,11 +43,14 @@ def _argv(svc: dict, env: dict) -> list[str]:
 def test_every_service_command_is_a_valid_hil_invocation():
     svcs = _services()
     assert {"router", "recorder", "tsa", "fdne", "controller", "viewer", "emt"} <= set(svcs)
-    assert svcs["router"]["image"].startswith("eclipse/zenoh")
+    assert svcs["router"]["image"] == svcs["emt"]["image"]     # the router's zenoh is the nodes' zenoh
+    assert svcs["router"]["ports"] == ["${HIL_ROUTER_BIND:-127.0.0.1}:7447:7447"]   # the host's loopback only
+    assert all(p.startswith("127.0.0.1:") for p in svcs["viewer"]["ports"])
+    assert all(s["healthcheck"]["start_period"] for s in svcs.values() if "healthcheck" in s)
+    assert yaml.safe_load(COMPOSE.read_text())["x-hil"]["volumes"][1].endswith(":/app/numba-cache")
+    assert "ENV NUMBA_CACHE_DIR=/app/numba-cache" in Path("Dockerfile").read_text()
     parser = build_parser()
     for name, svc in svcs.items():
-        if name == "router":
-            continue
         argv = _argv(svc, {})
         assert argv[0] == "hil", name
         args = parser.parse_args(argv[1:])                 # raises SystemExit on a bad invocation
@@ -48,6 +60,8 @@ def test_every_service_command_is_a_valid_hil_invocation():
 
             cfg = config.load(args.config)
             assert args.name in cfg["nodes"] or args.name == "recorder", name
+        if name == "router":
+            continue
         env = {**svc.get("environment", {}), **_services()["emt"].get("environment", {})}
         assert env.get("HIL_ZENOH_CONNECT") == "tcp/router:7447", name
     assert svcs["controller"]["environment"]["HIL_CONTROLLER"] == "${HIL_CONTROLLER:-str}"
@@ -58,13 +72,39 @@ def test_external_controller_override_disables_the_controller():
     assert ov["controller"]["profiles"] == ["disabled"]
 
 
+def test_secure_override_gives_each_service_only_its_own_secret():
+    svcs = _services(COMPOSE, SECURE)
+    assert svcs["router"]["secrets"] == ["users", "acl"]
+    for name, svc in svcs.items():
+        if name != "router":
+            assert svc["secrets"] == [name], name
+            assert svc["environment"]["HIL_ZENOH_CREDENTIALS"] == f"/run/secrets/{name}", name
+            assert svc["environment"]["HIL_ZENOH_CONNECT"] == "tcp/router:7447", name
+
+
 @pytest.mark.integration
-def test_compose_services_run_as_local_processes(tmp_path):
+@pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
+def test_compose_services_run_as_local_processes(tmp_path, secure):
+    """The services' commands as local processes, the router's included; with the secure override, with the
+    identities `hil secrets` writes (the command in docker-compose.secure.yml) where compose mounts them."""
     port = busmod.free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", endpoint], stderr=subprocess.DEVNULL)
+    svcs = _services(COMPOSE, SECURE if secure else None)
+    rec = tmp_path / "kundur.mcap"
+    sec = tmp_path / "secrets"
+    if secure:
+        r = subprocess.run([sys.executable, "-m", "hil", "secrets", "configs/kundur_two_area.toml", str(sec),
+                            "--record", "recordings/kundur.mcap", "--view", "web"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    files = {"/run/secrets/users": sec / "users.txt", "/run/secrets/acl": sec / "acl.json5",
+             **{f"/run/secrets/{n}": sec / f"{n}.cred" for n in svcs}}
+
+    def local(a: str) -> str:   # the compose wiring, on loopback
+        return str(rec) if a == "recordings/kundur.mcap" else str(files.get(a, a)).replace("tcp/0.0.0.0:7447", endpoint)
+
+    router = subprocess.Popen([sys.executable, "-m", "hil", *map(local, _argv(svcs["router"], {})[1:])],
+                              stderr=subprocess.DEVNULL)
     assert busmod.wait_listening(endpoint)
-    svcs = _services()
     env_vars = {"HIL_DURATION": "2", "HIL_CONTROLLER": "pi"}
     procs = {}
     try:
@@ -72,10 +112,8 @@ def test_compose_services_run_as_local_processes(tmp_path):
             svc = svcs[name]
             env = dict(os.environ)
             for k, v in svc.get("environment", {}).items():
-                env[k] = _subst(v, env_vars).replace("tcp/router:7447", endpoint)   # the compose wiring, on loopback
-            argv = _argv(svc, env_vars)
-            rec = tmp_path / "kundur.mcap"
-            argv = [str(rec) if a == "recordings/kundur.mcap" else a for a in argv]
+                env[k] = local(_subst(v, env_vars).replace("tcp/router:7447", endpoint))
+            argv = [local(a) for a in _argv(svc, env_vars)]
             procs[name] = subprocess.Popen([sys.executable, "-m", "hil", *argv[1:]], env=env,
                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         rc = procs["emt"].wait(timeout=300)

@@ -190,9 +190,10 @@ class Bus:
 
     def __init__(self, run: str, node: str, bus_cfg: dict, mode: str | None = None):
         self.run, self.node = run, node
-        if security.auth_on(bus_cfg):
-            mode = "client"   # with access control every message passes the router, which enforces it
-            user, _ = security.credentials(bus_cfg)
+        user, _ = security.credentials(bus_cfg)
+        if security.auth_on(bus_cfg) or user is not None:
+            # with access control every message passes the router, which enforces it (no direct peer links)
+            mode = "client"
             if user is None:
                 raise security.SecurityError(
                     f"{node}: the run's bus has authentication on but this process has no credentials; fix: "

@@ -266,6 +266,9 @@ def register(sub):
     p.add_argument("config", help="scenario TOML file")
     p.add_argument("--run-id", help="override run.id")
     p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
+    p.add_argument("--record", metavar="FILE.mcap", help="as for `hil run`: the run has a recorder")
+    p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
+                   help="as for `hil run`: the run has a live viewer")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
     p.set_defaults(func=cmd_acl)
 
@@ -274,6 +277,9 @@ def register(sub):
     p.add_argument("dir", help="folder to write (mode 0700, files 0600)")
     p.add_argument("--run-id", help="override run.id")
     p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
+    p.add_argument("--record", metavar="FILE.mcap", help="as for `hil run`: the run has a recorder")
+    p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
+                   help="as for `hil run`: the run has a live viewer")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
     p.set_defaults(func=cmd_secrets)
 
