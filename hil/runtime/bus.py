@@ -94,6 +94,9 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     user, pw = security.credentials(bus_cfg)
     if user:
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": pw}))
+    tls = tls_config(bus_cfg)
+    if tls:
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
     if lowlatency(bus_cfg):
         # frames are written by the publishing thread itself (no queue, no transmission thread); needs QoS off on
         # every session of the run (zenoh refuses links between sessions that disagree)
@@ -116,6 +119,20 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
 
 
 read_users = security.read_users
+
+
+def tls_config(bus_cfg: dict) -> dict:
+    """zenoh's transport/link/tls section from [bus] tls_* (empty: no TLS settings)."""
+    out = {}
+    if bus_cfg.get("tls_root_ca"):
+        out["root_ca_certificate"] = bus_cfg["tls_root_ca"]
+    if bus_cfg.get("tls_certificate"):
+        out["listen_certificate"] = bus_cfg["tls_certificate"]
+        out["listen_private_key"] = bus_cfg.get("tls_private_key", "")
+    if bus_cfg.get("tls_mtls"):
+        out.update(enable_mtls=True, connect_certificate=bus_cfg.get("tls_certificate", ""),
+                   connect_private_key=bus_cfg.get("tls_private_key", ""))
+    return out
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -477,7 +494,7 @@ def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.E
     """The embedded router: a zenoh-python session in router mode, until `stop` is set (or forever). With a users
     file it authenticates every session (usrpwd); with an ACL file (zenoh's access_control JSON5) it enforces it."""
     cfg = {k: v for k, v in (bus_cfg or {}).items() if k not in ("users_file", "acl_file")}
-    cfg["connect"] = []
+    cfg["connect"] = list(cfg.get("connect", []))   # other routers (another host's), never HIL_ZENOH_CONNECT
     old = os.environ.pop(ENV_CONNECT, None)
     try:
         conf = zenoh_config(cfg, mode="router", listen=listen)

@@ -72,7 +72,10 @@ def cmd_router(args) -> int:
     for w in security.warnings({"users_file": args.users or "", "acl_file": args.acl or ""}, args.listen):
         print(f"hil router: WARNING {w}", file=sys.stderr)
     try:
-        bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency}, stop,
+        tls = {"tls_root_ca": args.tls_ca or "", "tls_certificate": args.tls_cert or "",
+               "tls_private_key": args.tls_key or "", "tls_mtls": args.tls_mtls}
+        bus.run_router(args.listen, {"lease_ms": args.lease_ms, "lowlatency": args.lowlatency,
+                                     "connect": args.connect or [], **tls}, stop,
                        users_file=args.users or "", acl_file=args.acl or "")
     except Exception as e:   # zenoh.ZError: the endpoint is taken or not this host's
         print(f"hil router: ERROR cannot open a router on {', '.join(args.listen)}: {e}; fix: another endpoint "
@@ -188,6 +191,12 @@ def register(sub):
     p.add_argument("--acl", metavar="FILE.json5", help="enforce this zenoh access_control config")
     p.add_argument("--lowlatency", action="store_true", help="zenoh's low-latency transport, QoS off ([bus] lowlatency: "
                    "every session of the run must use it)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="another router to link to (the other host's, e.g. tls/hostb:7448); repeatable")
+    p.add_argument("--tls-ca", metavar="CA.pem", help="TLS: the CA certificate that signed the other side's")
+    p.add_argument("--tls-cert", metavar="CERT.pem", help="TLS: this router's certificate (to listen on tls/...)")
+    p.add_argument("--tls-key", metavar="KEY.pem", help="TLS: the private key of --tls-cert")
+    p.add_argument("--tls-mtls", action="store_true", help="TLS: mutual authentication (both sides present certificates)")
     p.set_defaults(func=lambda a: cmd_router(_default_listen(a)))
 
     p = sub.add_parser("protocol", help="print the message types (fields, kinds, units) as Markdown")

@@ -82,6 +82,12 @@ BUS_SPEC = {
     "users_file": Spec(str, "", "auth with fixed passwords: the router's `user:password` dictionary (from `hil secrets "
                        "CONFIG DIR`); each node still gets only its own line; implies auth"),
     "acl_file": Spec(str, "", "your own zenoh access control (JSON5) instead of the generated one; implies auth"),
+    "tls_root_ca": Spec(str, "", "TLS links (tls/<host>:<port> endpoints): the CA certificate (PEM) that signed the "
+                        "listening side's certificate (docs/security.md)"),
+    "tls_certificate": Spec(str, "", "TLS: this side's certificate (PEM), for listening on tls/ endpoints (and for "
+                            "connecting with tls_mtls)"),
+    "tls_private_key": Spec(str, "", "TLS: the private key (PEM) of tls_certificate"),
+    "tls_mtls": Spec(bool, False, "TLS: mutual authentication, both sides present certificates"),
     "lowlatency": Spec(bool, False, "zenoh's low-latency unicast transport (no transmission queue, QoS off) on every "
                        "session of the run, the embedded router included; all sessions of a run must agree"),
     "impair": Spec(list, [], "robustness tests: [{link, delay_ms, jitter_ms, drop, dup, reorder, seed}] on received "
