@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.runtime.bus import QueryError
 from hil.runtime.config import ConfigError, Spec
 from hil.runtime.messages import phasor_rows as _rows
 from hil.runtime.messages import rows_phasor as _cplx
@@ -306,8 +307,12 @@ class EmtNode(ClockNode):
 
         cfg = self.sa_cfg
         if self.fdne_on:
-            models = rt.bus.query(self.params["fdne"], "model", "fdne_model", timeout_s=30.0)
-            init = rt.bus.query(self.params["tsa"], "initial", "norton_initial", timeout_s=30.0)
+            self.starting("fetching the FDNE model and the TSA's initial Norton currents")
+            try:
+                models = rt.bus.query(self.params["fdne"], "model", "fdne_model", timeout_s=30.0)
+                init = rt.bus.query(self.params["tsa"], "initial", "norton_initial", timeout_s=30.0)
+            except QueryError as e:   # the serving node answered with its error
+                raise NodeError(f"{e}; fix: see that node's log for the full error") from None
             if not models or not init:
                 raise NodeError(f"no answer from the {'FDNE' if not models else 'TSA'} node's queryable within 30 s; "
                                 "is it running with the same run id?")
@@ -323,6 +328,8 @@ class EmtNode(ClockNode):
             self.i_norton0 = {bus_of[p]: complex(v) for p, v in zip(ports, i_n)}
         else:
             self.port_order = list(self.bnames)
+        self.starting("compiling the EMT kernel and warming up the study area (numba: compiled on a first run, "
+                      "then cached)")
         try:
             self.sa = StudyArea(cfg)
         except ValueError as e:

@@ -90,7 +90,8 @@ class FdneNode(Responder):
         super().__init__(name, params, ctx)
         from hil.reduce.equivalent import Equivalent
 
-        self.eq = equivalent_cache.load(params, log.info)
+        self.starting("loading the external equivalent")
+        self.eq = equivalent_cache.load(params, self.starting)     # building it, on a cache miss, says its steps
         self.fdnes = list(self.eq.fdnes)
         self.model = "initial"
         self.updates = sorted(({"t_s": u["t_s"], "fdnes": Equivalent.load(u["equivalent"]).fdnes,

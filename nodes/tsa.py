@@ -96,7 +96,9 @@ class TsaNode(Responder):
         super().__init__(name, params, ctx)
         from hil.reduce.tsa_equivalent import TsaEquivalent
 
-        self.eq = equivalent_cache.load(params, log.info)
+        self.starting("loading the external equivalent")
+        self.eq = equivalent_cache.load(params, self.starting)     # building it, on a cache miss, says its steps
+        self.starting("preparing the TSA kernels (numba: compiled on a first run, then cached)")
         self.tsa = TsaEquivalent(self.eq, dt_s=min(params["dt_s"], ctx.exchange_period_s),
                                  interface=params["interface"])
         self.boundary = list(self.tsa.boundary)

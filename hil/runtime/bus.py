@@ -167,6 +167,10 @@ def open_session(conf_fn, timeout_s: float = 10.0):
             time.sleep(0.2)
 
 
+class QueryError(RuntimeError):
+    """A node's queryable answered with an error (Bus.serve): the text names the node, the signal and the cause."""
+
+
 class Publisher:
     """Publishes typed messages on one key with header fields filled in (run, src, seq, wall_ns)."""
 
@@ -311,26 +315,40 @@ class Bus:
     # --- queries (models served once, e.g. the FDNE model the EMT node fetches at start)
     def serve(self, signal: str, mtype: str, make_body) -> None:
         """Answer gets on hil/<run>/<node>/<signal> with a message whose body is make_body() (or one message per
-        body when it returns a list)."""
+        body when it returns a list). If make_body raises, the answer is an error reply (zenoh reply_err) whose
+        UTF-8 text names this node, the signal and the exception, so the caller sees why (Bus.query raises it)."""
         k = key(self.run, self.node, signal)
 
         def _on_query(query):
             try:
                 bodies = make_body()
-                for body in bodies if isinstance(bodies, list) else [bodies]:
-                    msg = wire.Message(type=mtype, body=body, run=self.run, src=self.node, wall_ns=time.time_ns())
-                    query.reply(k, wire.encode(msg))
-            except Exception as e:  # a failing model must not kill zenoh's thread; the caller times out
+                data = [wire.encode(wire.Message(type=mtype, body=body, run=self.run, src=self.node,
+                                                 wall_ns=time.time_ns()))
+                        for body in (bodies if isinstance(bodies, list) else [bodies])]
+                for d in data:
+                    query.reply(k, d)
+            except Exception as e:  # a failing model must not kill zenoh's thread: the caller gets the error
                 self.rejects.reject(wire.WireError("handler", f"serving {signal}: {type(e).__name__}: {e}"), k)
+                try:
+                    query.reply_err(f"node '{self.node}' could not answer {self.node}/{signal}: "
+                                    f"{type(e).__name__}: {e}".encode())
+                except Exception:   # the session is closing
+                    pass
 
         self._subs.append(self.session.declare_queryable(k, _on_query))
 
     def query(self, node: str, signal: str, expect_type: str, timeout_s: float = 10.0) -> list:
-        """Get the messages another node's queryable answers (retrying until timeout_s); [] if nobody answered."""
+        """Get the messages another node's queryable answers (retrying until timeout_s); [] if nobody answered.
+        QueryError (with the serving node's text) if it answered with an error."""
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
-            got = []
+            got, errors = [], []
             for reply in self.session.get(key(self.run, node, signal), timeout=min(2.0, timeout_s)):
+                if reply.ok is None:   # an error reply: the serving node's (Bus.serve), or zenoh's own 'Timeout'
+                    text = reply.err.payload.to_bytes().decode("utf-8", "replace")
+                    if text != "Timeout":
+                        errors.append(text)
+                    continue
                 try:
                     got.append(wire.decode(reply.ok.payload.to_bytes(), expect_type=expect_type, run=self.run))
                 except wire.WireError as e:
@@ -339,6 +357,8 @@ class Bus:
                     continue
             if got:
                 return got
+            if errors:
+                raise QueryError("; ".join(dict.fromkeys(errors)))
             time.sleep(0.1)
         return []
 

@@ -126,6 +126,8 @@ class Launcher:
         self.died: dict[str, int] = {}
         self._cpu0 = self._cpu1 = None          # (clock steps, {process: CPU s}): first and last full sample
         self.events: dict[tuple[str, str], list] = {}   # warnings and errors of the nodes (_on_event)
+        self.phases: dict[str, tuple[str, float]] = {}   # start-up: node -> (its last 'starting' event, when)
+        self.was_ready: set[str] = set()                 # nodes whose stats said ready or run
         self._cpu_at = -1e9
         n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
         self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
@@ -184,7 +186,11 @@ class Launcher:
         """Warnings and errors of the nodes (a lost node, the EMT's safety pitch taking over and handing back, a
         fallback), tallied for the summary: {(node, code): [count, first t_s, first text]}."""
         node = key.split("/")[2]
-        if node not in self.cfg["nodes"] or msg.src != node or msg.body["level"] not in ("warning", "error"):
+        if node not in self.cfg["nodes"] or msg.src != node:
+            return
+        if msg.body["code"] == "starting":     # what a node's start-up is doing (NodeBase.starting)
+            self.phases[node] = (msg.body["text"], time.monotonic())
+        if msg.body["level"] not in ("warning", "error"):
             return
         e = self.events.setdefault((node, msg.body["code"]), [0, msg.t_s, msg.body["text"]])
         e[0] += 1
@@ -194,6 +200,8 @@ class Launcher:
         if node not in self.cfg["nodes"] or msg.src != node:   # another process's word about a node is not taken
             return
         self.last_stats[node] = msg.body | {"t_s": msg.t_s, "k": msg.k}
+        if msg.body["state"] in ("ready", "run"):
+            self.was_ready.add(node)
         if msg.body["final"]:
             self.final_stats[node] = msg.body
         if node == self.cfg["clock"] and msg.body["steps"] >= self._cpu_from_step:
@@ -421,7 +429,9 @@ class Launcher:
             if self.progress and time.monotonic() >= next_progress:
                 next_progress += 5.0
                 st = self.last_stats.get(clock_name)
-                if st:
+                if not st or (st["steps"] == 0 and st["state"] != "run"):
+                    print(f"  starting ({time.monotonic() - t_start:.0f} s): {self._starting_line()}", file=sys.stderr)
+                elif st:
                     wall = time.monotonic() - t_start
                     wait = (f"; waiting {st['waiting_s']:.1f} s for {st['waiting_for']}"
                             f"{self._proc_state(st['waiting_for'].split('/', 1)[0])}" if st.get("waiting_s", 0) >= 1.0 else "")
@@ -429,6 +439,35 @@ class Launcher:
                           f"({100.0 * st['steps'] / max(1, n_steps):5.1f} %, {st['t_s'] / max(wall, 1e-9):5.2f}x wall"
                           f"{wait})", file=sys.stderr)
             time.sleep(0.05)
+
+    def _start_state(self, name: str) -> str:
+        """What a node is doing at start-up: 'ready', or its last phase and how its process is."""
+        st = self.last_stats.get(name) or {}
+        if name in self.was_ready and name != self.cfg["clock"]:
+            return "ready"
+        text, at = self.phases.get(name, ("", 0.0))
+        said = f"{text}, {time.monotonic() - at:.0f} s ago" if text else ("no phase said yet" if st else
+                                                                          "nothing heard from it yet")
+        p = self.procs.get(name)
+        proc = ("not started by hil run" if p is None else "its process is alive" if p.proc.poll() is None else
+                f"its process {_describe_rc(p.proc.poll())}")
+        return f"{said}; {proc}{self._proc_state(name)}"
+
+    def _starting_line(self) -> str:
+        """The progress line before the clock steps: the nodes not ready yet and what they are doing."""
+        clock = self.cfg["clock"]
+        waiting = [f"{n} ({self._start_state(n)})" for n, p in self.cfg["nodes"].items()
+                   if n != clock and p.get("required", True) and self._start_state(n) != "ready"]
+        line = "waiting for " + ", ".join(waiting) if waiting else "every node is ready"
+        return line + (f"; {clock}: {self._start_state(clock)}" if clock in self.phases else "")
+
+    def start_causes(self, name: str) -> list[str]:
+        """The clock timed out waiting for nodes at start-up (its error names run.start_timeout_s): what each node
+        that was not ready was doing, and whether its process is alive."""
+        if name != self.cfg["clock"] or "run.start_timeout_s" not in self.procs[name].last_error():
+            return []
+        return [f"node '{n}': {self._start_state(n)}" for n in self.cfg["nodes"]
+                if n != name and self._start_state(n) != "ready"]
 
     def _wait_rest(self):
         """The clock ended normally: the other nodes end on its stop; the recorder ends once it has recorded what
@@ -546,7 +585,7 @@ class Launcher:
         if failed:
             name, rc = failed
             print(f"hil run: node '{name}' {_describe_rc(rc)}: {self.procs[name].last_error()}", file=out)
-            for cause in self.query_causes(name):
+            for cause in self.query_causes(name) + self.start_causes(name):
                 print(f"  cause: {cause}", file=out)
             print(f"  full log: {self.procs[name].log_path}", file=out)
         print(f"run '{run['id']}' ({run['mode']}): {self.simulated_s():.3f} s of {run['duration_s']} s simulated "

@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -45,6 +45,7 @@ class Context:
     nodes: dict          # resolved [nodes] tables, by node name
     clock: str           # the clock node's name
     cfg: dict            # the whole resolved config
+    say: object = None   # say(text): what the node's start-up is doing now (Runtime.phase); None outside a node process
 
     @property
     def n_steps(self) -> int:
@@ -191,6 +192,13 @@ class NodeBase:
     def outputs(self) -> dict[str, Output]:
         """Signals this node publishes: {signal: Output} (always under its own name: hil/<run>/<name>/...)."""
         return {}
+
+    def starting(self, phase: str) -> None:
+        """Say what a slow start-up step is doing ("loading the external equivalent", "compiling the EMT kernel"): the
+        clock waits for a node that says it is starting, and `hil run` shows the phase."""
+        log.info("starting: %s", phase)
+        if self.ctx.say is not None:
+            self.ctx.say(phase)
 
     def setup(self, rt: "Runtime") -> None:
         """Called before the node declares itself ready: declare queryables, extra publishers (rt.bus)."""
@@ -375,12 +383,10 @@ class ClockNode(NodeBase):
         others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
         rt.bus.watch_alive(_on_alive)
         rt.declare_ready()
-        missing = rt.bus.wait_alive(others, run_cfg["start_timeout_s"])
-        if missing:
-            raise NodeError(
-                f"timed out after {run_cfg['start_timeout_s']} s waiting for node(s) {', '.join(sorted(missing))} "
-                f"to be alive on run '{ctx.run_id}' (alive: {', '.join(sorted(others - missing)) or 'none'}); fix: start "
-                f"them (`hil node NAME --config ...`) or check the bus endpoint ({busmod.ENV_CONNECT})")
+        self._wait_for_start(rt, others)
+        if rt.stop.is_set():
+            rt.send_control("stop", "interrupted")
+            return
         time.sleep(0.2)  # let the others' subscriptions settle on every link
         self.start(rt)
         rt.stats.state = "run"
@@ -400,6 +406,69 @@ class ClockNode(NodeBase):
         finally:
             watchdog_done.set()
         rt.send_control("stop", reason)
+
+    def _wait_for_start(self, rt, others: set[str]) -> None:
+        """Wait until every node in `others` is alive (its liveliness token). A node still starting (importing,
+        loading its equivalent, compiling numba kernels) publishes stats and 'starting' events before it is ready: it
+        is waited for as long as it does, run.start_timeout_s counting from its last word (from the start of the wait
+        for a node not heard from). NodeError naming the node, its last phase and the setting otherwise."""
+        from hil.runtime import wire
+
+        timeout = self.ctx.cfg["run"]["start_timeout_s"]
+        t0 = time.monotonic()
+        heard: dict[str, float] = {}    # node -> when it last said something (stats or event), monotonic
+        phase: dict[str, str] = {}      # node -> its last 'starting' event
+
+        def _on(sample):
+            try:
+                msg = wire.decode(sample.payload.to_bytes(), run=self.ctx.run_id)
+            except wire.WireError:
+                return
+            if msg.src in others and str(sample.key_expr).split("/")[2] == msg.src:
+                heard[msg.src] = time.monotonic()
+                if msg.type == "event" and msg.body["code"] == "starting":
+                    phase[msg.src] = msg.body["text"]
+
+        # only while waiting (a bus with access control may not let the clock read them: then the timeout counts
+        # from the start of the wait, as it did before nodes said they were starting)
+        subs = []
+        for sig in ("stats", "event"):
+            try:
+                subs.append(rt.bus.session.declare_subscriber(f"hil/{self.ctx.run_id}/*/{sig}", _on))
+            except Exception:
+                pass
+        try:
+            while not rt.stop.is_set():
+                missing = others - self.alive
+                if not missing:
+                    return
+                now = time.monotonic()
+                late = sorted(n for n in missing if now - heard.get(n, t0) > timeout)
+                if late:
+                    raise NodeError(self._start_timeout_text(late, missing, heard, phase, timeout))
+                time.sleep(0.05)
+        finally:
+            for sub in subs:
+                try:
+                    sub.undeclare()
+                except Exception:
+                    pass
+
+    def _start_timeout_text(self, late, missing, heard, phase, timeout) -> str:
+        why = []
+        for n in late:
+            if n in heard:
+                why.append(f"'{n}' was starting ({phase.get(n, 'no phase said')}) and has said nothing for "
+                           f"{time.monotonic() - heard[n]:.1f} s: its process died or hangs (its log says which)")
+            else:
+                why.append(f"nothing heard from '{n}' (its process is not running, is on another bus, or has not "
+                           "got as far as opening its bus)")
+        alive = sorted(self.alive & set(self.ctx.nodes) - {self.name})
+        return (f"timed out after {timeout} s waiting for node(s) {', '.join(late)} to be alive on run "
+                f"'{self.ctx.run_id}' (still starting: {', '.join(sorted(missing - set(late))) or 'none'}; alive: "
+                f"{', '.join(alive) or 'none'}): {'; '.join(why)}; fix: give start-up longer (--set "
+                f"run.start_timeout_s=120), start it (`hil node NAME --config ...`), or check the bus endpoint "
+                f"([bus] connect, {busmod.ENV_CONNECT})")
 
     def _lost_in_lockstep(self, rt, k: int) -> None:
         """Lockstep with a node lost: end the run naming it, or (run.keep_going) go on marked non-deterministic."""
@@ -620,10 +689,13 @@ class Responder(NodeBase):
 class Runtime:
     """What the framework gives a running node: its bus, stats, stop events and publishing helpers."""
 
-    def __init__(self, node: NodeBase, ctx: Context):
-        self.node, self.ctx = node, ctx
-        self.bus = busmod.Bus(ctx.run_id, node.name, ctx.cfg["bus"], mode=node.BUS_MODE)
-        self.stats = node.stats
+    def __init__(self, name: str, ctx: Context, bus_mode: str | None = None):
+        # opened before the node is built (run_node), so that a slow start-up is seen on the bus: stats in state
+        # 'configure' every stats period and 'starting' events (phase)
+        self.node: NodeBase | None = None
+        self.ctx = ctx
+        self.bus = busmod.Bus(ctx.run_id, name, ctx.cfg["bus"], mode=bus_mode)
+        self.stats = Stats(ctx.mode)      # the node's (run_node hands it over once the node is built)
         self.stop = threading.Event()       # this process was asked to stop (signal)
         self.run_over = threading.Event()   # the clock node said the run is over
         self.fifo = False
@@ -651,6 +723,10 @@ class Runtime:
         log.log(logging.ERROR if level == "error" else logging.WARNING if level == "warning" else logging.INFO,
                 "event %s: %s", code, text)
         self._event_pub.send({"level": level, "code": code, "text": text}, self.stats.steps, self.stats.t_s)
+
+    def phase(self, text: str) -> None:
+        """Say what start-up is doing (an info event 'starting'; NodeBase.starting): the clock and `hil run` show it."""
+        self.event("info", "starting", text)
 
     def publish(self, pubs: dict, out: dict | None, k: int, t_s: float) -> None:
         for sig, body in (out or {}).items():
@@ -709,17 +785,10 @@ def run_node(name: str, cfg: dict) -> int:
         except OSError:
             pass
     cls = registry.resolve(params["kind"])
-    node = cls(name, params, ctx)                      # configure
-    rt = Runtime(node, ctx)
-
-    stop_on_signals(rt.stop)
-    recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
-    if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
-        missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
-        if missing:
-            log.warning("recorder %s not alive after %s s; going on (its file will miss this node's first messages)",
-                        ", ".join(sorted(missing)), cfg["run"]["start_timeout_s"])
-        time.sleep(0.05)   # its subscription reaches this session's routing before the first message
+    # the bus first, then the node: building it can take long (loading its equivalent, compiling numba kernels on a
+    # fresh machine), and the clock waits for a node whose stats say it is still starting (ClockNode._wait_for_start)
+    rt = Runtime(name, ctx, cls.BUS_MODE)
+    node = None
     period = cfg["run"]["stats_period_s"]
     done = threading.Event()
 
@@ -731,19 +800,32 @@ def run_node(name: str, cfg: dict) -> int:
                 return
 
     th = threading.Thread(target=_stats_loop, name="stats", daemon=True)
-    th.start()
     try:
+        recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
+        if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
+            missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
+            if missing:
+                log.warning("recorder %s not alive after %s s; going on (its file will miss this node's first "
+                            "messages)", ", ".join(sorted(missing)), cfg["run"]["start_timeout_s"])
+            time.sleep(0.05)   # its subscription reaches this session's routing before the first message
+        th.start()
+        node = cls(name, params, replace(ctx, say=rt.phase))     # configure
+        node.stats = rt.stats
+        rt.node = node
+        stop_on_signals(rt.stop)
         node.run(rt)                                   # ready -> run
     finally:
         done.set()
-        th.join(timeout=1.0)
+        if th.is_alive():
+            th.join(timeout=1.0)
         rt.stats.state = "stop"
         try:
             rt.bus.tap_flush()   # the last exchange copies, before the final stats count them
             rt.publish_stats(final=True)
         except Exception:
             pass
-        node.close()
+        if node is not None:
+            node.close()
         time.sleep(0.05)
         rt.bus.close()
     return 0
