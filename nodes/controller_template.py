@@ -9,6 +9,7 @@ any language with a zenoh binding:
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import time
@@ -51,6 +52,10 @@ def main() -> None:
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", f'["{args.connect}"]')
+    cred = os.environ.get("HIL_ZENOH_CREDENTIALS")   # a run with bus.auth: your node's own `user:password` file
+    if cred:
+        user, password = open(cred).read().strip().split(":", 1)
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     session = zenoh.open(conf)
     seq = {}           # per key: 1, 2, 3, ... (the recorder finds gaps by it)
     stop = False

@@ -239,3 +239,29 @@ def test_rogue_sessions_change_nothing_with_authentication_on(tmp_path, run_id):
     assert st["emt"]["steps"] == N_STEPS and st["emt"]["stale_inputs"] == 0
     for n in ("emt", "tsa", "fdne", "controller"):
         assert st[n]["rejected"] == {}, (n, st[n]["rejected"])     # nothing reached a node to be refused there
+
+
+@pytest.mark.integration
+def test_an_external_controller_logs_in_with_the_credentials_file_the_launcher_names(tmp_path, run_id):
+    """`--controller external` with bus.auth: the waiting line names the controller's own credentials file; the
+    template logs in with it and commands the turbines; another node's identity could not (ACL above)."""
+    import subprocess
+    import sys
+
+    from tests.runtime.test_controller_node import TURB, _series
+
+    port = busmod.free_tcp_port()
+    rec = tmp_path / "ext.mcap"
+    run = popen_hil("run", TURB, "--controller", "external", "--duration", "2", "--record", str(rec), "--run-id",
+                    run_id, "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"', "--set", "bus.auth=true")
+    cred = _wait_for(f"hil-{run_id}-*/secrets/controller.cred", 120)
+    assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+    env = dict(os.environ, HIL_ZENOH_CREDENTIALS=str(cred))
+    tmpl = subprocess.Popen([sys.executable, "nodes/controller_template.py", "--run", run_id, "--connect",
+                             f"tcp/127.0.0.1:{port}", "--turbines", "wt1,wt2"], env=env)
+    out, err = run.communicate(timeout=300)
+    tmpl.wait(timeout=30)
+    assert run.returncode == 0, err[-3000:]
+    assert f"{security.ENV_CREDENTIALS}={cred} python nodes/controller_template.py" in err
+    meas, cmd, _ = _series(rec, run_id)
+    assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}

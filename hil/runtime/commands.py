@@ -52,6 +52,10 @@ def cmd_node(args) -> int:
 
     try:
         cfg = _load(args)
+        from hil.runtime import bus, security
+
+        for w in security.warnings(cfg["bus"], [*bus.connect_endpoints(cfg["bus"]), *cfg["bus"]["listen"]]):
+            print(f"hil node {args.name}: WARNING {w}", file=sys.stderr)
         return node.run_node(args.name, cfg)
     except (ConfigError, node.NodeError) as e:
         print(f"hil node {args.name}: ERROR {e}", file=sys.stderr)

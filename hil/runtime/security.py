@@ -211,3 +211,25 @@ def acl(cfg: dict) -> dict:
         policies.append({"id": ident, "subjects": [ident], "rules": [r["id"] for r in common + mine]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+def check_reads(node, cfg: dict) -> None:
+    """With authentication, a node reads only what its kind declares (NodeBase.reads): refuse to start a node whose
+    inputs or subscriptions are not all declared (the router would silently deliver nothing on them)."""
+    import zenoh
+
+    from hil.runtime.bus import sub_key
+
+    run = cfg["run"]["id"]
+    if hasattr(node, "inputs"):
+        wanted = [sub_key(run, i.key, i.mtype) for i in node.inputs()]
+    elif hasattr(node, "subscriptions"):
+        wanted = [sub_key(run, rel, mt) for rel, mt in node.subscriptions().items()]
+    else:
+        return
+    allowed = [zenoh.KeyExpr(k) for k in access(cfg)[node.name]["reads"]]
+    missing = [w for w in wanted if not any(a.includes(zenoh.KeyExpr(w)) for a in allowed)]
+    if missing:
+        raise SecurityError(f"node {node.name!r} ({type(node).__name__}) subscribes to {', '.join(missing)}, which its "
+                            f"kind does not declare (the access control list would let nothing through); fix: "
+                            f"return it from {type(node).__name__}.reads(name, params, cfg) (hil.runtime.node.NodeBase)")

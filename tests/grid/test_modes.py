@@ -75,8 +75,9 @@ def test_participation_factors_sum_to_one_and_linearisation_matches_time_domain(
 def test_ieee39_has_nine_electromechanical_modes():
     """Ten machines give N - 1 = 9 oscillatory rotor modes (the tenth rotor mode is the zero/real common mode); with
     constant field voltage and two-axis machines all are in 0.5..2 Hz and damped; the slowest is G39 (the large
-    equivalent, H 500 s) swinging against the rest."""
-    sim = TransientSimulator.from_case("ieee39", wind=False, excitation="manual")
+    equivalent, H 500 s) swinging against the rest. Without governors (the case's TGOV1 add a tenth, slow and well
+    damped governor mode, about 0.12 Hz)."""
+    sim = TransientSimulator.from_case("ieee39", wind=False, excitation="manual", governor="off")
     lam, modes = analyse(sim)
     assert len(modes) == 9
     assert all(0.5 < m.freq_hz < 2.0 and m.damping_ratio > 0 for m in modes)

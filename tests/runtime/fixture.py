@@ -32,6 +32,10 @@ class PlantNode(ClockNode):
         self.y = [0.0, 0.0]
         self.u = [0.0, 0.0]
 
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['controller']}/u": "fixture_u"}
+
     def inputs(self):
         return [Input(f"{self.params['controller']}/u", "fixture_u", period=self.params["period_steps"])]
 
@@ -60,8 +64,9 @@ class PiNode(Responder):
         super().__init__(name, params, ctx)
         self.integral = 0.0
 
-    def subscriptions(self):
-        return {f"{self.params['plant']}/y": "fixture_y"}
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['plant']}/y": "fixture_y"}
 
     def stream_period(self, rel):
         return self.ctx.nodes[self.params["plant"]]["period_steps"]
@@ -93,6 +98,10 @@ class TurbinePlantNode(ClockNode):
 
         self.plants = {w: TurbinePlant(omega_r_pu=1.2) for w in params["turbines"]}
         self.cmd = {w: 0.0 for w in params["turbines"]}
+
+    @classmethod
+    def reads(cls, name, params, cfg):
+        return {f"{params['controller']}/pitch/{w}": "pitch_cmd" for w in params["turbines"]}
 
     def inputs(self):
         return [Input(f"{self.params['controller']}/pitch/{w}", "pitch_cmd", period=self.params["period_steps"])
