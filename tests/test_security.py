@@ -265,3 +265,25 @@ def test_an_external_controller_logs_in_with_the_credentials_file_the_launcher_n
     assert f"{security.ENV_CREDENTIALS}={cred} python nodes/controller_template.py" in err
     meas, cmd, _ = _series(rec, run_id)
     assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
+
+
+def test_a_node_kind_that_does_not_declare_what_it_reads_is_refused_with_authentication():
+    """With the ACL, a key a kind reads but does not declare (NodeBase.reads) would deliver nothing: the node refuses
+    to start, naming the key and the fix, instead of stalling the run."""
+    from hil.runtime.node import Context
+    from tests.runtime.fixture import PlantNode
+
+    cfg = config.load("tests/runtime/fixture.toml", ["bus.auth=true"])
+    name = next(n for n, t in cfg["nodes"].items() if t["kind"].endswith(":PlantNode"))
+    node = PlantNode(name, cfg["nodes"][name], Context.from_config(cfg))
+    security.check_reads(node, cfg)                     # the fixture declares its input
+
+    class Undeclared(PlantNode):
+        @classmethod
+        def reads(cls, name, params, cfg):
+            return {}
+
+    cfg["nodes"][name]["kind"] = f"{__name__}:Undeclared"
+    globals()["Undeclared"] = Undeclared
+    with pytest.raises(security.SecurityError, match=r"subscribes to hil/\w+/\w+/u, which its kind does not declare"):
+        security.check_reads(Undeclared(name, cfg["nodes"][name], Context.from_config(cfg)), cfg)

@@ -49,6 +49,7 @@ def cmd_run(args) -> int:
 def cmd_node(args) -> int:
     from hil.runtime import node
     from hil.runtime.config import ConfigError
+    from hil.runtime.security import SecurityError
 
     try:
         cfg = _load(args)
@@ -57,7 +58,7 @@ def cmd_node(args) -> int:
         for w in security.warnings(cfg["bus"], [*bus.connect_endpoints(cfg["bus"]), *cfg["bus"]["listen"]]):
             print(f"hil node {args.name}: WARNING {w}", file=sys.stderr)
         return node.run_node(args.name, cfg)
-    except (ConfigError, node.NodeError) as e:
+    except (ConfigError, node.NodeError, SecurityError) as e:
         print(f"hil node {args.name}: ERROR {e}", file=sys.stderr)
         return 2
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hil.runtime import bus as busmod
-from hil.runtime import clock, messages  # noqa: F401  (messages registers the runtime types)
+from hil.runtime import clock, messages, security  # noqa: F401  (messages registers the runtime types)
 from hil.runtime.config import ConfigError, Spec
 
 log = logging.getLogger("hil.node")
@@ -810,6 +810,8 @@ def run_node(name: str, cfg: dict) -> int:
             time.sleep(0.05)   # its subscription reaches this session's routing before the first message
         th.start()
         node = cls(name, params, replace(ctx, say=rt.phase))     # configure
+        if security.auth_on(cfg["bus"]):
+            security.check_reads(node, cfg)   # with the ACL, a key the kind does not declare would bring nothing
         node.stats = rt.stats
         rt.node = node
         stop_on_signals(rt.stop)
