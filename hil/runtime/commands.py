@@ -276,26 +276,20 @@ def register(sub):
     p = sub.add_parser("kinds", help="list the registered node kinds")
     p.set_defaults(func=cmd_kinds)
 
-    p = sub.add_parser("acl", help="print the bus access control list generated from a config (docs/security.md)")
-    p.add_argument("config", help="scenario TOML file")
-    p.add_argument("--run-id", help="override run.id")
-    p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
-    p.add_argument("--record", metavar="FILE.mcap", help="as for `hil run`: the run has a recorder")
-    p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
-                   help="as for `hil run`: the run has a live viewer")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
-    p.set_defaults(func=cmd_acl)
-
-    p = sub.add_parser("secrets", help="write one random identity per node, the router's users file and the ACL")
-    p.add_argument("config", help="scenario TOML file")
-    p.add_argument("dir", help="folder to write (mode 0700, files 0600)")
-    p.add_argument("--run-id", help="override run.id")
-    p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
-    p.add_argument("--record", metavar="FILE.mcap", help="as for `hil run`: the run has a recorder")
-    p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
-                   help="as for `hil run`: the run has a live viewer")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
-    p.set_defaults(func=cmd_secrets)
+    for name, func, help_ in (
+            ("acl", cmd_acl, "print the bus access control list generated from a config (docs/security.md)"),
+            ("secrets", cmd_secrets, "write one random identity per node, the router's users file and the ACL")):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("config", help="scenario TOML file")
+        if name == "secrets":
+            p.add_argument("dir", help="folder to write (mode 0700, files 0600)")
+        p.add_argument("--run-id", help="override run.id")
+        p.add_argument("--controller", choices=("str", "pi", "none", "external"), help="as for `hil run`")
+        p.add_argument("--record", metavar="FILE.mcap", help="as for `hil run`: the run has a recorder")
+        p.add_argument("--view", nargs="?", const="spawn", metavar="spawn|web|save:FILE.rrd",
+                       help="as for `hil run`: the run has a live viewer")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key")
+        p.set_defaults(func=func)
 
 
 def _default_listen(args):
