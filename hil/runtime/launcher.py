@@ -128,6 +128,7 @@ class Launcher:
         self.events: dict[tuple[str, str], list] = {}   # warnings and errors of the nodes (_on_event)
         self.phases: dict[str, tuple[str, float]] = {}   # start-up: node -> (its last 'starting' event, when)
         self.was_ready: set[str] = set()                 # nodes whose stats said ready or run
+        self.start_causes_seen: list[str] = []           # start_causes of a failed clock, when it failed
         self._cpu_at = -1e9
         n_steps = round(cfg["run"]["duration_s"] / cfg["run"]["exchange_period_s"])
         self._cpu_from_step = max(1, min(round(1.0 / cfg["run"]["exchange_period_s"]), n_steps // 10))
@@ -419,6 +420,7 @@ class Launcher:
                             print(f"hil run: node '{name}' {_describe_rc(rc)}; going on (run.keep_going)",
                                   file=sys.stderr)
                         continue
+                    self.start_causes_seen = self.start_causes(name)   # before the others are stopped
                     return name, rc
             clock = self.procs[clock_name].proc.poll()
             if clock == 0:
@@ -464,7 +466,10 @@ class Launcher:
     def start_causes(self, name: str) -> list[str]:
         """The clock timed out waiting for nodes at start-up (its error names run.start_timeout_s): what each node
         that was not ready was doing, and whether its process is alive."""
-        if name != self.cfg["clock"] or "run.start_timeout_s" not in self.procs[name].last_error():
+        if name != self.cfg["clock"]:
+            return []
+        self.procs[name]._th.join(2.0)   # its last lines read (it has exited)
+        if "run.start_timeout_s" not in self.procs[name].last_error():
             return []
         return [f"node '{n}': {self._start_state(n)}" for n in self.cfg["nodes"]
                 if n != name and self._start_state(n) != "ready"]
@@ -585,7 +590,7 @@ class Launcher:
         if failed:
             name, rc = failed
             print(f"hil run: node '{name}' {_describe_rc(rc)}: {self.procs[name].last_error()}", file=out)
-            for cause in self.query_causes(name) + self.start_causes(name):
+            for cause in self.query_causes(name) + self.start_causes_seen:
                 print(f"  cause: {cause}", file=out)
             print(f"  full log: {self.procs[name].log_path}", file=out)
         print(f"run '{run['id']}' ({run['mode']}): {self.simulated_s():.3f} s of {run['duration_s']} s simulated "

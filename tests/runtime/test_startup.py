@@ -59,3 +59,41 @@ def test_the_emt_node_says_why_the_tsa_could_not_answer(run_id):
     assert ("node 'emt' exited with code 2" in r.stderr and "node 'tsa' could not answer tsa/initial: ValueError: "
             "the initial Norton currents are not finite (test)" in r.stderr), r.stderr[-3000:]
     assert "no answer from" not in r.stderr
+
+
+def test_a_node_that_stops_while_starting_is_named_with_its_phase(run_id):
+    """The PI node says it is starting, then its process is stopped (SIGSTOP): the clock gives up
+    run.start_timeout_s after its last word, naming its phase; the launcher adds that its process is alive but
+    stopped."""
+    import signal
+    import time
+
+    import psutil
+
+    from hil.runtime import messages  # noqa: F401  (registers the event type)
+    from tests.runtime.conftest import popen_hil
+
+    port = busmod.free_tcp_port()
+    p = popen_hil("run", FIXTURE, "--duration", "1.0", "--run-id", run_id, "--set", f'nodes.pi.kind="{SLOW}"',
+                  "--set", "nodes.pi.start_delay_s=600", "--set", "run.start_timeout_s=2.0",
+                  "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"', "--set", "run.sched_fifo=false")
+    try:
+        assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
+        probe = busmod.Bus(run_id, "probe", {"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
+        said = []
+        probe.subscribe(f"hil/{run_id}/pi/event", lambda k, m, r: said.append(m.body["code"]), expect_type="event")
+        t_end = time.monotonic() + 120
+        while "starting" not in said and time.monotonic() < t_end:
+            time.sleep(0.05)
+        probe.close()
+        assert "starting" in said
+        pi = next(c for c in psutil.Process(p.pid).children(recursive=True) if " node pi " in " ".join(c.cmdline()))
+        pi.send_signal(signal.SIGSTOP)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1, err[-3000:]
+    assert "waiting for node(s) pi" in err and "'pi' was starting (slow start-up" in err, err[-3000:]
+    assert "cause: node 'pi': slow start-up" in err and "its process is alive (its process is stopped)" in err
+    assert "0.000 s of 1.0 s simulated" in err
