@@ -10,7 +10,7 @@ from pathlib import Path
 
 # Each module provides register(subparsers) and register_bench(subparsers).
 COMMAND_MODULES = ("hil.runtime.commands", "hil.grid.commands", "hil.reduce.commands", "hil.emt.commands",
-                   "hil.control.commands")
+                   "hil.control.commands", "hil.sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
