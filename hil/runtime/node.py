@@ -455,11 +455,12 @@ class ClockNode(NodeBase):
                     pass
 
     def _start_timeout_text(self, late, missing, heard, phase, timeout) -> str:
+        """The start-up timeout's message: per late node what was heard from it, and the fixes."""
         why = []
         for n in late:
             if n in heard:
                 why.append(f"'{n}' was starting ({phase.get(n, 'no phase said')}) and has said nothing for "
-                           f"{time.monotonic() - heard[n]:.1f} s: its process died or hangs (its log says which)")
+                           f"{time.monotonic() - heard[n]:.1f} s: its process died, hangs or is stopped (its log says which)")
             else:
                 why.append(f"nothing heard from '{n}' (its process is not running, is on another bus, or has not "
                            "got as far as opening its bus)")

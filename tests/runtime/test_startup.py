@@ -82,11 +82,12 @@ def test_a_node_that_stops_while_starting_is_named_with_its_phase(run_id):
         probe = busmod.Bus(run_id, "probe", {"connect": [f"tcp/127.0.0.1:{port}"]}, mode="client")
         said = []
         probe.subscribe(f"hil/{run_id}/pi/event", lambda k, m, r: said.append(m.body["code"]), expect_type="event")
-        t_end = time.monotonic() + 120
-        while "starting" not in said and time.monotonic() < t_end:
+        assert not probe.wait_alive({"plant"}, 120)     # the clock waits for the others from here on
+        n0, t_end = len(said), time.monotonic() + 60
+        while said.count("starting") < n0 + 2 and time.monotonic() < t_end:   # the clock hears the PI say it
             time.sleep(0.05)
         probe.close()
-        assert "starting" in said
+        assert said.count("starting") >= n0 + 2
         pi = next(c for c in psutil.Process(p.pid).children(recursive=True) if " node pi " in " ".join(c.cmdline()))
         pi.send_signal(signal.SIGSTOP)
         out, err = p.communicate(timeout=120)
