@@ -460,7 +460,8 @@ class ClockNode(NodeBase):
         for n in late:
             if n in heard:
                 why.append(f"'{n}' was starting ({phase.get(n, 'no phase said')}) and has said nothing for "
-                           f"{time.monotonic() - heard[n]:.1f} s: its process died, hangs or is stopped (its log says which)")
+                           f"{time.monotonic() - heard[n]:.1f} s: its process died, hangs or is stopped (its log "
+                           "says which)")
             else:
                 why.append(f"nothing heard from '{n}' (its process is not running, is on another bus, or has not "
                            "got as far as opening its bus)")
