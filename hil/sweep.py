@@ -289,12 +289,14 @@ def collect(run: dict, out: Path, limits: dict) -> dict:
 
 
 def summary(rows: list[dict], controllers: list[str]) -> dict:
-    """Per controller: runs, failed, pass count, and the mean and worst (max) of every column over its ok runs."""
+    """Per controller: runs, failed, not run, pass count, and the mean and worst (max) of every column over its ok
+    runs."""
     out = {}
     for c in controllers:
         rs = [r for r in rows if r["controller"] == c]
         ok = [r for r in rs if r["status"] == "ok"]
-        s = {"runs": len(rs), "ok": len(ok), "failed": len(rs) - len(ok), "passed": sum(r["passed"] for r in ok),
+        s = {"runs": len(rs), "ok": len(ok), "failed": sum(r["status"] == "failed" for r in rs),
+             "not_run": sum(r["status"] == "not run" for r in rs), "passed": sum(r["passed"] for r in ok),
              "mean": {}, "worst": {}}
         for col in COLUMNS:
             vals = [r["figures"][col] for r in ok if math.isfinite(r["figures"][col])]
@@ -319,13 +321,14 @@ def markdown(p: dict, rows: list[dict], summ: dict) -> str:
              "complete recording, within its timing bounds. Figures: `hil metrics`, the max over the turbines; "
              "adaptive: the STR's share of telemetry samples in adaptive mode.", "",
              "## Per controller (mean / worst over the runs that finished)", "",
-             "| controller | runs | failed | pass | " + " | ".join(COLUMNS) + " | adaptive |",
-             "|---" * (len(COLUMNS) + 5) + "|"]
+             "| controller | runs | failed | not run | pass | " + " | ".join(COLUMNS) + " | adaptive |",
+             "|---" * (len(COLUMNS) + 6) + "|"]
     for c, s in summ.items():
         cells = [f"{_f(s['mean'][col])} / {_f(s['worst'][col])}" for col in COLUMNS]
         ad = s["mean"].get("adaptive_share")
         ad_cell = f"{ad:.0%} / {s['worst']['adaptive_share']:.0%}" if ad is not None else "-"
-        lines.append(f"| {c} | {s['runs']} | {s['failed']} | {s['passed']} of {s['runs']} | " + " | ".join(cells)
+        lines.append(f"| {c} | {s['runs']} | {s['failed']} | {s['not_run']} | {s['passed']} of {s['runs']} | "
+                     + " | ".join(cells)
                      + f" | {ad_cell} |")
     axes = p["axes"]
     lines += ["", "## Runs", "", "| run | controller | " + " | ".join(axes) + " | status | " + " | ".join(COLUMNS)
@@ -387,10 +390,10 @@ def cmd_sweep(args) -> int:
               f"{', '.join(sw['controllers'])}) of {p['duration_s']:g} s into {out}", file=sys.stderr)
         run_all(p, out, jobs=args.jobs, resume=args.resume, say=lambda s: print(s, file=sys.stderr, flush=True))
     res = tabulate(p, out)
-    failed = sum(s["failed"] for s in res["summary"].values())
+    failed = sum(s["failed"] + s["not_run"] for s in res["summary"].values())
     for c, s in res["summary"].items():
-        print(f"{c}: {s['passed']} of {s['runs']} runs within the limits, {s['failed']} failed; omega_r max mean / "
-              f"worst {_f(s['mean']['omega_r_max_pu'])} / {_f(s['worst']['omega_r_max_pu'])} pu")
+        print(f"{c}: {s['passed']} of {s['runs']} runs within the limits, {s['failed']} failed, {s['not_run']} not "
+              f"run; omega_r max mean / worst {_f(s['mean']['omega_r_max_pu'])} / {_f(s['worst']['omega_r_max_pu'])} pu")
     print(f"tables: {out / 'sweep.md'}, {out / 'sweep.json'}")
     return 1 if failed else 0
 

@@ -115,7 +115,7 @@ def test_every_run_is_tabulated_and_a_failed_run_is_reported(campaign):
         assert bad["status"] == "failed" and bad["rc"] == 2
         assert "wind_mps" in bad["error"] and "fix" in bad["error"]
         s = res["summary"][c]
-        assert (s["runs"], s["ok"], s["failed"]) == (3, 2, 1)
+        assert (s["runs"], s["ok"], s["failed"], s["not_run"]) == (3, 2, 1, 0)
         assert s["worst"]["omega_r_max_pu"] == max(rows[(f"seed1_wind{w}", c)]["figures"]["omega_r_max_pu"]
                                                    for w in ("13", "15"))
     assert rows[("seed1_wind13", "str")]["adaptive_share"] is not None
@@ -123,7 +123,7 @@ def test_every_run_is_tabulated_and_a_failed_run_is_reported(campaign):
     md = (out / "sweep.md").read_text()
     for v, c in rows:
         assert f"| {v} | {c} |" in md
-    assert md.count("failed, exit 2") == 2 and "| str | 3 | 1 |" in md
+    assert md.count("failed, exit 2") == 2 and "| str | 3 | 1 | 0 | " in md
 
 
 @pytest.mark.integration
@@ -157,6 +157,11 @@ def test_resume_skips_finished_runs_and_report_retabulates(campaign):
     rows = {x["name"]: x for x in json.loads((out / "sweep.json").read_text())["runs"]}
     assert len(rows) == 6 and rows["seed1_wind13__pi"]["status"] == "failed"
     assert "missing" in rows["seed1_wind13__pi"]["error"]
+    (out / "seed1_wind15__pi.json").unlink()     # a run that never ended (interrupted sweep): "not run"
+    hil("sweep", "--report", str(out))
+    res = json.loads((out / "sweep.json").read_text())
+    assert {x["name"]: x["status"] for x in res["runs"]}["seed1_wind15__pi"] == "not run"
+    assert (res["summary"]["pi"]["failed"], res["summary"]["pi"]["not_run"]) == (2, 1)
 
 
 def test_report_of_a_folder_without_a_plan_names_the_fix(tmp_path):
