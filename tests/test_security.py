@@ -213,7 +213,7 @@ def test_rogue_sessions_change_nothing_with_authentication_on(tmp_path, run_id):
         status = busmod.Bus(run_id, "status", {"connect": [ep], "auth": True,
                                                "_credentials_file": str(log_dir / "secrets" / "status.cred")})
         seen = set()
-        while p.poll() is None and "emt" not in seen:
+        while p.poll() is None and not {"emt", "tsa", "fdne", "controller"} <= seen:
             seen |= status.alive_nodes()
         seen |= status.alive_nodes()
         status.close()

@@ -53,12 +53,24 @@ def _check(rows):
         jsonschema.validate(obj, schema)
 
 
+def _types_of_hil() -> set[str]:
+    """The message types `hil export` knows: those hil registers (not the test fixtures' that other tests of the
+    same pytest process may have registered)."""
+    code = ("import json, nodes.controller; from hil.runtime import messages, wire; "
+            "print(json.dumps(sorted(wire.MESSAGE_TYPES)))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return set(json.loads(r.stdout))
+
+
 def test_every_message_type_exports_as_json_valid_against_its_schema(tmp_path):
     src = tmp_path / "all.mcap"
     rec = McapRecorder(src, {"run_id": "fx"})
     sent = {}
+    known = _types_of_hil()
+    assert {"boundary", "norton", "turbine", "pitch_cmd", "controller_telemetry", "stats"} <= known
     for i, (name, mt) in enumerate(sorted(wire.MESSAGE_TYPES.items())):
-        if name == "tap":   # the recorder records a tap as the messages it holds
+        if name == "tap" or name not in known:   # the recorder records a tap as the messages it holds
             continue
         body = {n: _value(f) for n, f in mt.fields.items()}
         msg = wire.Message(type=name, body=body, run="fx", src="n", k=i, t_s=0.001 * i, wall_ns=10**18 + i, seq=1)
