@@ -45,7 +45,8 @@ def test_acl_allows_each_node_its_own_keys_and_what_its_kind_reads():
         assert allowed(ident, "ingress", "liveliness_token") == {f"hil/kundur/alive/{ident}"}
     assert allowed("tsa", "egress", "put") == {"hil/kundur/emt/@x/boundary", "hil/kundur/emt/control"}
     assert allowed("emt", "egress", "put") == {"hil/kundur/tsa/@x/norton", "hil/kundur/fdne/status",
-                                               "hil/kundur/controller/pitch/*", "hil/kundur/emt/control"}
+                                               "hil/kundur/controller/pitch/*", "hil/kundur/emt/control",
+                                               "hil/kundur/*/stats", "hil/kundur/*/event"}   # the clock's start-up
     assert allowed("controller", "egress", "put") == {"hil/kundur/emt/turbine/wt1", "hil/kundur/emt/control"}
     assert allowed("emt", "ingress", "query") == {"hil/kundur/fdne/model", "hil/kundur/tsa/initial"}
     assert allowed("launcher", "ingress", "put") == set()

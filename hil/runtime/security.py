@@ -170,6 +170,8 @@ def access(cfg: dict) -> dict[str, dict]:
         cls = registry.resolve(table["kind"], source=f"[nodes.{name}] kind")
         reads = [sub_key(run, rel, mtype) for rel, mtype in cls.reads(name, table, cfg).items()]
         reads.append(key(run, clock, "control"))
+        if name == clock:   # while it waits for the others to start, it follows their stats and events
+            reads += [f"hil/{run}/*/stats", f"hil/{run}/*/event"]
         out[name] = {"owns": [f"hil/{run}/{name}/**", f"hil/{run}/{name}/{EXCHANGE_CHUNK}/**"],
                      "reads": reads, "queries": [key(run, *q.split("/", 1)) for q in cls.queries(name, table, cfg)]}
     out["launcher"] = {"owns": [], "reads": [f"hil/{run}/*/stats", f"hil/{run}/*/event"], "queries": []}
