@@ -118,6 +118,19 @@ def field_voltage(x, P, m, vt):
 
 
 @njit(cache=True)
+def store_field_voltage(x, V, P, mbus):
+    """Write the field voltage into the S_EFD slot of every machine whose field voltage is not a state (manual
+    excitation; ST1A with TA = 0, whose efd is KA times the lead-lag output, clipped to the ceiling), so that recorded
+    states (efd_pu) hold it, not 0. The dynamics never read the slot for those machines (field_voltage)."""
+    nb = V.shape[0] // 2
+    for m in range(P.shape[0]):
+        exc = P[m, P_EXC]
+        if exc == 0.0 or (exc == 1.0 and P[m, P_TA] <= 0.0):
+            b = mbus[m]
+            x[m * NS + S_EFD] = field_voltage(x, P, m, math.sqrt(V[b] * V[b] + V[nb + b] * V[nb + b]))
+
+
+@njit(cache=True)
 def _windup(v, dv, P, m):
     """Non-windup limit of a governor valve / gate state on [P_VMIN, P_VMAX]: a state that starts the step on a limit
     (P_GHOLD = +1 upper, -1 lower, set by gov_hold at each step start) gets no derivative outward during the step;
@@ -516,6 +529,7 @@ def run_steps(nsteps, h, x, V, V_prev, f_old, act, P, mbus, ws, G, B, lbus, L, v
             g = np.empty(2 * nb)
             eval_all(x, Vr, Vi, P, mbus, ws, G, B, lbus, L, vbrk, iext, fw, g)
         f_old[:] = fw
+        store_field_voltage(x, V, P, mbus)
         if it > 3:
             jac_state[0] = 0   # slow convergence: refresh next step
         if record:

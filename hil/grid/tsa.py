@@ -290,6 +290,8 @@ class TransientSimulator:
             x[o:o + 6] = xs
             row[K.P_TM0] = te
             row[K.P_EFD0] = efd
+            x[o + K.S_EFD] = efd     # the recorded field voltage (a state only with ST1A's TA or DC1A; else kept by
+            #                          kernels.store_field_voltage after each step)
             # exciter
             ex = ms.exciter if (excitation == "case" and order > 2) else None   # classical: E' is constant
             vm = abs(vt)
