@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .partition import ReductionError
+
 
 # ---------------------------------------------------------------------------------------------- kernel (EMT side)
 @njit(cache=True)
@@ -464,6 +466,7 @@ class FdneFit:
     poles_moved: int
     raw_err_band_rms: float = float("nan")   # before stability/passivity enforcement
     tried: list = field(default_factory=list)
+    min_re_eig_hz: float = float("nan")      # where min_re_eig_pu is (Hz)
 
     def response(self, f_hz):
         return fdne_response(self.a, self.b, f_hz, self.dt_s)
@@ -789,7 +792,7 @@ def finish_fit(a, b, admittance, ports, opts: FitOptions, f0_hz, raw_rms, poles_
         if not ok:      # close to passive after the numerator perturbation: finish with the small D H(z) term
             a, b, d_add, _ = enforce_passivity(a, b, dt, opts.band_hz, opts.passivity_margin)
             added = max(added, d_add)
-    mn, _ = min_passivity_eig(a, b, dt)
+    mn, f_mn = min_passivity_eig(a, b, dt)
     _, rms = fit_errors(fdne_response(a, b, fb, dt), admittance(fb))
     r60, _ = fit_errors(fdne_response(a, b, [f0_hz], dt), y0[None])
     poles = model_poles(a)
@@ -797,12 +800,39 @@ def finish_fit(a, b, admittance, ports, opts: FitOptions, f0_hz, raw_rms, poles_
     return FdneFit(a=a, b=b, dt_s=dt, ports=list(ports), order=int(poles.size), err_60hz=float(r60[0]),
                    err_band_rms=rms, band_hz=tuple(opts.band_hz), stable=rad < 1.0, passive=mn >= -1e-9,
                    max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=poles_moved,
-                   raw_err_band_rms=float(raw_rms))
+                   raw_err_band_rms=float(raw_rms), min_re_eig_hz=f_mn)
+
+
+class FdneFitError(ReductionError):
+    """No order of the automatic build gave a stable, passive FDNE: the message has every order's figures and the
+    settings of the reduction config to change."""
+
+
+def _fit_error(tried, opts: FitOptions) -> FdneFitError:
+    lines = []
+    for t in tried:
+        why = []
+        if not t["stable"]:
+            why.append(f"unstable: max pole radius {t['max_pole_radius']:.6f} >= 1")
+        if not t["passive"]:
+            why.append(f"not passive: min eig Re Y = {t['min_re_eig_pu']:.3g} pu at {t['min_re_eig_hz']:.1f} Hz "
+                       "(< 0 after the passivity enforcement)")
+        lines.append(f"  order {t['order']}: {'; '.join(why)} (60 Hz error {t['err_60hz']:.2%}, band RMS "
+                     f"{t['err_band_rms']:.2%})")
+    tried_orders = [t["order"] for t in tried]
+    return FdneFitError(
+        f"FDNE: no stable, passive fit among orders {tried_orders}; an FDNE that is unstable or not passive makes "
+        "the EMT run unstable, so the build stops here instead of using one:\n" + "\n".join(lines) + "\n"
+        "fix, in the [fdne] table of the reduction config: try other orders (order = [...], e.g. lower ones, "
+        f"{sorted({max(2, o - 4) for o in tried_orders})}); raise passivity_margin (now {opts.passivity_margin:g} "
+        f"pu); widen band_hz (now {list(opts.band_hz)}) to cover the violation's frequency; lower r_max (now "
+        f"{opts.r_max:g}) for an unstable fit; or use form = 'sections' (parallel form, vector fitting)")
 
 
 def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60.0, progress=None) -> FdneFit:
     """Try the orders in turn (one shared sweep); keep the first stable, passive fit meeting both targets, else the
-    one with the lowest band error. `tried` lists (order, err_60hz, err_band_rms) of every attempt."""
+    stable, passive one with the lowest band error; none stable and passive: FdneFitError with every order's figures
+    and the fix (never an unstable or non-passive fit). `tried` lists the figures of every attempt."""
     import dataclasses
     data = sweep_data(admittance, len(ports), opts)
     best, tried = None, []
@@ -810,7 +840,8 @@ def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60
         o = dataclasses.replace(opts, order=int(n))
         ft = identify(admittance, ports, o, f0_hz, progress, data)
         tried.append({"order": int(n), "err_60hz": ft.err_60hz, "err_band_rms": ft.err_band_rms,
-                      "stable": ft.stable, "passive": ft.passive})
+                      "stable": ft.stable, "passive": ft.passive, "max_pole_radius": ft.max_pole_radius,
+                      "min_re_eig_pu": ft.min_re_eig_pu, "min_re_eig_hz": ft.min_re_eig_hz})
         if progress:
             progress(f"FDNE: order {n}: 60 Hz error {ft.err_60hz:.2%}, band RMS {ft.err_band_rms:.2%}")
         ok = ft.stable and ft.passive
@@ -820,6 +851,6 @@ def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60
             best = ft
             break
     if best is None:
-        best = ft
+        raise _fit_error(tried, opts)
     best.tried = tried
     return best
