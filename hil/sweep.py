@@ -316,8 +316,10 @@ def _f(v, nd=4) -> str:
 def markdown(p: dict, rows: list[dict], summ: dict) -> str:
     """sweep.md: the per-controller summary, then every run (failed ones with their exit code and error)."""
     lim = ", ".join(f"{k} <= {v:g}" for k, v in p["limits"].items()) or "none"
+    base = Path(p["base"])
+    base = base.relative_to(Path.cwd()) if base.is_relative_to(Path.cwd()) else base   # short in a checkout
     lines = [f"# Sweep: {Path(p['sweep_file']).name} ({len(rows)} runs)", "",
-             f"Base `{p['base']}`, {p['duration_s']:g} s lockstep per run; limits: {lim} (every turbine), a "
+             f"Base `{base}`, {p['duration_s']:g} s lockstep per run; limits: {lim} (every turbine), a "
              "complete recording, within its timing bounds. Figures: `hil metrics`, the max over the turbines; "
              "adaptive: the STR's share of telemetry samples in adaptive mode.", "",
              "## Per controller (mean / worst over the runs that finished)", "",
