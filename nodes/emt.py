@@ -264,6 +264,8 @@ class EmtNode(ClockNode):
                              for t in self.sa_cfg["turbines"]}
         self.clamped_commands, self._last_clamp_event_t = 0, -1e9
         self._vi_v, self._vi_i, self._vi_base = [], [], None   # v/i samples not yet sent to the FDNE node
+        self._y_fdne_rows = None    # Y_fdne(f0) after an FDNE update, sent with the boundary messages
+        self._vb_sent = {}          # k % 16 -> (k, V_b sent at step k), the last 16 steps
 
     # --- bus wiring
     @classmethod
@@ -320,12 +322,15 @@ class EmtNode(ClockNode):
             self._fdne_models = self._fdne_structure([m.body for m in models])
             ports = init[0].body["ports"].split(",")
             i_n = _cplx(init[0].body["i_norton_pu"])
+            self._fdne_admittance_start([m.body for m in models], ports, _cplx(init[0].body["v_pu"]),
+                                        float(cfg.get("f0_hz", 60.0)))
             bus_of = {str(v): b for b, v in self.params["ports"].items()}
             for p, val in zip(ports, i_n):
                 b = next(bb for bb in cfg["boundaries"] if bb["name"] == bus_of[p])
                 b["i_norton_pu"] = [val.real, val.imag]
             self.port_order = [bus_of[p] for p in ports]
             self.i_norton0 = {bus_of[p]: complex(v) for p, v in zip(ports, i_n)}
+            self.i_norton_fallback = dict(self.i_norton0)     # the fixed equivalent's, for the FDNE in use
         else:
             self.port_order = list(self.bnames)
         self.starting("compiling the EMT kernel and warming up the study area (numba: compiled on a first run, "
@@ -393,6 +398,48 @@ class EmtNode(ClockNode):
             self._reject("handler", rel, f"FDNE update refused: {type(e).__name__}: {e}")
             return None
 
+    def _fdne_admittance_start(self, bodies, ports, v_b0, f0_hz):
+        """The FDNEs in use (by index) and their Y_fdne(f0) at start, in the TSA's boundary order `ports`: the TSA
+        computes its own from the same models with the same function (hil.reduce.equivalent.fdne_admittance_f0)."""
+        from hil.reduce.equivalent import Fdne, fdne_admittance_f0
+
+        self._fdne_in_use = {int(b["index"]): Fdne(b["dt_s"], b["ports"].split(","), b["a"], b["b"]) for b in bodies}
+        self._y_ports, self._f0_hz, self._v_b0 = [int(p) for p in ports], f0_hz, v_b0
+        self._y_fdne0 = fdne_admittance_f0(self._fdne_in_use.values(), self._y_ports, f0_hz)
+        self._y_fdne_rows = None     # sent with every boundary message from the first FDNE update on
+        self._y_from = [(0, self._y_fdne0)]    # (first step, Y_fdne(f0)) of every FDNE in use since the start
+
+    def _norton_correction(self, k_reply):
+        """(Y_fdne(f0) the TSA subtracted in its reply to step k_reply - the one in use now) V_b(k_reply), per port
+        (TSA order), or None when they are the same (no update in between: the reply is used as it is). The reply
+        the first step with a new FDNE uses (and one held over an update) was computed for the old FDNE; without
+        this its (Y_new - Y_old) V_b would be counted twice during the exchange latency."""
+        y_then = next(y for k0, y in reversed(self._y_from) if k0 <= k_reply)
+        if y_then is self._y_from[-1][1]:
+            return None
+        kv = self._vb_sent.get(k_reply % 16)
+        if kv is None or kv[0] != k_reply:          # a reply older than 16 steps (realtime): the newest V_b
+            kv = max(self._vb_sent.values(), key=lambda e: e[0])
+        return (y_then - self._y_from[-1][1]) @ kv[1]
+
+    def _fdne_admittance_update(self, k, body):
+        """An FDNE update applied from this step: its Y_fdne(f0) goes to the TSA with this step's boundary message
+        and every later one, so the TSA's I_N = i_b - Y_fdne(f0) V_b subtracts the passive part the EMT now carries
+        (not the initial FDNE's: that would count (Y_new - Y_old) V_b twice). The fixed-equivalent fallback's
+        Norton currents follow the same way: i_b0 - Y_new V_b0 = I_N0 + (Y_old - Y_new) V_b0."""
+        from hil.reduce.equivalent import Fdne, fdne_admittance_f0
+
+        idx = int(body["index"])
+        old = self._fdne_in_use[idx]
+        self._fdne_in_use[idx] = Fdne(old.dt_s, old.ports, body["a"], body["b"])
+        y = fdne_admittance_f0(self._fdne_in_use.values(), self._y_ports, self._f0_hz)
+        self._y_fdne_rows = _rows(y)
+        self._y_from.append((k, y))
+        di = (self._y_fdne0 - y) @ self._v_b0
+        bus_of = {int(v): b for b, v in self.params["ports"].items()}
+        self.i_norton_fallback = {bus_of[p]: self.i_norton0[bus_of[p]] + complex(d)
+                                  for p, d in zip(self._y_ports, di)}
+
     def _apply_models(self, cfg, bodies):
         for body in bodies:
             for bname, coeffs in self._fdne_rows(body).items():
@@ -431,6 +478,15 @@ class EmtNode(ClockNode):
         p = self.params
         sa_in = {"wind_mps": {w: self.wind_mps(w, t_s) for w in self.wtgs}}
         if self.fdne_on:
+            # an FDNE update first: the Norton currents of this step are then corrected for it (_norton_correction)
+            st = inputs.get(f"{p['fdne']}/status")
+            if st is not None and st.body["updated"] and st.k != getattr(self, "_applied_update_k", None):
+                self._applied_update_k = st.k          # looked at once, applied or refused
+                rows = self._fdne_update_rows(st)
+                for bname, coeffs in (rows or {}).items():
+                    self.sa.set_fdne(bname, coeffs)
+                if rows:
+                    self._fdne_admittance_update(k, st.body)
             nort = inputs.get(f"{p['tsa']}/norton")
             if nort is not None and np.shape(nort.body["i_norton_pu"]) != (len(self.port_order), 2):
                 if nort.k != getattr(self, "_bad_norton_k", None):   # counted once, the last good one held
@@ -451,16 +507,13 @@ class EmtNode(ClockNode):
                 self._event("error", "tsa_fallback", f"no Norton currents from '{p['tsa']}' for "
                             f"{t_s - self.last_norton_t:.3f} s: fixed equivalent (initial Norton currents)")
             if self.tsa_fallback:
-                sa_in["i_norton_pu"] = dict(self.i_norton0)
+                sa_in["i_norton_pu"] = dict(self.i_norton_fallback)
             elif nort is not None:   # fresh, or held while the TSA is late or lost
                 i_n = _cplx(nort.body["i_norton_pu"])
+                di = self._norton_correction(nort.k) if len(self._y_from) > 1 else None
+                if di is not None:
+                    i_n = i_n + di
                 sa_in["i_norton_pu"] = {b: complex(v) for b, v in zip(self.port_order, i_n)}
-            st = inputs.get(f"{p['fdne']}/status")
-            if st is not None and st.body["updated"] and st.k != getattr(self, "_applied_update_k", None):
-                self._applied_update_k = st.k          # looked at once, applied or refused
-                rows = self._fdne_update_rows(st)
-                for bname, coeffs in (rows or {}).items():
-                    self.sa.set_fdne(bname, coeffs)
         if p["controller"]:
             for w in self.wtgs:
                 m = inputs.get(f"{p['controller']}/pitch/{w}")
@@ -485,6 +538,10 @@ class EmtNode(ClockNode):
         out = {}
         bres = [res["boundaries"][b] for b in self.port_order]
         out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}
+        if self.fdne_on:
+            self._vb_sent[k % 16] = (k, np.array([complex(b["v_pu"]) for b in bres]))   # for _norton_correction
+            if self._y_fdne_rows is not None:
+                out["boundary"]["y_fdne_pu"] = self._y_fdne_rows
         if self.fdne_on:
             if self._vi_base is None:
                 kvs = [next(bb["kv"] for bb in self.sa_cfg["boundaries"] if bb["name"] == b) for b in self.port_order]

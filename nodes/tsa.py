@@ -3,7 +3,8 @@ hil.reduce.TsaEquivalent.
 
 Each exchange: receives the boundary phasors (hil/<run>/<emt>/boundary), integrates one exchange interval with the
 voltages imposed (interface "voltage") or the currents injected (interface "current"), replies with the Norton
-source currents I_N (hil/<run>/tsa/norton, same k). Applies the external
+source currents I_N = i_b - Y_fdne(f0) V_b (hil/<run>/tsa/norton, same k), with the Y_fdne(f0) the boundary message
+carries after an FDNE update (y_fdne_pu), else the equivalent's own. Applies the external
 events (faults on retained buses) at their times; publishes machine states and retained-bus voltages at the
 controller rate. Serves `initial` (I_N and V_b at the power-flow point) so the EMT node starts in steady state.
 """
@@ -142,6 +143,14 @@ class TsaNode(Responder):
         ib = cplx(msg.body["i_pu"]) if self.params["interface"] == "current" else None
         if ib is not None and ib.size != len(self.boundary):
             raise ValueError(f"{ib.size} boundary currents, the equivalent has {len(self.boundary)} ({self.boundary})")
+        y_fdne = None      # after an FDNE update the EMT sends the Y_fdne(f0) it uses (docs/cosim.md, No double counting)
+        if "y_fdne_pu" in msg.body:
+            y_fdne = cplx(msg.body["y_fdne_pu"])      # finite and (rows, 2): the wire checked
+            nb = len(self.boundary)
+            if y_fdne.size != nb * nb:
+                raise ValueError(f"y_fdne_pu has {y_fdne.size} entries, the {nb}-port boundary needs {nb * nb} "
+                                 "(N x N row-major)")
+            y_fdne = y_fdne.reshape(nb, nb)
         out = {}
         texts = []
         while self.events and self.events[0]["t_s"] <= msg.t_s + 1e-9:
@@ -153,7 +162,7 @@ class TsaNode(Responder):
         publish = msg.k % self.params["publish_every"] == 0   # machine and bus states: only then
         t0 = time.thread_time_ns()
         res = self.tsa.advance(vb, self.ctx.exchange_period_s, i_boundary=ib, result=publish)
-        i_n = self.tsa.norton_now()
+        i_n = self.tsa.norton_now(y_fdne)
         self.stats.physics(t0)
         out["norton"] = {"i_norton_pu": rows(i_n)}
         self.n += 1

@@ -130,6 +130,22 @@ class Fdne:
         return cls(dt, ports, a, b, info)
 
 
+def fdne_admittance_f0(fdnes, boundary, f_hz: float) -> np.ndarray:
+    """Y_fdne(f0) (N x N complex pu, rows and columns in `boundary` order) of FDNEs (objects with ports, a, b, dt_s),
+    summed where they share ports. The one function both the TSA (its Norton currents I_N = i_b - Y_fdne(f0) V_b) and
+    the EMT (the admittance it sends after an FDNE update) use, so the two agree bit for bit: every model is taken
+    in the section layout (as_sections: the direct form and its one-section copy on the wire give the same arrays)."""
+    from .fdne import as_sections, fdne_response
+
+    pos = {int(b): i for i, b in enumerate(boundary)}
+    Y = np.zeros((len(pos), len(pos)), dtype=complex)
+    for fd in fdnes:
+        a, b = as_sections(fd.a, fd.b)
+        ix = [pos[int(p)] for p in fd.ports]
+        Y[np.ix_(ix, ix)] += fdne_response(a, b, [float(f_hz)], float(fd.dt_s))[0]
+    return Y
+
+
 class Equivalent:
     """In-memory equivalent: reduced TSA model + FDNE(s) + metadata. Build with `build_equivalent`, or `load`."""
 
@@ -150,18 +166,12 @@ class Equivalent:
     f_hz = property(lambda self: float(self.meta["f_hz"]))
 
     def y_fdne_f0(self) -> np.ndarray:
-        """FDNE admittance at the fundamental (N x N, boundary order), summed over FDNEs; the exact passive
-        admittance stored at build time if there is no FDNE."""
-        nb = len(self.boundary)
-        Y = np.zeros((nb, nb), dtype=complex)
-        pos = {b: i for i, b in enumerate(self.boundary)}
+        """FDNE admittance at the fundamental (N x N, boundary order), summed over FDNEs (fdne_admittance_f0); the
+        exact passive admittance stored at build time if there is no FDNE."""
         if not self.fdnes:
-            return np.asarray(self.meta.get("_y_passive_f0", Y), dtype=complex)
-        for fd in self.fdnes:
-            y = fd.response([self.f_hz])[0]
-            ix = [pos[p] for p in fd.ports]
-            Y[np.ix_(ix, ix)] += y
-        return Y
+            nb = len(self.boundary)
+            return np.asarray(self.meta.get("_y_passive_f0", np.zeros((nb, nb))), dtype=complex)
+        return fdne_admittance_f0(self.fdnes, self.boundary, self.f_hz)
 
     # ------------------------------------------------------------------ file
     def to_dict(self) -> dict:

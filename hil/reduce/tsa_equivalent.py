@@ -81,7 +81,7 @@ class TsaEquivalent:
         self.sim = TransientSimulator(net, ms, _loads(eq), v_start, s, dt_s=dt_s or opts.get("dt_s", 0.001),
                                       excitation=excitation or opts.get("excitation", "case"),
                                       pss=pss or opts.get("pss", "case"))
-        self.y_fdne0 = eq.y_fdne_f0()
+        self.y_fdne0 = eq.y_fdne_f0()          # hil.reduce.equivalent.fdne_admittance_f0: the EMT's function too
         self._vb = self.vb0.copy()
         self.ib0 = self.y_bb @ self.vb0 + self.y_br @ v0[nb:]      # power-flow boundary current
         self._ib = self.ib0.copy()
@@ -138,10 +138,12 @@ class TsaEquivalent:
             self._vb = self.sim.bus_voltages()[:len(self.boundary)].copy()
         return self.result() if result else None
 
-    def norton_now(self) -> np.ndarray:
-        """I_N at the present state, in boundary order (system pu): what result().i_norton_pu holds, without the rest."""
+    def norton_now(self, y_fdne=None) -> np.ndarray:
+        """I_N at the present state, in boundary order (system pu): what result().i_norton_pu holds, without the rest.
+        y_fdne: the N x N Y_fdne(f0) the EMT uses now (after an FDNE update: the boundary message's y_fdne_pu), so
+        that the passive part is subtracted exactly once; None: the equivalent's own, y_fdne0."""
         ib = self.boundary_current() if self.interface == "voltage" else self._ib
-        return ib - self.y_fdne0 @ self._vb
+        return ib - (self.y_fdne0 if y_fdne is None else y_fdne) @ self._vb
 
     def result(self) -> ExchangeResult:
         ib = self.boundary_current() if self.interface == "voltage" else self._ib

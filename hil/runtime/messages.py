@@ -95,6 +95,10 @@ BOUNDARY = register(MessageType("boundary", {
                   "synchronous frame), one row per boundary bus", shape=(None, 2)),
     "i_pu": Field("f64[]", "pu", "positive-sequence current from the study area into the external network, rows "
                   "[re, im]", shape=(None, 2)),
+    "y_fdne_pu": Field("f64[]", "pu", "after an FDNE update: the admittance Y_fdne(f0) of the FDNE the EMT uses in "
+                       "this exchange, N x N row-major as N*N rows [re, im]; the TSA returns I_N = i_b - Y_fdne(f0) "
+                       "V_b with it (absent: the equivalent's own FDNE, as before any update)", shape=(None, 2),
+                       optional=True),
 }, "boundary phasors every exchange, on hil/<run>/emt/@x/boundary (request to the TSA node; recorded as "
    "hil/<run>/emt/boundary)", exchange=True))
 
