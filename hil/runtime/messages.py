@@ -55,6 +55,8 @@ STATS = register(MessageType("stats", {
                               "FDNE monitor, controller law), summed over the run: the physics share of the CPU",
                               optional=True, lo=0.0),
     "physics_calls": Field("i64", "", "number of those calls", optional=True, lo=0),
+    "finals_recorded": Field("str", "", "recorder: comma-separated nodes whose final stats are in its file (a node "
+                             "closes its session once its recorders say so)", optional=True),
 }, "per-node timing and health, about 10 Hz, on hil/<run>/<node>/stats"))
 
 CONTROL = register(MessageType("control", {

@@ -120,6 +120,7 @@ class Stats:
         self.lost: list[str] = []           # clock: nodes lost during the run (process gone or link closed)
         self.physics_ns = 0                 # CPU time of the physics object's calls (Stats.physics), and their count
         self.physics_calls = 0
+        self.finals_recorded = ""           # recorder: the nodes whose final stats are in its file
 
     def physics(self, t0_ns: int) -> None:
         """Count one physics call that began at time.thread_time_ns() = t0_ns: its CPU time (not wall time, so a
@@ -145,6 +146,7 @@ class Stats:
             "waiting_s": time.monotonic() - self.waiting_since if self.waiting_for else 0.0,
             "nondeterministic_from_k": self.nondeterministic_from_k, "lost": ",".join(self.lost),
             "physics_us_total": self.physics_ns / 1e3, "physics_calls": self.physics_calls,
+            **({"finals_recorded": self.finals_recorded} if self.finals_recorded else {}),
         }
 
 
@@ -745,6 +747,34 @@ class Runtime:
     def publish_stats(self, final: bool = False) -> None:
         self._stats_pub.send(self.stats.body(self.bus, final), self.stats.steps, self.stats.t_s)
 
+    def follow_recorders(self, names: set[str]) -> None:
+        """Follow the recorders' stats (which nodes' final stats they hold) and liveliness, for wait_recorded."""
+        self._recorded: dict[str, set[str]] = {}
+        self._recorders_alive: set[str] = set()
+        for r in names:
+            self.bus.subscribe(busmod.key(self.ctx.run_id, r, "stats"), self._on_recorder_stats, expect_type="stats")
+
+        def _alive(name, up):
+            if name in names:
+                (self._recorders_alive.add if up else self._recorders_alive.discard)(name)
+        self.bus.watch_alive(_alive)
+
+    def _on_recorder_stats(self, key, msg, recv_ns):
+        if key.split("/")[2] == msg.src:
+            self._recorded[msg.src] = set(filter(None, msg.body.get("finals_recorded", "").split(",")))
+
+    def wait_recorded(self, names: set[str], timeout_s: float) -> set[str]:
+        """After this node's final stats: wait until every live recorder says it holds them (zenoh drops what is
+        still queued when a session closes: on a loaded machine a node's last messages were lost that way, and its
+        recording flagged incomplete). Returns the recorders that did not confirm (gone ones are not waited for)."""
+        name = self.bus.node
+        t_end = time.monotonic() + timeout_s
+        while True:
+            pending = {r for r in names if r in self._recorders_alive and name not in self._recorded.get(r, ())}
+            if not pending or time.monotonic() > t_end:
+                return pending
+            time.sleep(0.02)
+
 
 def stop_on_signals(stop: threading.Event) -> None:
     """SIGINT and SIGTERM set `stop`. The handlers take no lock: a handler runs in the main thread between two
@@ -804,6 +834,7 @@ def run_node(name: str, cfg: dict) -> int:
     th = threading.Thread(target=_stats_loop, name="stats", daemon=True)
     try:
         recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
+        rt.follow_recorders(recorders)
         if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
             missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
             if missing:
@@ -826,6 +857,11 @@ def run_node(name: str, cfg: dict) -> int:
         try:
             rt.bus.tap_flush()   # the last exchange copies, before the final stats count them
             rt.publish_stats(final=True)
+            unconfirmed = rt.wait_recorded(recorders, max(cfg["nodes"][r].get("complete_wait_s", 30.0)
+                                                          for r in recorders) if recorders else 0.0)
+            if unconfirmed:
+                log.warning("recorder %s did not confirm this node's final stats; closing anyway",
+                            ", ".join(sorted(unconfirmed)))
         except Exception:
             pass
         if node is not None:

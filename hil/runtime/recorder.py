@@ -243,6 +243,7 @@ class RecorderNode(NodeBase):
         end_at = None
         rec = self.rec
         write, get, stats = rec.write, inbox.get, rt.stats
+        n_finals = 0
         poll_s, quiet_s = self.params["poll_s"], self.params["complete_wait_s"]
         idle_since = time.monotonic()   # when the channel was last found empty after a write
         own = f"hil/{ctx.run_id}/{self.name}/"
@@ -254,6 +255,9 @@ class RecorderNode(NodeBase):
             item = get(False)
             if item is not None:
                 write(*item)
+                if len(rec.final_stats) != n_finals:   # say whose final stats it holds: they may close now
+                    n_finals = len(rec.final_stats)
+                    stats.finals_recorded = ",".join(sorted(rec.final_stats))
                 if not item[0].startswith(own):   # its own stats are no progress (they never stop coming)
                     stats.steps += 1
                     stats.t_s = rec.last_t_s

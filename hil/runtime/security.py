@@ -172,6 +172,8 @@ def access(cfg: dict) -> dict[str, dict]:
         reads.append(key(run, clock, "control"))
         if name == clock:   # while it waits for the others to start, it follows their stats and events
             reads += [f"hil/{run}/*/stats", f"hil/{run}/*/event"]
+        # every node follows the recorders' stats: it closes once they hold its final stats (Runtime.wait_recorded)
+        reads += [key(run, r, "stats") for r, t in cfg["nodes"].items() if t["kind"] == "recorder" and r != name]
         out[name] = {"owns": [f"hil/{run}/{name}/**", f"hil/{run}/{name}/{EXCHANGE_CHUNK}/**"],
                      "reads": reads, "queries": [key(run, *q.split("/", 1)) for q in cls.queries(name, table, cfg)]}
     out["launcher"] = {"owns": [], "reads": [f"hil/{run}/*/stats", f"hil/{run}/*/event"], "queries": []}
