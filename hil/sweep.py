@@ -241,7 +241,7 @@ def adaptive_share(path) -> float | None:
     from hil.runtime import mcapio
 
     n = a = 0
-    for _, _, msg in mcapio.iter_messages(path):
+    for _, _, msg in mcapio.iter_messages(path, topics="hil/*/telemetry/*"):   # decode only those
         if msg.type == "controller_telemetry":
             n += 1
             a += msg.body.get("mode") == "adaptive"
