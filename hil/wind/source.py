@@ -27,13 +27,13 @@ from .turbulence import I_REF, KaimalTurbulence, integral_scale_m, sigma1_mps
 
 
 def _fail(where, key, value, allowed, fix):
-    raise ValueError(f"{where}: {key!r} = {value!r} is invalid; allowed: {allowed}. Fix: {fix}.")
+    raise ValueError(f"{where}.{key} = {value!r} is not allowed (allowed: {allowed}); fix: {fix}")
 
 
 def _num(where, cfg, key, default, lo=None, hi=None, lo_open=False, required=False):
     if key not in cfg:
         if required:
-            raise ValueError(f"{where}: missing {key!r}. Fix: add {key} (a number).")
+            raise ValueError(f"{where}.{key} is missing; fix: add {key} (a number)")
         return default
     v = cfg[key]
     rng = f"number in {'(' if lo_open else '['}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
@@ -46,11 +46,11 @@ def _num(where, cfg, key, default, lo=None, hi=None, lo_open=False, required=Fal
 
 def _keys(where, cfg, allowed):
     if not isinstance(cfg, dict):
-        raise ValueError(f"{where}: expected a dict, got {type(cfg).__name__}. Fix: write a mapping.")
+        raise ValueError(f"{where}: expected a dict, got {type(cfg).__name__}; fix: write a mapping.")
     unknown = sorted(set(cfg) - set(allowed))
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; allowed: "
-                         f"{', '.join(sorted(allowed))}. Fix: check the spelling or remove them.")
+                         f"{', '.join(sorted(allowed))}; fix: check the spelling or remove them.")
 
 
 EVENT_KEYS = {
@@ -92,7 +92,7 @@ class WindSource:
             _keys(tw, tc, {"category", "i_ref", "seed", "duration_s", "dt_s", "hub_height_m", "scale_to_sigma",
                            "v_hub_mps", "rotor_diameter_m"})
             if "category" in tc and "i_ref" in tc:
-                raise ValueError(f"{tw}: give either 'category' or 'i_ref', not both. Fix: remove one.")
+                raise ValueError(f"{tw}: give either 'category' or 'i_ref', not both; fix: remove one.")
             if "i_ref" in tc:
                 i_ref = _num(tw, tc, "i_ref", None, lo=0.0, hi=1.0)
             else:
@@ -109,7 +109,7 @@ class WindSource:
             v_hub = tc.get("v_hub_mps")
             v_hub = mean if v_hub is None else _num(tw, tc, "v_hub_mps", None, lo=0.0, lo_open=True)
             if v_hub <= 0:
-                raise ValueError(f"{tw}: turbulence needs a positive hub speed (mean is {v_hub}). Fix: set "
+                raise ValueError(f"{tw}: turbulence needs a positive hub speed (mean is {v_hub}); fix: set "
                                  f"mean_mps > 0 or turbulence.v_hub_mps.")
             dt = _num(tw, tc, "dt_s", 0.05, lo=1e-4, hi=10.0)
             dur = _num(tw, tc, "duration_s", 600.0, lo=dt * 16, hi=1e6)

@@ -138,15 +138,15 @@ def test_csv_missing_file():
 
 @pytest.mark.parametrize("cfg,match", [
     ({"mean_mps": 10, "turbulance": {}}, r"unknown key\(s\) 'turbulance'"),
-    ({}, r"missing 'mean_mps'"),
-    ({"mean_mps": -1}, r"'mean_mps' = -1 is invalid"),
-    ({"mean_mps": 10, "turbulence": {"category": "D"}}, r"'category' = 'D' is invalid; allowed: A\+, A, B, C"),
-    ({"mean_mps": 10, "turbulence": {"seed": -3}}, r"'seed' = -3"),
-    ({"mean_mps": 10, "events": [{"type": "gust"}]}, r"'type' = 'gust' is invalid"),
-    ({"mean_mps": 10, "events": [{"type": "ramp", "t_start_s": 1, "duration_s": 1}]}, r"missing 'delta_mps'"),
+    ({}, r"mean_mps is missing"),
+    ({"mean_mps": -1}, r"mean_mps = -1 is not allowed"),
+    ({"mean_mps": 10, "turbulence": {"category": "D"}}, r"category = 'D' is not allowed \(allowed: A\+, A, B, C"),
+    ({"mean_mps": 10, "turbulence": {"seed": -3}}, r"seed = -3"),
+    ({"mean_mps": 10, "events": [{"type": "gust"}]}, r"type = 'gust' is not allowed"),
+    ({"mean_mps": 10, "events": [{"type": "ramp", "t_start_s": 1, "duration_s": 1}]}, r"delta_mps is missing"),
     ({"mean_mps": 0, "turbulence": {}}, r"positive hub speed"),
-    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": 0.0}}, r"'rotor_diameter_m' = 0.0 is invalid"),
-    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": "71"}}, r"'rotor_diameter_m' = '71' is invalid"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": 0.0}}, r"rotor_diameter_m = 0.0 is not allowed"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": "71"}}, r"rotor_diameter_m = '71' is not allowed"),
 ])
 def test_config_errors(cfg, match):
     with pytest.raises(ValueError, match=match):
