@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from hil.grid.case import load_case
+from tests.grid.andes_kundur import run_tds
 
 # ANDES' own IEEEG1 data for Kundur (andes/cases/kundur/kundur_ieeeg1.xlsx, units 1 and 2: single shaft), machine base
 IEEEG1_ANDES = {"model": "ieeeg1", "k_pu": 10.0, "t1_s": 1.0, "t2_s": 2.0, "t3_s": 0.1, "uo_pu_s": 0.1,
@@ -89,14 +90,7 @@ def run(governor: dict, bus: int = 7, g_step_pu: float = 2.0, t_step_s: float = 
     """ANDES run: dict with t_s, omega_pu (time x 4), pm_pu (time x 4, machine base), names. exciter: EXST1
     (TA 0.001 s, ANDES needs TA > 0) or none (constant field voltage)."""
     ss = build(governor, bus, g_step_pu, t_step_s, exciter)
-    ss.PFlow.run()
-    ss.TDS.config.tf = t_end_s
-    ss.TDS.config.tstep = h_s
-    ss.TDS.config.no_tqdm = 1
-    ss.TDS.config.fixt = 1
-    ss.TDS.config.shrinkt = 0
-    ss.TDS.run()
-    ts = ss.dae.ts
+    ts = run_tds(ss, t_end_s, h_s)
     t = np.asarray(ts.t)
     w = np.asarray(ts.x[:, ss.GENROU.omega.a])
     tm = np.asarray(ts.y[:, ss.GENROU.tm.a]) * 100.0 / np.asarray(ss.GENROU.Sn.v)   # system -> machine base

@@ -66,10 +66,8 @@ def build(manual_excitation: bool = False, tf_s: float = 1.0, tc_s: float = 1.1,
     return ss
 
 
-def run(t_end_s: float = 5.0, h_s: float = 0.002, manual_excitation: bool = False, tf_s: float = 1.0,
-        tc_s: float = 1.1, exciter: str = "exst1"):
-    """Run ANDES: returns dict with t_s, delta_rad (time x 4), omega_pu, v7_pu, and the power-flow result."""
-    ss = build(manual_excitation, tf_s, tc_s, exciter=exciter)
+def run_tds(ss, t_end_s: float, h_s: float):
+    """Power flow, then ANDES' time-domain simulation at a fixed step h_s to t_end_s; its time series."""
     ss.PFlow.run()
     ss.TDS.config.tf = t_end_s
     ss.TDS.config.tstep = h_s
@@ -77,7 +75,14 @@ def run(t_end_s: float = 5.0, h_s: float = 0.002, manual_excitation: bool = Fals
     ss.TDS.config.fixt = 1
     ss.TDS.config.shrinkt = 0
     ss.TDS.run()
-    ts = ss.dae.ts
+    return ss.dae.ts
+
+
+def run(t_end_s: float = 5.0, h_s: float = 0.002, manual_excitation: bool = False, tf_s: float = 1.0,
+        tc_s: float = 1.1, exciter: str = "exst1"):
+    """Run ANDES: returns dict with t_s, delta_rad (time x 4), omega_pu, v7_pu, and the power-flow result."""
+    ss = build(manual_excitation, tf_s, tc_s, exciter=exciter)
+    ts = run_tds(ss, t_end_s, h_s)
     t = np.asarray(ts.t)
     d = np.asarray(ts.x[:, ss.GENROU.delta.a])
     w = np.asarray(ts.x[:, ss.GENROU.omega.a])
