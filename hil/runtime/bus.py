@@ -118,9 +118,6 @@ def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | Non
     return conf
 
 
-read_users = security.read_users
-
-
 def tls_config(bus_cfg: dict) -> dict:
     """zenoh's transport/link/tls section from [bus] tls_* (empty: no TLS settings)."""
     out = {}
@@ -221,7 +218,7 @@ class Bus:
                     f"{security.ENV_CREDENTIALS}=<file with this node's user:password line> (`hil run` gives its "
                     f"nodes theirs; `hil secrets CONFIG DIR` writes one per node), or {security.ENV_USER} and "
                     f"{security.ENV_PASSWORD}")
-        self.session = open_session(lambda: zenoh_config({**bus_cfg, "_node": node}, mode=mode))
+        self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
         self.rejects = wire.RejectCounter(node)
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}
@@ -520,7 +517,7 @@ def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.E
         conf = zenoh_config(cfg, mode="router", listen=listen)
         if users_file:
             conf.insert_json5("transport/auth/usrpwd", json.dumps(
-                {"user": "router", "password": read_users(users_file).get("router", ""), "dictionary_file": users_file}))
+                {"user": "router", "password": security.read_users(users_file).get("router", ""), "dictionary_file": users_file}))
         if acl_file:
             conf.insert_json5("access_control", open(acl_file).read())
         session = zenoh.open(conf)

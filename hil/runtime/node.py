@@ -832,8 +832,9 @@ def run_node(name: str, cfg: dict) -> int:
                 return
 
     th = threading.Thread(target=_stats_loop, name="stats", daemon=True)
+    recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
+    confirm_s = max((cfg["nodes"][r]["complete_wait_s"] for r in recorders), default=0.0)
     try:
-        recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
         rt.follow_recorders(recorders)
         if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
             missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
@@ -857,8 +858,7 @@ def run_node(name: str, cfg: dict) -> int:
         try:
             rt.bus.tap_flush()   # the last exchange copies, before the final stats count them
             rt.publish_stats(final=True)
-            unconfirmed = rt.wait_recorded(recorders, max(cfg["nodes"][r].get("complete_wait_s", 30.0)
-                                                          for r in recorders) if recorders else 0.0)
+            unconfirmed = rt.wait_recorded(recorders, confirm_s)
             if unconfirmed:
                 log.warning("recorder %s did not confirm this node's final stats; closing anyway",
                             ", ".join(sorted(unconfirmed)))
