@@ -1,4 +1,4 @@
-"""Small turbine plant for controller studies (pure numpy; no wire code).
+"""Small turbine plant for controller studies (numpy; Cp from the leaf module hil.emt.aero; no wire code).
 
 One-mass rotor, aerodynamic power from Cp(lambda, beta) (paper eq. 3, c1..c6 = 0.5176, 116, 0.4, 5, 21, 0.0068),
 first-order pitch servo with position and rate limits, electrical power from the MPPT / rated-power torque law.
@@ -26,18 +26,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-CP_COEFFS = (0.5176, 116.0, 0.4, 5.0, 21.0, 0.0068)
+from hil.emt.aero import CP_COEFFS, cp_ufunc  # the one Cp formula (leaf module: math + numba)
 
 
 def cp(lam, beta_deg, coeffs=CP_COEFFS):
-    """Power coefficient Cp(lambda, beta) of paper eq. (3); beta in degrees; clipped at 0. Works on arrays."""
-    c1, c2, c3, c4, c5, c6 = coeffs
-    lam = np.asarray(lam, dtype=float)
-    beta = np.asarray(beta_deg, dtype=float)
-    inv_li = 1.0 / (lam + 0.08 * beta) - 0.035 / (beta ** 3 + 1.0)
-    val = c1 * (c2 * inv_li - c3 * beta - c4) * np.exp(-c5 * inv_li) + c6 * lam
-    out = np.maximum(val, 0.0)
-    return float(out) if out.ndim == 0 else out
+    """Power coefficient Cp(lambda, beta) of paper eq. (3); beta in degrees; clipped at 0. Works on arrays.
+    The formula is `hil.emt.aero.cp_coefficient` (the EMT kernel's), so lambda is clipped at 1e-3 as there."""
+    out = cp_ufunc(lam, beta_deg, *coeffs)
+    return float(out) if np.ndim(out) == 0 else out
 
 
 @dataclass

@@ -2,7 +2,8 @@
 
 Per step: sources at t_{k+1}; right-hand side from branch-group histories, injections, FDNE histories;
 x = Minv @ rhs (Minv: inverse of the MNA matrix, computed once per topology by the caller); group
-updates; FDNE recursion; one-cycle DFT phasors; DFIG models (they predict their EMFs for the next step).
+updates; FDNE recursion; one-cycle DFT phasors; DFIG models (they predict their EMFs for the next step:
+`_turbine_step`, a sequence of one small function per subsystem, see docs/emt.md "Kernel structure").
 A step flagged for critical damping adjustment is done as two backward-Euler half steps (same matrix).
 """
 from __future__ import annotations
@@ -11,6 +12,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from .aero import cp_coefficient  # noqa: F401  (the one Cp formula; also K.cp_coefficient for hil.emt.dfig)
 
 SQ2 = math.sqrt(2.0)
 SQ3 = math.sqrt(3.0)
@@ -34,16 +37,6 @@ N_TI = 4
 # ---- per-exchange accumulators (tb_acc) -----------------------------------------------------------
 A_P, A_Q, A_N, A_PSTAT = range(4)
 N_TA = 4
-
-
-@njit(cache=True)
-def cp_coefficient(lam, beta_deg, c1, c2, c3, c4, c5, c6):
-    """Power coefficient Cp(lambda, beta), paper eq. 3 (clipped at 0)."""
-    if lam < 1e-3:
-        lam = 1e-3
-    inv_li = 1.0 / (lam + 0.08 * beta_deg) - 0.035 / (beta_deg ** 3 + 1.0)
-    cp = c1 * (c2 * inv_li - c3 * beta_deg - c4) * math.exp(-c5 * inv_li) + c6 * lam
-    return cp if cp > 0.0 else 0.0
 
 
 @njit(cache=True)
@@ -73,15 +66,25 @@ def dft_push(dft_buf, dft_sum, z, pos, xa, xb, xc, cw, sw, nwin, frac):
     return integ / (nwin + frac)
 
 
-@njit(cache=True)
-def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0, c1, s1, w0, dt, v_pcc,
-                  e_m, e_g):
-    """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
-    the GSC (A); c0, s0 = cos/sin(w0 t), c1, s1 = cos/sin(w0 (t + dt)). Writes the machine EMF (e_m, V) and
-    GSC EMF (e_g, V) for t + dt."""
-    wb = tp[P_WB]
+# ---- DFIG step, one small function per subsystem ---------------------------------------------------------------
+# Per unit on the machine base (voltages, currents, fluxes, powers, torques; speeds in pu of w0), time in s, angles
+# in rad, pitch in deg, wind in m/s. tp: parameters (P_*), ts: states (S_*), tin: inputs (I_*). Complex quantities
+# are (re, im) pairs: "nominal frame" = demodulated by e^{-j w0 t}; "PLL frame" = nominal frame rotated by -thp
+# (thp = theta_pll - w0 t, ts[S_THPLL], its cos/sin kept in ts[S_CTHP], ts[S_STHP]); "SFO frame" = stator-flux
+# frame = PLL frame rotated by +90 deg. Each function reads and writes its own states in the order of the original
+# single function, so the step is bit-identical to it. INLINE: numba IR inlining of these helpers into
+# _turbine_step (see docs/emt.md "Kernel structure" for the measured effect).
+INLINE = "never"
+
+
+@njit(cache=True, inline=INLINE)
+def _measure(tp, ts, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0):
+    """Terminal measurements in pu, nominal frame. va..vc: terminal phase voltages (V); isa..isc: stator current
+    into the machine (A); jga..jgc: current into the GSC (A); c0, s0 = cos/sin(w0 t). The positive-sequence space
+    vectors are demodulated by e^{-j w0 t} and divided by the peak bases; the rotor current follows from the rotor
+    flux state, i_r = (psi_r - Lm i_s)/Lr. Why: every control below acts on these slowly varying phasors.
+    Writes ts[S_VS] = |v_s|; returns (vsr, vsi, isr, isi, jgr, jgi, irr, iri, vmag)."""
     vbpk, ibpk = tp[P_VBPK], tp[P_IBPK]
-    # --- measurements in the nominal frame (pu)
     ar, ai = _space_vector(va, vb, vc)
     vsr = (ar * c0 + ai * s0) / vbpk
     vsi = (ai * c0 - ar * s0) / vbpk
@@ -91,15 +94,21 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     ar, ai = _space_vector(jga, jgb, jgc)
     jgr = (ar * c0 + ai * s0) / ibpk
     jgi = (ai * c0 - ar * s0) / ibpk
-    lm, lr, ls, rr = tp[P_LM], tp[P_LR], tp[P_LS], tp[P_RR]
-    psr, psi_ = ts[S_PSIRD], ts[S_PSIRQ]
-    irr = (psr - lm * isr) / lr
-    iri = (psi_ - lm * isi) / lr
+    lm, lr = tp[P_LM], tp[P_LR]
+    irr = (ts[S_PSIRD] - lm * isr) / lr
+    iri = (ts[S_PSIRQ] - lm * isi) / lr
     vmag = math.sqrt(vsr * vsr + vsi * vsi)
     ts[S_VS] = vmag
-    # --- PLL (SRF, normalised error), angle relative to the nominal frame
-    thp = ts[S_THPLL]   # theta_pll - th0
-    cp_, sp_ = ts[S_CTHP], ts[S_STHP]   # cos/sin of thp, kept with the state
+    return vsr, vsi, isr, isi, jgr, jgi, irr, iri, vmag
+
+
+@njit(cache=True, inline=INLINE)
+def _pll(tp, ts, vsr, vsi, vmag, dt):
+    """SRF-PLL, normalised error: v_s (vsr, vsi: pu, nominal frame, |v_s| = vmag) in the PLL frame, the PI on
+    v_q/|v| sets the PLL frequency ts[S_WPLL] (pu, limited to 0.8..1.2), frozen below 0.1 pu (no angle in a
+    bolted fault). dt: s. The angle itself advances at the end of the step (_pll_angle_step). Returns (vpd, vpq, wp):
+    v_s in the PLL frame (pu) and the frequency (pu)."""
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]
     vpd = vsr * cp_ + vsi * sp_
     vpq = vsi * cp_ - vsr * sp_
     if vmag > 0.1:
@@ -111,21 +120,25 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
         elif wp < 0.8:
             wp = 0.8
         ts[S_WPLL] = wp
-    wp = ts[S_WPLL]
-    # --- quantities in the stator-flux frame: theta_sfo = theta_pll - pi/2 (i.e. multiply PLL-frame by +j)
-    # x_sfo = x_pll * exp(j pi/2) = j x_pll
-    irpr = irr * cp_ + iri * sp_
-    irpi = iri * cp_ - irr * sp_
-    ir_sd, ir_sq = -irpi, irpr           # j * (irpr + j irpi)
-    ispr = isr * cp_ + isi * sp_
-    ispi = isi * cp_ - isr * sp_
-    # --- flux magnitude estimate (filtered |v|/w)
+    return vpd, vpq, ts[S_WPLL]
+
+
+@njit(cache=True, inline=INLINE)
+def _stator_flux_estimate(ts, vmag, wp, dt):
+    """Stator flux magnitude |psi_s| ~ |v_s|/w (pu) filtered over 20 ms, floored at 0.05 pu for the divisions.
+    vmag: |v_s| (pu), wp: PLL frequency (pu), dt: s. Why: the SFO rotor-current references scale with it."""
     ts[S_PSIS] += dt / 0.02 * (vmag / wp - ts[S_PSIS])
     psis = ts[S_PSIS]
     if psis < 0.05:
         psis = 0.05
-    wr = ts[S_WR]
-    # --- power and reactive power at the terminal (pu, generator convention)
+    return psis
+
+
+@njit(cache=True, inline=INLINE)
+def _terminal_power(ts, tacc, vsr, vsi, isr, isi, jgr, jgi):
+    """P and Q at the terminal (pu, generator convention: stator + GSC current out of the turbine) from v_s, i_s,
+    j_g (pu, nominal frame); stored in ts and summed in the per-exchange accumulators (with the stator P) for the
+    exchange averages. Returns Q (the RSC's Q loop input)."""
     pe = -(vsr * (isr + jgr) + vsi * (isi + jgi))
     qe = -(vsi * (isr + jgr) - vsr * (isi + jgi))
     ts[S_PE] = pe
@@ -134,7 +147,14 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     tacc[A_Q] += qe
     tacc[A_PSTAT] += -(vsr * isr + vsi * isi)
     tacc[A_N] += 1.0
-    # --- crowbar logic
+    return qe
+
+
+@njit(cache=True, inline=INLINE)
+def _crowbar(tp, ts, irr, iri, vmag, dt):
+    """Fault ride-through crowbar: fires when |i_r| (irr, iri: pu) > P_CBION (2 pu) or Vdc > 1.25 pu (counted in
+    ts[S_CBN]), releases after >= P_CBTMIN (s) once |v_s| (vmag, pu) > P_CBVREL. dt: s. Why: protects the RSC
+    from the rotor overcurrent a deep voltage dip induces."""
     irmag = math.sqrt(irr * irr + iri * iri)
     if ts[S_CB] < 0.5:
         if irmag > tp[P_CBION] or ts[S_VDC] > 1.25:
@@ -145,8 +165,15 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
         ts[S_CBT] += dt
         if ts[S_CBT] > tp[P_CBTMIN] and vmag > tp[P_CBVREL]:
             ts[S_CB] = 0.0
-    # --- RSC control (stator-flux oriented)
-    vdc = ts[S_VDC]
+
+
+@njit(cache=True, inline=INLINE)
+def _rsc_torque_reference(tp, ts, vsr, vsi, isr, isi, vmag, psis, wr, dt):
+    """RSC q-axis (torque) rotor-current reference (pu, SFO frame). MPPT tracking P_ref = k_opt w_r^3 limited to
+    0..P_PMAX (pu; stored in ts[S_PREF]), T_ref = P_ref/max(w_r, 0.3), i_rq* = T_ref Ls/(Lm |psi_s|) plus a slow
+    integral ts[S_XT] (+-0.2 pu, held in crowbar and below 0.5 pu) on T_ref - T_est, T_est from v_s, i_s (pu,
+    nominal frame) with psi_s ~ (v_s - Rs i_s)/j: it trims the flux estimate's approximations. psis: |psi_s| (pu),
+    wr: generator speed (pu), vmag: |v_s| (pu), dt: s."""
     pref = tp[P_KOPT] * wr * wr * wr
     if pref > tp[P_PMAX]:
         pref = tp[P_PMAX]
@@ -155,8 +182,6 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     ts[S_PREF] = pref
     wrc = wr if wr > 0.3 else 0.3
     te_ref = pref / wrc
-    # torque estimate from measured stator quantities: psi_s ~ (v_s - Rs i_s)/j (nominal frame, steady state);
-    # a slow integral trims the flux-magnitude / orientation approximations of the feed-forward
     pser = vsi - tp[P_RS] * isi
     psei = -(vsr - tp[P_RS] * isr)
     te_est = -(pser * isi - psei * isr)
@@ -166,8 +191,15 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
             ts[S_XT] = 0.2
         elif ts[S_XT] < -0.2:
             ts[S_XT] = -0.2
-    irq_ref = te_ref * ls / (lm * psis) + ts[S_XT]
-    # reactive power reference (pu, delivered), Q or V mode
+    return te_ref * tp[P_LS] / (tp[P_LM] * psis) + ts[S_XT]
+
+
+@njit(cache=True, inline=INLINE)
+def _rsc_reactive_reference(tp, ts, tin, vmag, qe, psis, v_pcc, dt):
+    """RSC d-axis (magnetising + reactive) rotor-current reference (pu, SFO frame). Q reference (pu delivered,
+    ts[S_QREF]): tin[I_QREF] in Q mode, or a PI on tin[I_VREF] - v_pcc (pu) in V mode (integral +-0.5). i_rd* =
+    |psi_s|/Lm + Ls Q_ref/(Lm |v_s|) (feed-forward) + integral ts[S_XQ] on Q_ref - Q (+-0.5 pu, held in crowbar and
+    below 0.5 pu; added before its update). vmag: |v_s| (pu), qe: measured Q (pu), psis: |psi_s| (pu), dt: s."""
     if tp[P_QMODE] > 0.5:
         ev = tin[I_VREF] - v_pcc
         ts[S_XV] += tp[P_KIV] * ev * dt
@@ -179,6 +211,7 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     else:
         qref = tin[I_QREF]
     ts[S_QREF] = qref
+    lm, ls = tp[P_LM], tp[P_LS]
     vmc = vmag if vmag > 0.2 else 0.2
     ird_ref = psis / lm + ls * qref / (lm * vmc) + ts[S_XQ]
     if ts[S_CB] < 0.5 and vmag > 0.5:
@@ -187,21 +220,40 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
             ts[S_XQ] = 0.5
         elif ts[S_XQ] < -0.5:
             ts[S_XQ] = -0.5
+    return ird_ref
+
+
+@njit(cache=True, inline=INLINE)
+def _rotor_current_limit(tp, ird_ref, irq_ref):
+    """|i_r*| <= P_IRMAX (pu) with d priority (magnetising + Q first, the torque current gets what is left).
+    ird_ref, irq_ref: SFO-frame references (pu). Returns the limited pair."""
     mag = math.sqrt(ird_ref * ird_ref + irq_ref * irq_ref)
     if mag > tp[P_IRMAX]:
-        # keep d (magnetising + Q) priority up to the limit, then q
         if abs(ird_ref) >= tp[P_IRMAX]:
             ird_ref = math.copysign(tp[P_IRMAX], ird_ref)
             irq_ref = 0.0
         else:
             irq_ref = math.copysign(math.sqrt(tp[P_IRMAX] ** 2 - ird_ref ** 2), irq_ref)
+    return ird_ref, irq_ref
+
+
+@njit(cache=True, inline=INLINE)
+def _rsc_current_control(tp, ts, ird_ref, irq_ref, irr, iri, wp, wr, psis, vdc, dt):
+    """Rotor voltage (pu, nominal frame; ts[S_VRD], ts[S_VRQ]) from the rotor-current PI in the SFO frame with
+    slip feed-forward (slip w = wp - wr, pu), limited to P_VRMAX * vdc (pu) with anti-windup; in crowbar the rotor
+    is shorted through P_CBR and the integrators track the applied voltage (bumpless re-entry). ird_ref, irq_ref:
+    references (pu, SFO); irr, iri: rotor current (pu, nominal); psis: |psi_s| (pu); dt: s.
+    Returns (vrr, vri, p_rotor): the voltage and the power into the rotor (pu, drawn from the DC link)."""
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]
+    lm, ls, siglr = tp[P_LM], tp[P_LS], tp[P_SIGLR]
+    # SFO = PLL frame x exp(j pi/2)
+    irpr = irr * cp_ + iri * sp_
+    irpi = iri * cp_ - irr * sp_
+    ir_sd, ir_sq = -irpi, irpr
     wslip = wp - wr
-    siglr = tp[P_SIGLR]
     if ts[S_CB] > 0.5:
-        # crowbar: rotor shorted through R_cb (nominal frame)
         vrr = -tp[P_CBR] * irr
         vri = -tp[P_CBR] * iri
-        # bumpless re-entry: integrators track the applied voltage minus feed-forward
         vsd_ = -(vri * cp_ - vrr * sp_)
         vsq_ = vrr * cp_ + vri * sp_
         ffd = -wslip * siglr * ir_sq
@@ -233,8 +285,19 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
         vri = vpi * cp_ + vpr * sp_
     ts[S_VRD] = vrr
     ts[S_VRQ] = vri
-    p_rotor = vrr * irr + vri * iri          # power into the rotor (drawn from the DC link)
-    # --- GSC: DC voltage and reactive current control (PLL frame), current into converter jg = -i_g
+    return vrr, vri, vrr * irr + vri * iri
+
+
+@njit(cache=True, inline=INLINE)
+def _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt):
+    """GSC (average model, PLL frame): d current from the DC-voltage PI (integral ts[S_XDC]) plus the rotor-power
+    feed-forward p_rotor/v_d; q current from the set point P_IGQREF plus FRT support P_FRTK (0.9 - |v_s|) below
+    0.9 pu, with q priority within |i_g| <= P_IGMAX; current PI with decoupling gives the converter EMF, limited to
+    P_EGMAX * vdc (integrators ts[S_XGD], ts[S_XGQ] held when limited). jgr, jgi: current into the GSC (pu,
+    nominal); vpd, vpq: v_s in the PLL frame (pu); vmag: |v_s| (pu); wp: PLL frequency (pu); vdc: DC voltage (pu);
+    p_rotor: power into the rotor (pu); dt: s. Returns (egd, egq, p_gsc): EMF (pu, PLL frame) and the AC power into
+    the GSC at that EMF (pu)."""
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]
     jgpr = jgr * cp_ + jgi * sp_
     jgpi = jgi * cp_ - jgr * sp_
     edc = vdc - tp[P_VDCREF]
@@ -278,9 +341,14 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     else:
         ts[S_XGD] = xgd
         ts[S_XGQ] = xgq
-    # power into the GSC from the AC side at the converter EMF (pu)
-    p_gsc = egd * jgpr + egq * jgpi
-    # --- DC link with chopper
+    return egd, egq, egd * jgpr + egq * jgpi
+
+
+@njit(cache=True, inline=INLINE)
+def _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt):
+    """DC link tau Vdc dVdc/dt = P_rotor->dc - P_gsc - P_chopper (explicit Euler, Vdc >= 0.05 pu) with the
+    chopper (hysteresis P_CHVON / -0.05 pu, P = P_CHK Vdc^2). vdc: DC voltage (pu); p_rotor: power into the
+    rotor, p_gsc: AC power into the GSC (pu); dt: s. Why: the crowbar and the DC-voltage PI act on this state."""
     if ts[S_CH] < 0.5:
         if vdc > tp[P_CHVON]:
             ts[S_CH] = 1.0
@@ -294,7 +362,12 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     if vdc_new < 0.05:
         vdc_new = 0.05
     ts[S_VDC] = vdc_new
-    # --- mechanics: aero, pitch servo, two-mass drive train
+
+
+@njit(cache=True, inline=INLINE)
+def _pitch_servo(tp, ts, tin, dt):
+    """Pitch servo: first order (P_TAUP, s) toward tin[I_PITCH] (deg) with +-P_RATEP (deg/s) rate and
+    P_BMIN..P_BMAX (deg) angle limits, explicit Euler over dt (s). Returns the applied pitch ts[S_BETA] (deg)."""
     beta = ts[S_BETA]
     rate = (tin[I_PITCH] - beta) / tp[P_TAUP]
     if rate > tp[P_RATEP]:
@@ -307,8 +380,14 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     elif beta < tp[P_BMIN]:
         beta = tp[P_BMIN]
     ts[S_BETA] = beta
-    wind = tin[I_WIND]
-    wt = ts[S_WT]
+    return beta
+
+
+@njit(cache=True, inline=INLINE)
+def _aero_torque(tp, wind, wt, beta):
+    """Aerodynamic torque (pu of the machine base) at wind (m/s), turbine speed wt (pu, generator side) and pitch
+    beta (deg): lambda = lambda_opt (wt/wt_rated)(v_rated/v), P_m = P_rated (Cp/Cp_max)(v/v_rated)^3 with Cp of
+    hil.emt.aero (paper eq. 3); no power below 0.1 m/s; T_m = P_m / max(wt, 0.05)."""
     if wind > 0.1:
         lam = tp[P_LOPT] * (wt / tp[P_WTRATED]) * (tp[P_VRATED] / wind)
         cp = cp_coefficient(lam, beta, tp[P_C1], tp[P_C2], tp[P_C3], tp[P_C4], tp[P_C5], tp[P_C6])
@@ -316,8 +395,16 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     else:
         pm = 0.0
     wtc = wt if wt > 0.05 else 0.05
-    tm = pm / wtc
-    te = -lm * (irr * isi - iri * isr)   # generator torque = -Im(conj(psi_s) i_s) = -Lm Im(conj(ir) is)
+    return pm / wtc
+
+
+@njit(cache=True, inline=INLINE)
+def _drive_train(tp, ts, tm, irr, iri, isr, isi, wt, wr, dt):
+    """Two-mass drive train: generator torque T_e = -Lm Im(conj(i_r) i_s) (irr, iri, isr, isi: pu, nominal frame),
+    shaft torque K theta + D (wt - wr) (theta ts[S_TW], el. rad), explicit Euler of 2H dw/dt for the turbine
+    (tm: aero torque, pu) and the generator (speeds wt, wr: pu), held while speed-locked (ts[S_LOCK], warm-up).
+    dt: s. Stores T_e, T_m, T_shaft in ts."""
+    te = -tp[P_LM] * (irr * isi - iri * isr)   # generator torque = -Im(conj(psi_s) i_s) = -Lm Im(conj(ir) is)
     ts[S_TE] = te
     ts[S_TM] = tm
     tsh = tp[P_KSH] * ts[S_TW] + tp[P_DSH] * (wt - wr)
@@ -325,11 +412,19 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     if ts[S_LOCK] < 0.5:
         wt_new = wt + dt * (tm - tsh) / (2.0 * tp[P_HT])
         wr_new = wr + dt * (tsh - te) / (2.0 * tp[P_HG])
-        ts[S_TW] += dt * wb * (wt_new - wr_new)
+        ts[S_TW] += dt * tp[P_WB] * (wt_new - wr_new)
         ts[S_WT] = wt_new
         ts[S_WR] = wr_new
-    # --- rotor flux (nominal frame, w_frame = 1 pu): exponential integrator, exact for forcing held over the
-    # step: psi+ = e^{-jx} psi + wb f (1 - e^{-jx}) / (j sigma), x = sigma dt, sigma = (1 - w_r) wb
+
+
+@njit(cache=True, inline=INLINE)
+def _rotor_flux_step(tp, ts, vrr, vri, irr, iri, wr, dt):
+    """Rotor flux psi_r (pu, nominal frame, w_frame = 1 pu) over one step by the exponential integrator, exact
+    for the forcing f = v_r - Rr i_r held over the step: psi+ = e^{-jx} psi + wb f (1 - e^{-jx})/(j sigma),
+    x = sigma dt, sigma = (1 - w_r) wb. vrr, vri: rotor voltage, irr, iri: rotor current (pu); wr: speed at the
+    start of the step (pu); dt: s. Why: the steady state is exact at any slip. Writes and returns (psi_rd, psi_rq)."""
+    wb, rr = tp[P_WB], tp[P_RR]
+    psr, psi_ = ts[S_PSIRD], ts[S_PSIRQ]
     xx = (1.0 - wr) * wb * dt
     cx, sx = math.cos(xx), math.sin(xx)
     ca, sa = cx, -sx
@@ -345,18 +440,37 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     npsi = psr * sa + psi_ * ca + fr * phi + fi * phr
     ts[S_PSIRD] = npsr
     ts[S_PSIRQ] = npsi
-    # --- machine EMF e''' = (Lm/Lr)(vr - (Rr/Lr) psi_r + j wr psi_r), predicted for t + dt
+    return npsr, npsi
+
+
+@njit(cache=True, inline=INLINE)
+def _three_phase(er, ei, out):
+    """Phase values (a, b, c) of the space vector er + j ei: a = er, b/c = Re((er + j ei) a^-+1)."""
+    out[0] = er
+    out[1] = -0.5 * er + A_IM * ei
+    out[2] = -0.5 * er - A_IM * ei
+
+
+@njit(cache=True, inline=INLINE)
+def _machine_emf(tp, ts, vrr, vri, npsr, npsi, c1, s1, e_m):
+    """Machine EMF e'' = (Lm/Lr)(v_r - (Rr/Lr) psi_r + j w_r psi_r) (pu, nominal frame; vrr, vri: rotor voltage,
+    npsr, npsi: the new rotor flux, w_r = the new ts[S_WR]), predicted for t + dt: rotated by w0 (t + dt)
+    (c1, s1 = its cos/sin), written as phase voltages (V) into e_m. Why: the network sees the machine as
+    R''-L'' behind this EMF, so the stator current is solved implicitly."""
+    lm, lr, rr = tp[P_LM], tp[P_LR], tp[P_RR]
     wr = ts[S_WR]
     k = lm / lr
     emr = k * (vrr - rr / lr * npsr - wr * npsi)
     emi = k * (vri - rr / lr * npsi + wr * npsr)
-    er = (emr * c1 - emi * s1) * vbpk
-    ei = (emi * c1 + emr * s1) * vbpk
-    e_m[0] = er
-    e_m[1] = -0.5 * er + A_IM * ei
-    e_m[2] = -0.5 * er - A_IM * ei
-    # GSC EMF: PLL frame -> stationary at theta_pll(t+dt)
-    ts[S_THPLL] = thp + (wp - 1.0) * wb * dt
+    vbpk = tp[P_VBPK]
+    _three_phase((emr * c1 - emi * s1) * vbpk, (emi * c1 + emr * s1) * vbpk, e_m)
+
+
+@njit(cache=True, inline=INLINE)
+def _pll_angle_step(tp, ts, wp, dt):
+    """Advance the PLL angle thp = theta_pll - w0 t (rad, ts[S_THPLL], wrapped to +-pi) by (wp - 1) wb dt
+    (wp: PLL frequency, pu; dt: s) and keep its cos/sin in ts. Returns (cos, sin) of the new angle."""
+    ts[S_THPLL] = ts[S_THPLL] + (wp - 1.0) * tp[P_WB] * dt
     if ts[S_THPLL] > math.pi:
         ts[S_THPLL] -= 2.0 * math.pi
     elif ts[S_THPLL] < -math.pi:
@@ -364,14 +478,48 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     cn, sn = math.cos(ts[S_THPLL]), math.sin(ts[S_THPLL])
     ts[S_CTHP] = cn
     ts[S_STHP] = sn
-    cg, sg = c1 * cn - s1 * sn, s1 * cn + c1 * sn      # angle w0 (t + dt) + thp
-    gr = (egd * cg - egq * sg) * vbpk
-    gi = (egq * cg + egd * sg) * vbpk
-    e_g[0] = gr
-    e_g[1] = -0.5 * gr + A_IM * gi
-    e_g[2] = -0.5 * gr - A_IM * gi
+    return cn, sn
+
+
+@njit(cache=True, inline=INLINE)
+def _gsc_emf(tp, ts, egd, egq, cn, sn, c1, s1, e_g):
+    """GSC EMF (egd, egq: pu, PLL frame) to phase voltages (V) at the PLL angle of t + dt, w0 (t + dt) + thp
+    (c1, s1 = cos/sin w0 (t + dt); cn, sn = cos/sin thp), into e_g; the dq EMF is kept in ts."""
+    cg, sg = c1 * cn - s1 * sn, s1 * cn + c1 * sn
+    vbpk = tp[P_VBPK]
+    _three_phase((egd * cg - egq * sg) * vbpk, (egq * cg + egd * sg) * vbpk, e_g)
     ts[S_EGD] = egd
     ts[S_EGQ] = egq
+
+
+@njit(cache=True)
+def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0, c1, s1, w0, dt, v_pcc,
+                  e_m, e_g):
+    """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
+    the GSC (A); c0, s0 = cos/sin(w0 t), c1, s1 = cos/sin(w0 (t + dt)); v_pcc: |V_pcc| (pu, DFT). Writes the
+    machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt. The subsystems in the order they act (docs/emt.md)."""
+    vsr, vsi, isr, isi, jgr, jgi, irr, iri, vmag = _measure(tp, ts, va, vb, vc, isa, isb, isc, jga, jgb, jgc,
+                                                            c0, s0)
+    vpd, vpq, wp = _pll(tp, ts, vsr, vsi, vmag, dt)
+    psis = _stator_flux_estimate(ts, vmag, wp, dt)
+    wr = ts[S_WR]
+    qe = _terminal_power(ts, tacc, vsr, vsi, isr, isi, jgr, jgi)
+    _crowbar(tp, ts, irr, iri, vmag, dt)
+    vdc = ts[S_VDC]
+    irq_ref = _rsc_torque_reference(tp, ts, vsr, vsi, isr, isi, vmag, psis, wr, dt)
+    ird_ref = _rsc_reactive_reference(tp, ts, tin, vmag, qe, psis, v_pcc, dt)
+    ird_ref, irq_ref = _rotor_current_limit(tp, ird_ref, irq_ref)
+    vrr, vri, p_rotor = _rsc_current_control(tp, ts, ird_ref, irq_ref, irr, iri, wp, wr, psis, vdc, dt)
+    egd, egq, p_gsc = _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt)
+    _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt)
+    beta = _pitch_servo(tp, ts, tin, dt)
+    wt = ts[S_WT]
+    tm = _aero_torque(tp, tin[I_WIND], wt, beta)
+    _drive_train(tp, ts, tm, irr, iri, isr, isi, wt, wr, dt)
+    npsr, npsi = _rotor_flux_step(tp, ts, vrr, vri, irr, iri, wr, dt)
+    _machine_emf(tp, ts, vrr, vri, npsr, npsi, c1, s1, e_m)
+    cn, sn = _pll_angle_step(tp, ts, wp, dt)
+    _gsc_emf(tp, ts, egd, egq, cn, sn, c1, s1, e_g)
     return 0.0
 
 
