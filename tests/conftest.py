@@ -15,11 +15,11 @@ def require_oracle(module: str):
     try:
         return importlib.import_module(module)
     except ImportError as e:
-        msg = (f"test oracle {module!r} cannot be imported ({e}); fix: python -m pip install -e '.[test]' "
-               f"(or set {ALLOW_MISSING_ORACLES}=1 to skip the tests that need it)")
-        if os.environ.get(ALLOW_MISSING_ORACLES) == "1":
-            pytest.skip(f"{msg} [skipped: {ALLOW_MISSING_ORACLES}=1]")
-        pytest.fail(msg, pytrace=False)
+        err = e
+    msg = f"test oracle {module!r} cannot be imported ({err}); fix: python -m pip install -e '.[test]'"
+    if os.environ.get(ALLOW_MISSING_ORACLES) == "1":
+        pytest.skip(f"{msg} (skipped: {ALLOW_MISSING_ORACLES}=1)")
+    pytest.fail(f"{msg} (or set {ALLOW_MISSING_ORACLES}=1 to skip the tests that need it)", pytrace=False)
 
 
 @pytest.fixture

@@ -13,14 +13,15 @@ import pytest
 from hil.grid import kernels as K
 from hil.grid.case import load_case
 from hil.grid.tsa import TransientSimulator
+from tests.conftest import require_oracle
 
-pytest.importorskip("andes")
-from . import andes_kundur  # noqa: E402
+from . import andes_kundur
 
 EVENTS = [{"t_s": 1.0, "type": "fault", "bus": 8, "x_pu": 1e-4}, {"t_s": 1.1, "type": "clear_fault", "bus": 8}]
 
 
 def _compare(manual: bool, exciter: str = "exst1"):
+    require_oracle("andes")     # the oracle: missing, the test fails (tests/conftest.py)
     ref = andes_kundur.run(t_end_s=3.0, h_s=0.002, manual_excitation=manual, exciter=exciter)
     case = load_case("kundur", wind=False)
     for g in case.generators:

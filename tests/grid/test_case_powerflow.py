@@ -6,6 +6,7 @@ import pytest
 
 from hil.grid.case import CaseError, load_case
 from hil.grid.powerflow import build_ybus, solve_powerflow
+from tests.conftest import require_oracle
 
 TEXTBOOK = {"G1": (700.0, 185.0, 1.03, 20.2), "G2": (700.0, 235.0, 1.01, 10.5),
             "G3": (719.0, 176.0, 1.03, -6.8), "G4": (700.0, 202.0, 1.01, -17.0)}
@@ -34,7 +35,8 @@ def test_bad_case_file_names_key(tmp_path):
     with pytest.raises(CaseError, match="type 'swing' not one of"):
         load_case(str(p))
     p.write_text(json.dumps({"base_mva": 100, "buses": [{"id": 1, "type": "slack", "vm": 1.0}]}))
-    with pytest.raises(CaseError, match=r"buses\[0\]: unknown key\(s\) \['vm'\]"):
+    with pytest.raises(CaseError, match=r"bad.json: buses\[0\]\.vm = 1.0 is an unknown key \(allowed: keys .*vm_pu.*\); "
+                                         r"fix: remove buses\[0\]\.vm"):
         load_case(str(p))
     with pytest.raises(CaseError, match="not a built-in name"):
         load_case("no_such_case")
@@ -96,7 +98,7 @@ def test_case39_matches_matpower_solution():
 def test_case39_matches_pandapower():
     """pandapower.networks.case39() (the MATPOWER case) solved by pandapower's Newton-Raphson as oracle:
     every bus within 1e-4 pu and 0.01 deg."""
-    pp = pytest.importorskip("pandapower")
+    pp = require_oracle("pandapower")
     import pandapower.networks as pn
     net = pn.case39()
     pp.runpp(net, tolerance_mva=1e-9)
@@ -153,7 +155,7 @@ def _pandapower_kundur(wind: bool):
 def test_kundur_powerflow_matches_pandapower(wind):
     """Kundur (with and without the wind farm) against pandapower built from physical units: every bus within
     1e-6 pu and 1e-4 deg, slack P within 0.01 MW (checks the per-km and transformer-base conversions)."""
-    pytest.importorskip("pandapower")
+    require_oracle("pandapower")
     net = _pandapower_kundur(wind)
     pf = solve_powerflow(load_case("kundur", wind=wind))
     assert np.max(np.abs(pf.vm_pu - net.res_bus.vm_pu.values)) < 1e-6

@@ -12,6 +12,7 @@ from hil.reduce.config import ReduceConfig
 from hil.reduce.equivalent import Equivalent, EquivalentError
 from hil.reduce.partition import ReductionError
 from hil.reduce.tsa_equivalent import TsaEquivalent
+from tests.conftest import require_oracle
 
 from .conftest import CONFIGS, ROOT
 
@@ -123,7 +124,7 @@ def test_cli_reduce_json_and_report(tmp_path):
     rep = os.path.join(d["report_dir"])
     files = set(os.listdir(rep))
     assert {"report.json", "report.md"} <= files
-    pytest.importorskip("matplotlib")
+    require_oracle("matplotlib")
     assert {"fdne_10_y.png", "fdne_10_error.png"} <= files
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from hil.reduce.fdne import fit_errors, min_passivity_eig
+from tests.conftest import require_oracle
 
 
 @pytest.mark.reference
@@ -24,7 +25,7 @@ def test_kundur_fdne_fit_targets(kundur_built):
 
 
 def _vf_model(f, Y):
-    skrf = pytest.importorskip("skrf")
+    skrf = require_oracle("skrf")
     from skrf.vectorFitting import VectorFitting
     nw = skrf.Network(frequency=skrf.Frequency.from_f(f, unit="hz"), y=Y, z0=1.0)
     vf = VectorFitting(nw)

@@ -4,6 +4,7 @@ import pytest
 
 from hil.reduce.fdne import fit_errors, min_passivity_eig, model_poles
 from hil.reduce.tsa_equivalent import TsaEquivalent
+from tests.conftest import require_oracle
 
 from .test_validation import _full_boundary_current
 
@@ -55,7 +56,7 @@ def test_ieee39_fdne_band_target(ieee39_built):
 def test_ieee39_fdne_agrees_with_vector_fitting(ieee39_built):
     """Independent method on the same exact response: scikit-rf's continuous-domain vector fit (62 poles) of the
     two-port over 2 Hz - 3 kHz; the RLS-identified discrete FDNE and it agree within 5 % RMS over 5 Hz - 2 kHz."""
-    skrf = pytest.importorskip("skrf")
+    skrf = require_oracle("skrf")
     import warnings
     from skrf.vectorFitting import VectorFitting
     _, eq, ex = ieee39_built
