@@ -26,6 +26,7 @@ from hil.runtime.config import ConfigError, Spec
 from hil.runtime.messages import phasor_rows as _rows
 from hil.runtime.messages import rows_phasor as _cplx
 from hil.runtime.node import ClockNode, Input, NodeError, Output
+from nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor, fdne_rows
 
 log = logging.getLogger("hil.emt")
 
@@ -247,25 +248,23 @@ class EmtNode(ClockNode):
                 t["pitch_deg"] = trim_pitch_deg(t, self.sa_cfg.get("f0_hz", 60.0))
         self.fdne_on = params["boundary_model"] == "fdne"
         self.period = params["controller_period_steps"]
-        self.pitch_cmd = {t["name"]: float(t.get("pitch_deg", 0.0)) for t in self.sa_cfg["turbines"]}
         self.sa = None
         from hil.control import build_controller
-
-        self.safety = {w: build_controller(params["safety_controller"], {}) for w in self.wtgs}
-        self.safety_on: dict[str, bool] = {w: False for w in self.wtgs}
-        self.last_cmd_k: dict[str, int] = {w: -1 for w in self.wtgs}
-        self.last_cmd_t: dict[str, float] = {w: 0.0 for w in self.wtgs}
-        self._rt = None
-        self.last_norton_k, self.last_norton_t, self.tsa_fallback = -1, 0.0, False
         from hil.emt.dfig import DEFAULTS as DFIG_DEFAULTS
 
-        self.pitch_limits = {t["name"]: (float(t.get("dfig", {}).get("pitch_min_deg", DFIG_DEFAULTS.get("pitch_min_deg", 0.0))),
-                                         float(t.get("dfig", {}).get("pitch_max_deg", DFIG_DEFAULTS.get("pitch_max_deg", 45.0))))
-                             for t in self.sa_cfg["turbines"]}
-        self.clamped_commands, self._last_clamp_event_t = 0, -1e9
+        self.pitch = {}      # turbine -> its PitchSupervisor (the controller node's command, or the local one's)
+        for t in self.sa_cfg["turbines"]:
+            dfig = t.get("dfig", {})
+            limits = (float(dfig.get("pitch_min_deg", DFIG_DEFAULTS.get("pitch_min_deg", 0.0))),
+                      float(dfig.get("pitch_max_deg", DFIG_DEFAULTS.get("pitch_max_deg", 45.0))))
+            self.pitch[t["name"]] = PitchSupervisor(
+                t["name"], params["controller"], build_controller(params["safety_controller"], {}),
+                params["safety_controller"], params["safety_timeout_s"], limits, float(t.get("pitch_deg", 0.0)),
+                event=self._event)
+        self._rt = None
+        self.fdne_swap: FdneSwap | None = None       # set at start (boundary_model = "fdne")
+        self.norton: NortonSupply | None = None
         self._vi_v, self._vi_i, self._vi_base = [], [], None   # v/i samples not yet sent to the FDNE node
-        self._y_fdne_rows = None    # Y_fdne(f0) after an FDNE update, sent with the boundary messages
-        self._vb_sent = {}          # k % 16 -> (k, V_b sent at step k), the last 16 steps
 
     # --- bus wiring
     @classmethod
@@ -318,19 +317,16 @@ class EmtNode(ClockNode):
             if not models or not init:
                 raise NodeError(f"no answer from the {'FDNE' if not models else 'TSA'} node's queryable within 30 s; "
                                 "is it running with the same run id?")
-            self._apply_models(cfg, [m.body for m in models])
-            self._fdne_models = self._fdne_structure([m.body for m in models])
+            bodies = [m.body for m in models]
+            self._apply_models(cfg, bodies)
             ports = init[0].body["ports"].split(",")
             i_n = _cplx(init[0].body["i_norton_pu"])
-            self._fdne_admittance_start([m.body for m in models], ports, _cplx(init[0].body["v_pu"]),
-                                        float(cfg.get("f0_hz", 60.0)))
             bus_of = {str(v): b for b, v in self.params["ports"].items()}
             for p, val in zip(ports, i_n):
                 b = next(bb for bb in cfg["boundaries"] if bb["name"] == bus_of[p])
                 b["i_norton_pu"] = [val.real, val.imag]
             self.port_order = [bus_of[p] for p in ports]
-            self.i_norton0 = {bus_of[p]: complex(v) for p, v in zip(ports, i_n)}
-            self.i_norton_fallback = dict(self.i_norton0)     # the fixed equivalent's, for the FDNE in use
+            self.start_policies(bodies, ports, i_n, _cplx(init[0].body["v_pu"]))
         else:
             self.port_order = list(self.bnames)
         self.starting("compiling the EMT kernel and warming up the study area (numba: compiled on a first run, "
@@ -347,22 +343,15 @@ class EmtNode(ClockNode):
         log.info("study area ready: %d turbine(s), boundaries %s (%s)", len(self.wtgs), self.bnames,
                  self.params["boundary_model"])
 
-    def _fdne_rows(self, body) -> dict:
-        """Per-boundary coefficient dicts of hil.emt.StudyArea.set_fdne from one FDNE message (a, b (n+1, N, N)),
-        by hil.reduce's Fdne.emt_port_coeffs with the bus ids renamed to study-area boundary names."""
-        from hil.reduce.equivalent import Fdne
-
+    def start_policies(self, bodies, ports, i_norton0, v_b0) -> None:
+        """The FDNE swap and the Norton supply for the models fetched at start (ports: the TSA's boundary order, its
+        initial Norton currents and boundary voltages in that order)."""
         bus_of = {int(v): b for b, v in self.params["ports"].items()}
-        ports = [int(p) for p in body["ports"].split(",")]
-        fd = Fdne(0.0, ports, body["a"], body["b"])
-        rows = {}
-        for bus in ports:
-            c = fd.emt_port_coeffs(bus)
-            for key in ("b_mutual", "b0_mutual"):
-                if key in c:
-                    c[key] = {bus_of[int(q)]: v for q, v in c[key].items()}
-            rows[bus_of[bus]] = c
-        return rows
+        i0 = {bus_of[int(p)]: complex(v) for p, v in zip(ports, i_norton0)}
+        self.fdne_swap = FdneSwap(bodies, [int(p) for p in ports], v_b0, float(self.sa_cfg.get("f0_hz", 60.0)),
+                                  bus_of, i0, self.params["fdne"], reject=self._reject)
+        self.norton = NortonSupply(self.params["tsa"], [bus_of[int(p)] for p in ports], self.params["tsa_fallback_s"],
+                                   self.fdne_swap, event=self._event, reject=self._reject)
 
     def _reject(self, reason: str, rel: str, detail: str) -> None:
         """Count a message refused here (its content does not fit the model in use) as a rejection of its key."""
@@ -371,78 +360,9 @@ class EmtNode(ClockNode):
         if self._rt is not None:
             self._rt.bus.rejects.reject(WireError(reason, detail), f"hil/{self.ctx.run_id}/{rel}")
 
-    @staticmethod
-    def _fdne_structure(bodies) -> dict:
-        """{index: (ports, a shape, b shape)} of the FDNE models fetched at start: what an update must keep
-        (sections S, order M, ports N)."""
-        return {int(b["index"]): (b["ports"], np.shape(b["a"]), np.shape(b["b"])) for b in bodies}
-
-    def _fdne_update_rows(self, st) -> dict | None:
-        """The set_fdne rows of an FDNE update (fdne_status with updated = true), or None (counted) when it does not
-        fit the model fetched at start: `index` not one of its FDNEs ('out_of_range'), or a / b not of that FDNE's
-        shapes (S, M) / (S, M+1, N, N) ('bad_shape'); nothing is reshaped, resized or half applied."""
-        rel = f"{self.params['fdne']}/status"
-        models = getattr(self, "_fdne_models", {})
-        idx, a, b = st.body["index"], st.body["a"], st.body["b"]     # present when updated (wire: requires)
-        if idx not in models:
-            self._reject("out_of_range", rel, f"FDNE update for index {idx}, the equivalent has {sorted(models)}")
-            return None
-        ports, a_shape, b_shape = models[idx]
-        if np.shape(a) != a_shape or np.shape(b) != b_shape:
-            self._reject("bad_shape", rel, f"FDNE update a {np.shape(a)}, b {np.shape(b)}; the model in use has a "
-                         f"{a_shape}, b {b_shape}")
-            return None
-        try:
-            return self._fdne_rows({"ports": ports, "a": a, "b": b})
-        except (ValueError, ArithmeticError) as e:
-            self._reject("handler", rel, f"FDNE update refused: {type(e).__name__}: {e}")
-            return None
-
-    def _fdne_admittance_start(self, bodies, ports, v_b0, f0_hz):
-        """The FDNEs in use (by index) and their Y_fdne(f0) at start, in the TSA's boundary order `ports`: the TSA
-        computes its own from the same models with the same function (hil.reduce.equivalent.fdne_admittance_f0)."""
-        from hil.reduce.equivalent import Fdne, fdne_admittance_f0
-
-        self._fdne_in_use = {int(b["index"]): Fdne(b["dt_s"], b["ports"].split(","), b["a"], b["b"]) for b in bodies}
-        self._y_ports, self._f0_hz, self._v_b0 = [int(p) for p in ports], f0_hz, v_b0
-        self._y_fdne0 = fdne_admittance_f0(self._fdne_in_use.values(), self._y_ports, f0_hz)
-        self._y_fdne_rows = None     # sent with every boundary message from the first FDNE update on
-        self._y_from = [(0, self._y_fdne0)]    # (first step, Y_fdne(f0)) of every FDNE in use since the start
-
-    def _norton_correction(self, k_reply):
-        """(Y_fdne(f0) the TSA subtracted in its reply to step k_reply - the one in use now) V_b(k_reply), per port
-        (TSA order), or None when they are the same (no update in between: the reply is used as it is). The reply
-        the first step with a new FDNE uses (and one held over an update) was computed for the old FDNE; without
-        this its (Y_new - Y_old) V_b would be counted twice during the exchange latency."""
-        y_then = next(y for k0, y in reversed(self._y_from) if k0 <= k_reply)
-        if y_then is self._y_from[-1][1]:
-            return None
-        kv = self._vb_sent.get(k_reply % 16)
-        if kv is None or kv[0] != k_reply:          # a reply older than 16 steps (realtime): the newest V_b
-            kv = max(self._vb_sent.values(), key=lambda e: e[0])
-        return (y_then - self._y_from[-1][1]) @ kv[1]
-
-    def _fdne_admittance_update(self, k, body):
-        """An FDNE update applied from this step: its Y_fdne(f0) goes to the TSA with this step's boundary message
-        and every later one, so the TSA's I_N = i_b - Y_fdne(f0) V_b subtracts the passive part the EMT now carries
-        (not the initial FDNE's: that would count (Y_new - Y_old) V_b twice). The fixed-equivalent fallback's
-        Norton currents follow the same way: i_b0 - Y_new V_b0 = I_N0 + (Y_old - Y_new) V_b0."""
-        from hil.reduce.equivalent import Fdne, fdne_admittance_f0
-
-        idx = int(body["index"])
-        old = self._fdne_in_use[idx]
-        self._fdne_in_use[idx] = Fdne(old.dt_s, old.ports, body["a"], body["b"])
-        y = fdne_admittance_f0(self._fdne_in_use.values(), self._y_ports, self._f0_hz)
-        self._y_fdne_rows = _rows(y)
-        self._y_from.append((k, y))
-        di = (self._y_fdne0 - y) @ self._v_b0
-        bus_of = {int(v): b for b, v in self.params["ports"].items()}
-        self.i_norton_fallback = {bus_of[p]: self.i_norton0[bus_of[p]] + complex(d)
-                                  for p, d in zip(self._y_ports, di)}
-
     def _apply_models(self, cfg, bodies):
         for body in bodies:
-            for bname, coeffs in self._fdne_rows(body).items():
+            for bname, coeffs in fdne_rows(body, {int(v): b for b, v in self.params["ports"].items()}).items():
                 bd = next(bb for bb in cfg["boundaries"] if bb["name"] == bname)
                 bd["equivalent"] = "fdne"
                 bd["fdne"] = coeffs
@@ -457,18 +377,6 @@ class EmtNode(ClockNode):
             v = src.mean_mps + (v - src.mean_mps) * max(t_s, 0.0) / fade
         return float(v)
 
-    def _clamp_pitch(self, wtg: str, cmd_deg: float, t_s: float) -> float:
-        """A command outside the servo's angle range is clamped and flagged (event, at most one a second)."""
-        lo, hi = self.pitch_limits[wtg]
-        if lo <= cmd_deg <= hi:
-            return cmd_deg
-        self.clamped_commands += 1
-        if t_s - self._last_clamp_event_t >= 1.0:
-            self._last_clamp_event_t = t_s
-            self._event("warning", "command_clamped", f"{wtg}: pitch command {cmd_deg:.2f} deg outside [{lo}, {hi}] "
-                        f"deg, clamped ({self.clamped_commands} so far)")
-        return min(max(cmd_deg, lo), hi)
-
     def _event(self, level, code, text):
         if self._rt is not None:
             self._rt.event(level, code, text)
@@ -478,60 +386,17 @@ class EmtNode(ClockNode):
         p = self.params
         sa_in = {"wind_mps": {w: self.wind_mps(w, t_s) for w in self.wtgs}}
         if self.fdne_on:
-            # an FDNE update first: the Norton currents of this step are then corrected for it (_norton_correction)
-            st = inputs.get(f"{p['fdne']}/status")
-            if st is not None and st.body["updated"] and st.k != getattr(self, "_applied_update_k", None):
-                self._applied_update_k = st.k          # looked at once, applied or refused
-                rows = self._fdne_update_rows(st)
-                for bname, coeffs in (rows or {}).items():
-                    self.sa.set_fdne(bname, coeffs)
-                if rows:
-                    self._fdne_admittance_update(k, st.body)
-            nort = inputs.get(f"{p['tsa']}/norton")
-            if nort is not None and np.shape(nort.body["i_norton_pu"]) != (len(self.port_order), 2):
-                if nort.k != getattr(self, "_bad_norton_k", None):   # counted once, the last good one held
-                    self._bad_norton_k = nort.k
-                    self._reject("bad_shape", f"{p['tsa']}/norton", f"i_norton_pu shape "
-                                 f"{np.shape(nort.body['i_norton_pu'])}, the boundary has {len(self.port_order)} ports")
-                nort = getattr(self, "_good_norton", None)
-            elif nort is not None:
-                self._good_norton = nort
-            fresh = nort is not None and nort.k != self.last_norton_k
-            if fresh:
-                self.last_norton_k, self.last_norton_t = nort.k, t_s
-                if self.tsa_fallback:
-                    self.tsa_fallback = False
-                    self._event("warning", "tsa_back", f"TSA node '{p['tsa']}' answers again at {t_s:.3f} s")
-            elif not self.tsa_fallback and t_s - self.last_norton_t > p["tsa_fallback_s"] and t_s > p["tsa_fallback_s"]:
-                self.tsa_fallback = True   # held long enough: fall back to the fixed (power-flow) equivalent
-                self._event("error", "tsa_fallback", f"no Norton currents from '{p['tsa']}' for "
-                            f"{t_s - self.last_norton_t:.3f} s: fixed equivalent (initial Norton currents)")
-            if self.tsa_fallback:
-                sa_in["i_norton_pu"] = dict(self.i_norton_fallback)
-            elif nort is not None:   # fresh, or held while the TSA is late or lost
-                i_n = _cplx(nort.body["i_norton_pu"])
-                di = self._norton_correction(nort.k) if len(self._y_from) > 1 else None
-                if di is not None:
-                    i_n = i_n + di
-                sa_in["i_norton_pu"] = {b: complex(v) for b, v in zip(self.port_order, i_n)}
+            # an FDNE update first: the Norton currents of this step are then corrected for it (FdneSwap.correction)
+            for bname, coeffs in (self.fdne_swap.take(inputs.get(f"{p['fdne']}/status"), k) or {}).items():
+                self.sa.set_fdne(bname, coeffs)
+            i_n = self.norton.currents(inputs.get(f"{p['tsa']}/norton"), t_s)
+            if i_n is not None:
+                sa_in["i_norton_pu"] = i_n
         if p["controller"]:
-            for w in self.wtgs:
-                m = inputs.get(f"{p['controller']}/pitch/{w}")
-                fresh = m is not None and m.k != self.last_cmd_k[w]
-                if fresh:
-                    self.last_cmd_k[w], self.last_cmd_t[w] = m.k, t_s
-                gone = p["controller"] in self.lost or t_s - self.last_cmd_t[w] > p["safety_timeout_s"]
-                if self.safety_on[w] and fresh and p["controller"] not in self.lost:
-                    self.safety_on[w] = False   # hand back: the servo's rate limit makes the change smooth
-                    self._event("warning", "safety_pitch_off", f"{w}: controller '{p['controller']}' back at {t_s:.3f} s")
-                elif not self.safety_on[w] and gone and t_s > p["safety_timeout_s"]:
-                    self.safety_on[w] = True
-                    self.safety[w].reset()
-                    self._event("error", "safety_pitch_on", f"{w}: no command from '{p['controller']}' for "
-                                f"{t_s - self.last_cmd_t[w]:.3f} s; local {p['safety_controller']} pitch control")
-                if fresh and not self.safety_on[w]:
-                    self.pitch_cmd[w] = self._clamp_pitch(w, m.body["pitch_cmd_deg"], t_s)
-        sa_in["pitch_cmd_deg"] = dict(self.pitch_cmd)
+            lost = p["controller"] in self.lost
+            for w, sup in self.pitch.items():
+                sup.take(inputs.get(f"{p['controller']}/pitch/{w}"), t_s, lost)
+        sa_in["pitch_cmd_deg"] = {w: sup.cmd_deg for w, sup in self.pitch.items()}
         t0 = time.thread_time_ns()
         res = self.sa.advance_exchange(sa_in, turbines=k % self.period == 0)
         self.stats.physics(t0)
@@ -539,9 +404,9 @@ class EmtNode(ClockNode):
         bres = [res["boundaries"][b] for b in self.port_order]
         out["boundary"] = {"v_pu": _rows([b["v_pu"] for b in bres]), "i_pu": _rows([b["i_pu"] for b in bres])}
         if self.fdne_on:
-            self._vb_sent[k % 16] = (k, np.array([complex(b["v_pu"]) for b in bres]))   # for _norton_correction
-            if self._y_fdne_rows is not None:
-                out["boundary"]["y_fdne_pu"] = self._y_fdne_rows
+            self.fdne_swap.remember_vb(k, np.array([complex(b["v_pu"]) for b in bres]))   # for its correction()
+            if self.fdne_swap.y_rows is not None:
+                out["boundary"]["y_fdne_pu"] = self.fdne_swap.y_rows
         if self.fdne_on:
             if self._vi_base is None:
                 kvs = [next(bb["kv"] for bb in self.sa_cfg["boundaries"] if bb["name"] == b) for b in self.port_order]
@@ -571,9 +436,9 @@ class EmtNode(ClockNode):
                     "v_b_ang_rad": math.atan2(vbp.imag, vbp.real), "x_pu": t["x_pu"],
                     "x_base_mva": float(self.sa_cfg.get("s_base_mva", 100.0))}
                 out[f"wind/{w}"] = {"wind_mps": float(t["wind_mps"])}
-                if self.safety_on[w]:  # the local controller sees what the remote one would have seen
-                    meas = dict(out[f"turbine/{w}"], t_s=t_s, v_pcc_mag_pu=out[f"turbine/{w}"]["v_pcc_pu"])
-                    self.pitch_cmd[w] = float(self.safety[w].step(meas, t_now_s=t_s)["pitch_cmd_deg"])
+                if self.pitch[w].safety_on:  # the local controller sees what the remote one would have seen
+                    self.pitch[w].local_step(dict(out[f"turbine/{w}"], t_s=t_s,
+                                                  v_pcc_mag_pu=out[f"turbine/{w}"]["v_pcc_pu"]), t_s)
         while self._events and self._events[0][0] <= t_s + 1e-9:
             _, code, fault = self._events.pop(0)
             out["event"] = {"level": "info", "code": code, "text": f"{code.replace('_', ' ')}: {fault} at {t_s:.4f} s"}

@@ -51,18 +51,16 @@ def nodes():
     tsa = TsaNode("tsa", cfg["nodes"]["tsa"], ctx)
     emt = EmtNode("emt", cfg["nodes"]["emt"], ctx)
     bodies = [_wire("fdne_model", b) for b in fdne._model_bodies()]
-    emt._fdne_models = emt._fdne_structure(bodies)
-    emt.i_norton0 = {"B10": complex(tsa.tsa.norton_current(tsa.tsa.vb0)[0])}
-    emt.i_norton_fallback = dict(emt.i_norton0)
-    emt._fdne_admittance_start(bodies, [str(b) for b in tsa.boundary], tsa.tsa.vb0.copy(), 60.0)
+    emt.start_policies(bodies, [str(b) for b in tsa.boundary], tsa.tsa.norton_current(tsa.tsa.vb0),
+                       tsa.tsa.vb0.copy())
     return {"cfg": cfg, "ctx": ctx, "fdne": fdne, "tsa": tsa, "emt": emt, "bodies": bodies}
 
 
 def test_the_emt_computes_the_tsa_admittance_bit_for_bit(nodes):
     """The model the EMT fetched (over the wire, in the section layout) gives exactly the TSA's y_fdne0 (from the
     equivalent file, direct form): one function, fdne_admittance_f0."""
-    np.testing.assert_array_equal(nodes["emt"]._y_fdne0, nodes["tsa"].tsa.y_fdne0)
-    assert nodes["emt"]._y_fdne_rows is None          # nothing sent before an update: today's messages
+    np.testing.assert_array_equal(nodes["emt"].fdne_swap.y0, nodes["tsa"].tsa.y_fdne0)
+    assert nodes["emt"].fdne_swap.y_rows is None      # nothing sent before an update: today's messages
 
 
 def test_the_tsa_uses_the_admittance_of_the_boundary_message_and_refuses_a_bad_one():
@@ -89,22 +87,23 @@ def test_the_tsa_uses_the_admittance_of_the_boundary_message_and_refuses_a_bad_o
 
 
 def test_the_emt_sends_the_new_admittance_and_corrects_a_reply_made_for_the_old_model(nodes):
-    emt, tsa = nodes["emt"], nodes["tsa"]
+    swap, tsa = nodes["emt"].fdne_swap, nodes["tsa"]
     body = dict(nodes["bodies"][0])
-    y0 = emt._y_fdne0
+    y0 = swap.y0
     vb = tsa.tsa.vb0.copy()
-    emt._vb_sent = {k % 16: (k, vb * (1 + 0.01 * k)) for k in range(990, 1005)}
-    assert emt._norton_correction(1003) is None                 # no update: a reply is used as it is
-    emt._fdne_admittance_update(1005, dict(body, b=body["b"] * SCALE))
-    y1 = messages.rows_phasor(emt._y_fdne_rows).reshape(1, 1)
+    for k in range(990, 1005):
+        swap.remember_vb(k, vb * (1 + 0.01 * k))
+    assert swap.correction(1003) is None                        # no update: a reply is used as it is
+    swap.admittance_update(1005, dict(body, b=body["b"] * SCALE))
+    y1 = messages.rows_phasor(swap.y_rows).reshape(1, 1)
     np.testing.assert_allclose(y1, SCALE * y0, rtol=1e-12)
     # the reply to step 1004 (used at 1005, the first step with the new FDNE) subtracted Y_old V_b(1004)
-    np.testing.assert_allclose(emt._norton_correction(1004), (y0 - y1) @ (vb * (1 + 0.01 * 1004)), rtol=1e-12)
-    emt._vb_sent[1005 % 16] = (1005, vb)
-    assert emt._norton_correction(1005) is None                 # computed with the new one
+    np.testing.assert_allclose(swap.correction(1004), (y0 - y1) @ (vb * (1 + 0.01 * 1004)), rtol=1e-12)
+    swap.remember_vb(1005, vb)
+    assert swap.correction(1005) is None                        # computed with the new one
     # the fixed-equivalent fallback: the initial Norton currents for the new FDNE, i_b0 - Y_new V_b0
     ib0 = tsa.tsa.ib0[0]
-    assert abs(emt.i_norton_fallback["B10"] - (ib0 - y1[0, 0] * vb[0])) < 1e-9
+    assert abs(swap.i_norton_fallback["B10"] - (ib0 - y1[0, 0] * vb[0])) < 1e-9
 
 
 # --- a whole run: Kundur in lockstep, the study area a fixed P + jQ injection (no turbine, no controller: its steady

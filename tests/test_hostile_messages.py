@@ -282,29 +282,29 @@ def test_tsa_refuses_a_bad_boundary_before_applying_events_or_integrating():
 
 
 def test_emt_refuses_fdne_updates_that_do_not_fit_the_model_in_use():
-    from hil.runtime.wire import RejectCounter
-    from nodes.emt import EmtNode
+    from hil.runtime.wire import RejectCounter, WireError
+    from nodes.emt_policy import FdneSwap
     from nodes.fdne import FdneNode
 
     cfg, ctx = _kundur_ctx()
     fdne = FdneNode("fdne", cfg["nodes"]["fdne"], ctx)
-    emt = EmtNode("emt", cfg["nodes"]["emt"], ctx)
     bodies = fdne._model_bodies()
-    emt._fdne_models = emt._fdne_structure(bodies)
     rejects = RejectCounter("emt")
-    emt._rt = type("Rt", (), {"bus": type("Bus", (), {"rejects": rejects})()})()
+    ports = [int(p) for p in bodies[0]["ports"].split(",")]
+    swap = FdneSwap(bodies, ports, np.ones(len(ports), complex), 60.0, {10: "B10"}, {"B10": 0j},
+                    reject=lambda reason, rel, detail: rejects.reject(WireError(reason, detail), rel))
     a, b = bodies[0]["a"], bodies[0]["b"]
 
     def status(**body):
         return wire.Message("fdne_status", dict(STATUS, updated=True, **body), run="kundur", src="fdne", k=10,
                             t_s=0.01)
 
-    rows = emt._fdne_update_rows(status(index=0, a=a, b=b))      # the model's own structure: applied
+    rows = swap.update_rows(status(index=0, a=a, b=b))           # the model's own structure: applied
     assert set(rows) == {"B10"} and len(rows["B10"]["a"][0]) == a.shape[1]
     for bad in (dict(index=0, a=np.zeros((1, 3)), b=np.zeros((1, 4, 1, 1))),    # another order
                 dict(index=0, a=a, b=np.zeros((1, 15, 2, 2))),                   # other ports
                 dict(index=0, a=np.zeros((2, 14)), b=np.zeros((2, 15, 1, 1))),   # other sections
                 dict(index=0, a=np.zeros((1, 10**4)), b=np.zeros((1, 10**4 + 1, 1, 1)))):   # a memory bomb
-        assert emt._fdne_update_rows(status(**bad)) is None
-    assert emt._fdne_update_rows(status(index=3, a=a, b=b)) is None
+        assert swap.update_rows(status(**bad)) is None
+    assert swap.update_rows(status(index=3, a=a, b=b)) is None
     assert rejects.counts == {"bad_shape": 4, "out_of_range": 1}

@@ -73,9 +73,11 @@ def test_tsa_killed_holds_then_falls_back_to_the_fixed_equivalent(tmp_path, run_
     ev = [(m.t_s, m.body["code"]) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/event")]
     codes = [c for _, c in ev]
     assert "node_lost" in codes and "tsa_fallback" in codes, ev
-    t_lost = next(t for t, c in ev if c == "node_lost")
+    # held for tsa_fallback_s of simulated time after the last reply, then the fixed equivalent (timed from the last
+    # reply, not from node_lost: under load zenoh may report the lost token after the fallback has begun)
     t_fb = next(t for t, c in ev if c == "tsa_fallback")
-    assert 0.0 < t_fb - t_lost <= 0.5 + 0.05          # held for tsa_fallback_s, then the fixed equivalent
+    t_last = max(m.t_s for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/norton"))
+    assert 0.5 < t_fb - t_last <= 0.5 + 0.05
     steps = [m.k for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]
     assert steps[-1] == 3999                            # the EMT node ran to the end
     v = [abs(complex(*m.body["v_pu"][0])) for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")]

@@ -58,6 +58,11 @@ def logical_key(k: str) -> str:
     return k.replace(f"/{EXCHANGE_CHUNK}/", "/", 1)
 
 
+def keys_intersect(a: str, b: str) -> bool:
+    """True when some key matches both key expressions (zenoh's rules for * and **; @x chunks only verbatim)."""
+    return zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
+
+
 def alive_key(run: str, node: str = "*") -> str:
     """Liveliness token key of a node (or the wildcard for all nodes of a run)."""
     return f"hil/{run}/alive/{node}"
@@ -188,6 +193,10 @@ class Publisher:
                 self.key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA)
         else:
             raise ValueError(f"qos must be 'loop' or 'record', not {qos!r}")
+
+    def matching(self) -> bool:
+        """True when zenoh knows of a subscriber this publisher's messages reach (its matching status)."""
+        return self._pub.matching_status.matching
 
     def send(self, body: dict, k: int, t_s: float) -> None:
         self.seq += 1

@@ -261,6 +261,99 @@ def _t_matches(t_s: float, k: int, dt_s: float) -> bool:
     return abs(t_s - k * dt_s) <= 1e-6 * dt_s + 1e-12 * abs(t_s)
 
 
+class _ReplyWaiter:
+    """How the clock's thread reads its inputs: moves replies from each input's inbox (zenoh's channel) into its
+    mailbox, and in lockstep blocks for the reply to a step for as long as its node is alive (slowness is not loss),
+    saying every run.reply_timeout_s whom it waits for. A blocked wait is woken every 50 ms by a watchdog thread, to
+    check stop and lost nodes (Python runs signal handlers only when this thread is back in the interpreter), and at
+    once by wake() when a node is lost or back."""
+
+    WATCH_S = 0.05       # the watchdog's period [s]
+    WAKE_AFTER_S = 0.04  # a wait blocked this long [s] is woken by the watchdog
+
+    def __init__(self, rt: "Runtime", run_cfg: dict, lost: set[str]):
+        from hil.runtime.wire import WireError
+
+        self.rt, self.lost = rt, lost
+        self.every_s, self.max_timeouts = run_cfg["reply_timeout_s"], run_cfg["max_reply_timeouts"]
+        self._WireError = WireError
+        self._latency_add = rt.stats.latency_us.add
+        self._waiting = None      # (inbox, since) while the clock's thread blocks on an inbox
+        self._done = threading.Event()
+
+    def accept(self, box: "_Mailbox", item) -> None:
+        """Keep a reply in its mailbox, or count why not (duplicate, out of order, for a future step, wrong node)."""
+        key, msg, recv_ns = item
+        why = box.put(msg)
+        if why:
+            self.rt.bus.rejects.reject(self._WireError("wrong_src" if why.startswith("src") else "bad_step", why), key)
+        else:
+            self._latency_add((recv_ns - msg.wall_ns) / 1e3)
+
+    def drain(self, box: "_Mailbox") -> None:
+        """Everything the input's inbox holds now, without blocking."""
+        get = box.inbox.get
+        while (item := get(False)) is not None:
+            self.accept(box, item)
+
+    def wait_for(self, box: "_Mailbox", m: int, key: str, src: str) -> bool:
+        """Lockstep: wait for the reply to step m; False on stop or when its node is lost. NodeError after
+        run.max_reply_timeouts x run.reply_timeout_s (0: wait as long as it takes)."""
+        self.drain(box)
+        if box.max_k >= m:
+            return True
+        rt, stats = self.rt, self.rt.stats
+        t_wait = time.monotonic()
+        every, n_said = self.every_s, 0
+        next_say = min(1.0, every)       # first after 1 s, then every reply_timeout_s
+        give_up = every * self.max_timeouts or float("inf")
+        stats.waiting_for, stats.waiting_since = f"{key}@{m}", t_wait
+        try:
+            while box.max_k < m:
+                if rt.stop.is_set() or src in self.lost:
+                    return False
+                waited = time.monotonic() - t_wait
+                if waited >= next_say:
+                    n_said += 1
+                    next_say = every * n_said
+                    rt.event("warning", "waiting", f"lockstep: waiting {waited:.1f} s for {key} of step {m} "
+                             f"(node '{src}' is alive; the run goes on when it answers)")
+                if waited >= give_up:
+                    raise NodeError(f"lockstep: no reply on {key} for step {m} after {waited:.1f} s although "
+                                    f"node '{src}' is alive (run.max_reply_timeouts = {self.max_timeouts} x "
+                                    f"run.reply_timeout_s = {every} s); fix: look at its log, or set "
+                                    "run.max_reply_timeouts = 0 to wait as long as it takes")
+                self._waiting = (box.inbox, time.monotonic())
+                item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
+                self._waiting = None
+                if item is not None:
+                    self.accept(box, item)
+            return True
+        finally:
+            if n_said:
+                rt.event("info", "waited", f"lockstep: {key} of step {m} arrived after "
+                         f"{time.monotonic() - t_wait:.1f} s")
+            stats.waiting_for = ""
+
+    def wake(self) -> None:
+        """Make a blocked wait look again now (a node lost or back)."""
+        w = self._waiting
+        if w is not None:
+            w[0].wake()
+
+    def start(self) -> None:
+        threading.Thread(target=self._watchdog, name="clock-watchdog", daemon=True).start()
+
+    def stop(self) -> None:
+        self._done.set()
+
+    def _watchdog(self) -> None:
+        while not self._done.wait(self.WATCH_S):
+            w = self._waiting
+            if w is not None and time.monotonic() - w[1] > self.WAKE_AFTER_S:
+                w[0].wake()
+
+
 class ClockNode(NodeBase):
     """The clock node. Subclasses define inputs(), outputs() and step(k, t_s, inputs) -> {signal: body or None}."""
 
@@ -276,6 +369,14 @@ class ClockNode(NodeBase):
     def step(self, k: int, t_s: float, inputs: dict) -> dict:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def __init__(self, name: str, params: dict, ctx: Context):
+        super().__init__(name, params, ctx)
+        self.alive: set[str] = set()   # nodes whose liveliness token is present (updated by zenoh's thread)
+        self.lost: set[str] = set()    # required nodes that were alive and are gone (read by step())
+        self._lost_seen: set[str] = set()   # lost nodes the loop has acted on (_lost_in_lockstep)
+        self._others: set[str] = set()      # the required nodes this clock waits for
+        self._waiter: _ReplyWaiter | None = None
+
     def run(self, rt: "Runtime") -> None:
         ctx = self.ctx
         ins = self.inputs()
@@ -285,111 +386,18 @@ class ClockNode(NodeBase):
                                  i.key.split("/")[0], i.period, ctx.exchange_period_s)
                  for i in ins}
         held: dict[str, object] = {i.key: None for i in ins}
-        from hil.runtime.wire import WireError
-
-        latency_add = rt.stats.latency_us.add
-
-        def _accept(box, item):
-            key, msg, recv_ns = item
-            why = box.put(msg)
-            if why:  # duplicate, out of order, for a future step, or not from the node it should come from
-                rt.bus.rejects.reject(WireError("wrong_src" if why.startswith("src") else "bad_step", why), key)
-            else:
-                latency_add((recv_ns - msg.wall_ns) / 1e3)
-
-        def _drain(box):
-            get = box.inbox.get
-            while (item := get(False)) is not None:
-                _accept(box, item)
-
-        waiting: list = [None]   # (inbox, since) while this thread blocks on an inbox
-        stats = rt.stats
         run_cfg = ctx.cfg["run"]
-
-        def _wait_for(box, m, key, src) -> bool:
-            """Lockstep: wait for the reply to step m for as long as its node is alive (slowness is not loss), saying
-            every run.reply_timeout_s whom it waits for; False on stop or when the node is lost."""
-            _drain(box)
-            if box.max_k >= m:
-                return True
-            t_wait = time.monotonic()
-            every, n_said = run_cfg["reply_timeout_s"], 0
-            next_say = min(1.0, every)       # first after 1 s, then every reply_timeout_s
-            give_up = every * run_cfg["max_reply_timeouts"] or float("inf")
-            stats.waiting_for, stats.waiting_since = f"{key}@{m}", t_wait
-            try:
-                while box.max_k < m:
-                    if rt.stop.is_set() or src in self.lost:
-                        return False
-                    waited = time.monotonic() - t_wait
-                    if waited >= next_say:
-                        n_said += 1
-                        next_say = every * n_said
-                        rt.event("warning", "waiting", f"lockstep: waiting {waited:.1f} s for {key} of step {m} "
-                                 f"(node '{src}' is alive; the run goes on when it answers)")
-                    if waited >= give_up:
-                        raise NodeError(f"lockstep: no reply on {key} for step {m} after {waited:.1f} s although "
-                                        f"node '{src}' is alive (run.max_reply_timeouts = "
-                                        f"{run_cfg['max_reply_timeouts']} x run.reply_timeout_s = {every} s); "
-                                        f"fix: look at its log, or set run.max_reply_timeouts = 0 to wait as long "
-                                        "as it takes")
-                    waiting[0] = (box.inbox, time.monotonic())
-                    item = box.inbox.get(True)   # None: woken (watchdog, node lost, stop)
-                    waiting[0] = None
-                    if item is not None:
-                        _accept(box, item)
-                return True
-            finally:
-                if n_said:
-                    rt.event("info", "waited", f"lockstep: {key} of step {m} arrived after "
-                             f"{time.monotonic() - t_wait:.1f} s")
-                stats.waiting_for = ""
-
-        watchdog_done = threading.Event()
-
-        def _watchdog():
-            # a wait that lasts is woken every 50 ms to check for a lost node, signals and its progress report
-            # (Python runs signal handlers only when this thread is back in the interpreter)
-            while not watchdog_done.wait(0.05):
-                w = waiting[0]
-                if w is not None and time.monotonic() - w[1] > 0.04:
-                    w[0].wake()
-
+        self._waiter = _ReplyWaiter(rt, run_cfg, self.lost)
         self._pubs = rt.publishers(self.outputs())
         self.setup(rt)
-        self.alive: set[str] = set()   # nodes whose liveliness token is present (updated by zenoh's thread)
-        self.lost: set[str] = set()    # required nodes that were alive and are gone (read by step())
-
-        def _wake_waiting():
-            w = waiting[0]
-            if w is not None:
-                w[0].wake()
-
-        def _on_alive(name, up):
-            if up:
-                self.alive.add(name)
-                if name in self.lost:
-                    self.lost.discard(name)
-                    rt.event("warning", "node_back", f"node '{name}' is alive again")
-                    _wake_waiting()
-            else:
-                self.alive.discard(name)
-                if rt.stats.state == "run" and name in others:
-                    self.lost.add(name)
-                    if name not in stats.lost:
-                        stats.lost.append(name)
-                    rt.event("error", "node_lost", f"node '{name}' lost its liveliness token (its process is gone "
-                             "or its link closed)")
-                    _wake_waiting()
-
-        others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
-        rt.bus.watch_alive(_on_alive)
+        self._others = {n for n, p in ctx.nodes.items() if n != self.name and p.get("required", True)}
+        rt.bus.watch_alive(lambda name, up: self._on_alive(rt, name, up))
         rt.declare_ready()
-        self._wait_for_start(rt, others)
+        self._wait_for_start(rt, self._others)
         if rt.stop.is_set():
             rt.send_control("stop", "interrupted")
             return
-        time.sleep(0.2)  # let the others' subscriptions settle on every link
+        self._wait_matched(rt)
         self.start(rt)
         rt.stats.state = "run"
         realtime = ctx.mode == "realtime"
@@ -401,13 +409,70 @@ class ClockNode(NodeBase):
             # serial chain clock -> TSA -> clock, and at normal priority the recorder and the off-loop nodes, which
             # wake on the same messages, delay each link of it (docs/performance.md)
             rt.fifo = clock.try_sched_fifo(self.FIFO_PRIORITY, all_threads=True)
-        wd = threading.Thread(target=_watchdog, name="clock-watchdog", daemon=True)
-        wd.start()
+        self._waiter.start()
         try:
-            reason = self._loop(rt, ins, boxes, held, pacer, realtime, _drain, _wait_for)
+            reason = self._loop(rt, ins, boxes, held, pacer, realtime)
         finally:
-            watchdog_done.set()
+            self._waiter.stop()
         rt.send_control("stop", reason)
+
+    def _on_alive(self, rt, name: str, up: bool) -> None:
+        """A liveliness token came or went (zenoh's thread): track who is alive; a required node gone during the run
+        is lost (the loop ends the run or goes on degraded), and a blocked wait is woken to notice it."""
+        if up:
+            self.alive.add(name)
+            if name in self.lost:
+                self.lost.discard(name)
+                rt.event("warning", "node_back", f"node '{name}' is alive again")
+                self._waiter.wake()
+        else:
+            self.alive.discard(name)
+            if rt.stats.state == "run" and name in self._others:
+                self.lost.add(name)
+                if name not in rt.stats.lost:
+                    rt.stats.lost.append(name)
+                rt.event("error", "node_lost", f"node '{name}' lost its liveliness token (its process is gone "
+                         "or its link closed)")
+                self._waiter.wake()
+
+    def _consumed_outputs(self) -> dict[str, list[str]]:
+        """{signal: [the required nodes that read it]} of this clock's outputs, from every node kind's reads()."""
+        from hil.runtime import registry
+
+        ctx, out = self.ctx, {}
+        keys = {sig: pub.key for sig, pub in self._pubs.items()}
+        for n in sorted(self._others):
+            table = ctx.nodes[n]
+            try:
+                reads = registry.resolve(table["kind"]).reads(n, table, ctx.cfg)
+            except Exception:   # a kind this process cannot import (another language's node): nothing to wait for
+                continue
+            for rel, mtype in reads.items():
+                want = busmod.sub_key(ctx.run_id, rel, mtype)
+                for sig, ke in keys.items():
+                    if busmod.keys_intersect(want, ke):
+                        out.setdefault(sig, []).append(n)
+        return out
+
+    def _wait_matched(self, rt) -> None:
+        """Before step 0: wait until every output a required node reads has a matching subscriber (zenoh's matching
+        status), so that no first message goes to nobody. A token seen does not promise it: a node's subscription may
+        reach this session over another link than its token. NodeError naming the signals and their readers after
+        run.start_timeout_s."""
+        wanted = self._consumed_outputs()
+        timeout = self.ctx.cfg["run"]["start_timeout_s"]
+        t_end = time.monotonic() + timeout
+        while not rt.stop.is_set():
+            missing = {sig: who for sig, who in wanted.items() if not self._pubs[sig].matching()}
+            if not missing:
+                return
+            if time.monotonic() > t_end:
+                what = "; ".join(f"{sig} (read by {', '.join(who)})" for sig, who in sorted(missing.items()))
+                raise NodeError(f"timed out after {timeout} s waiting for the subscribers of {what}: their nodes are "
+                                "alive but their subscriptions never reached this node; fix: check that every node "
+                                "is on the same bus and run, and that the access control list lets them read it "
+                                "(hil acl CONFIG)")
+            time.sleep(0.002)
 
     def _wait_for_start(self, rt, others: set[str]) -> None:
         """Wait until every node in `others` is alive (its liveliness token). A node still starting (importing,
@@ -490,11 +555,11 @@ class ClockNode(NodeBase):
         rt.event("error", "nondeterministic", f"lockstep: node {names} lost at step {k}; going on (run.keep_going) "
                  f"with its inputs held: this run is not deterministic from step {k}")
 
-    def _loop(self, rt, ins, boxes, held, pacer, realtime, _drain, _wait_for) -> str:
+    def _loop(self, rt, ins, boxes, held, pacer, realtime) -> str:
         ctx = self.ctx
+        drain, wait_for = self._waiter.drain, self._waiter.wait_for
         dly = {i.key: (i.delay if i.delay is not None else ctx.delay_steps) for i in ins}
         src_of = {i.key: i.key.split("/")[0] for i in ins}
-        self._lost_seen: set[str] = set()
         dt = ctx.exchange_period_s
         stats = rt.stats
         blist = list(boxes.values())
@@ -509,7 +574,7 @@ class ClockNode(NodeBase):
                 self._lost_in_lockstep(rt, k)
             for box in blist:
                 box.current_k = k
-                _drain(box)
+                drain(box)
             for inp in ins:
                 m = k - dly[inp.key]
                 if m < 0:
@@ -517,7 +582,7 @@ class ClockNode(NodeBase):
                 due = m % inp.period == 0
                 box = boxes[inp.key]
                 src = src_of[inp.key]
-                if due and not realtime and box.max_k < m and src not in self._lost_seen and not _wait_for(
+                if due and not realtime and box.max_k < m and src not in self._lost_seen and not wait_for(
                         box, m, inp.key, src):
                     if rt.stop.is_set():
                         break
