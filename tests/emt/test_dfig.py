@@ -67,25 +67,21 @@ def test_above_rated_constant_pitch_overspeeds():
 
 @pytest.mark.reference
 def test_drive_train_and_power_limit_match_ge():
-    """Drive train against GE 1.5 MW (Clark, Miller, Sanchez-Gasca, 'Modeling of GE Wind Turbine-Generators for
-    Grid Studies' v4.5, 2010; PSS/E WT3T1 data H 4.94 s, Htfrac 0.875, Freq1 1.8 Hz, Dshaft 1.5 pu): total H within
-    1 % of 4.94 s, turbine share within 1 % of 0.875, and the torsional mode of the linearised two-mass model
-    (speeds and twist, electrical torque constant) at 1.8 Hz within 2 %. Power limit of the torque law: the rating at
-    rated speed 1.2 pu and 1.1 x the rating from 1.2 x 1.1^(1/3) = 1.239 pu up (to 1e-9)."""
+    """Drive-train inertias against GE 1.5 MW (Clark, Miller, Sanchez-Gasca, 'Modeling of GE Wind Turbine-Generators
+    for Grid Studies' v4.5, 2010; PSS/E WT3T1 data H 4.94 s, Htfrac 0.875): total H within 1 % of 4.94 s, turbine
+    share within 1 % of 0.875 (the 1.8 Hz shaft mode is checked on the simulated shaft torque,
+    test_drive_train_torsional_mode). Power limit of the torque law, worked out by hand on the 2.2 MVA machine base of
+    a 2.0 MW unit (paper Table 1): rating 2.0 / 2.2 = 0.909091 pu at rated speed 1.2 pu; at 1.0 pu speed
+    0.909091 / 1.2^3 = 0.526094 pu; 1.1 x the rating = 1.0 pu (the generator's MVA) from 1.2 x 1.1^(1/3) = 1.238736 pu
+    up (1.3 pu: still 1.0). Tolerance 1e-6 (the hand rounding)."""
     from hil.emt.dfig import DEFAULTS, DfigTurbine
-    ht, hg, k, d = (DEFAULTS[x] for x in ("h_turb_s", "h_gen_s", "k_shaft_pu_per_rad", "d_shaft_pu"))
+    ht, hg = DEFAULTS["h_turb_s"], DEFAULTS["h_gen_s"]
     assert abs((ht + hg) - 4.94) / 4.94 < 0.01
     assert abs(ht / (ht + hg) - 0.875) / 0.875 < 0.01
-    wb = 2 * math.pi * 60.0
-    a = np.array([[-d / (2 * ht), d / (2 * ht), -k / (2 * ht)],
-                  [d / (2 * hg), -d / (2 * hg), k / (2 * hg)],
-                  [wb, -wb, 0.0]])
-    f_mode = np.max(np.abs(np.linalg.eigvals(a).imag)) / (2 * math.pi)
-    assert abs(f_mode - 1.8) / 1.8 < 0.02, f_mode
     t = DfigTurbine("t", {}, "LV", "PCC", 230.0)
-    assert abs(t.p_ref_pu(1.2) - t.p_rated_pu) < 1e-9
-    assert abs(t.p_ref_pu(1.2 * 1.1 ** (1 / 3)) - 1.1 * t.p_rated_pu) < 1e-9
-    assert abs(t.p_ref_pu(1.3) - 1.1 * t.p_rated_pu) < 1e-9
+    for w, p in ((1.2, 0.909091), (1.0, 0.526094), (1.238736, 1.0), (1.3, 1.0)):
+        assert t.p_ref_pu(w) == pytest.approx(p, abs=1e-6), w
+    assert t.p_ref_pu(1.23) < 1.0 - 1e-3       # below the limit just under 1.2387 pu (0.909091 (1.23 / 1.2)^3 = 0.979)
 
 
 def test_three_phase_fault_at_pcc_ride_through_and_recovery():
@@ -315,33 +311,60 @@ def test_machine_power_balance_and_analytic_steady_state(wind):
 
 
 def test_measurements_plain_is_json():
+    """plain() keeps every value (JSON round trip of the first exchange at 10 m/s, compared leaf by leaf with the
+    measurements: complex -> [re, im], arrays -> nested lists, numpy scalars -> Python numbers, bools stay bools), and
+    the values are the boundary's: 20 samples per exchange (dt 50 us, 1 ms), balanced three-phase, so every sample
+    has v_a + v_b + v_c = 0 and v_a^2 + v_b^2 + v_c^2 = 1.5 V_peak^2 with V_peak = |v_pu| x 230 kV x sqrt(2/3)
+    (= 187.79 kV per pu), likewise the current with I_peak = |i_pu| x 100 MVA / (sqrt(3) 230 kV) x sqrt(2)
+    (= 0.35500 kA per pu). Tolerances: exact for the round trip; 1e-9 of the peak for the sum; 1e-4 for the
+    magnitude (measured 3.6e-8 for v, 7.6e-6 for i: the phasor is the exchange's fundamental, the samples are
+    instantaneous)."""
     import json
     from hil.emt.study_area import plain
     sa = StudyArea(_cfg(10.0))
-    m = plain(sa.advance_exchange({}))
-    s = json.dumps(m)
-    assert len(m["boundaries"]["B1"]["v_samples_kv"]) == 20 and "omega_r_pu" in s
+    m = sa.advance_exchange({})
+    j = json.loads(json.dumps(plain(m)))
+
+    def same(a, b, where):
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and set(a) == set(b), where
+            for k in a:
+                same(a[k], b[k], f"{where}.{k}")
+        elif isinstance(a, complex):
+            assert b == [a.real, a.imag], where
+        elif isinstance(a, np.ndarray):
+            assert np.array_equal(np.asarray(b), a) and np.asarray(b).shape == a.shape, where
+        elif isinstance(a, (bool, np.bool_)):
+            assert b is bool(a), where
+        else:
+            assert b == a and type(b) in (int, float, str), (where, a, b)
+    same(m, j, "m")
+    b1 = j["boundaries"]["B1"]
+    v, i = np.array(b1["v_samples_kv"]), np.array(b1["i_samples_ka"])
+    assert v.shape == (20, 3) and i.shape == (20, 3)
+    vpk = abs(complex(*b1["v_pu"])) * 230.0 * math.sqrt(2 / 3)
+    ipk = abs(complex(*b1["i_pu"])) * 100.0 / (math.sqrt(3) * 230.0) * math.sqrt(2)
+    assert abs(vpk - 187.64) < 0.01 and abs(ipk - 0.40922) < 1e-4     # 0.99920 pu and 1.15273 pu, the values here
+    for x, pk in ((v, vpk), (i, ipk)):
+        assert np.max(np.abs(x.sum(axis=1))) < 1e-9 * pk
+        assert np.max(np.abs(np.sqrt((x ** 2).sum(axis=1) / 1.5) - pk)) < 1e-4 * pk
 
 
 @pytest.mark.reference
 def test_drive_train_torsional_mode():
-    """Two-mass drive train: after a wind step (10 -> 10.5 m/s) the shaft torque rings at the torsional mode
-    f = sqrt(K wb (1/2Ht + 1/2Hg)) sqrt(1 - zeta^2) / 2 pi, zeta = D (1/2Ht + 1/2Hg) / (2 w_n) (~1.80 Hz with
-    the GE defaults). Source: closed form of the two-mass model. Tolerance 5 % (the MPPT torque law adds a little
-    stiffness/damping)."""
+    """Two-mass drive train: after a wind step (10 -> 10.5 m/s) the simulated shaft torque rings at GE 1.5 MW's shaft
+    mode, Freq1 = 1.8 Hz (Clark, Miller, Sanchez-Gasca, 'Modeling of GE Wind Turbine-Generators for Grid Studies'
+    v4.5, 2010, PSS/E WT3T1), the published figure, not one re-derived from our defaults. Measured 1.785 Hz (the
+    damped frequency: D = 1.5 pu gives zeta 0.06, sqrt(1 - zeta^2) = 0.998, and the MPPT torque law adds a little
+    stiffness/damping). Tolerance 2 %."""
     sa = StudyArea(_cfg(10.0))
     _run(sa, 50)
     ms = _run(sa, 3000, {"wind_mps": {"WT1": 10.5}})
     tsh = np.array([m["turbines"]["WT1"]["t_shaft_pu"] for m in ms])
-    c = sa.turbines[0].cfg
-    a = 1 / (2 * c["h_turb_s"]) + 1 / (2 * c["h_gen_s"])
-    wn = math.sqrt(c["k_shaft_pu_per_rad"] * 2 * math.pi * 60 * a)
-    zeta = c["d_shaft_pu"] * a / (2 * wn)
-    f_ex = wn * math.sqrt(1 - zeta ** 2) / (2 * math.pi)
     x = tsh - np.convolve(tsh, np.ones(501) / 501, mode="same")     # remove the slow MPPT drift
     x = x[300:2700]
     spec = np.abs(np.fft.rfft(x * np.hanning(len(x)), n=1 << 16))
     f = np.fft.rfftfreq(1 << 16, 1e-3)
     band = (f > 0.5) & (f < 5.0)
     f_pk = f[band][np.argmax(spec[band])]
-    assert abs(f_pk - f_ex) / f_ex < 0.05
+    assert abs(f_pk - 1.8) / 1.8 < 0.02, f_pk
