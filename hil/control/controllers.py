@@ -17,6 +17,8 @@ from collections import deque
 
 import numpy as np
 
+from hil.validate import ValidationError
+
 from .params import Param, validate
 from .pole_placement import design, resample_arx, rs_to_pid
 from .rls import RLS
@@ -57,12 +59,17 @@ COMMON_PARAMS = {
 
 
 def _check_limits(p: dict, where: str):
+    """Cross-checks of the pitch limits (ValidationError; the caller's `validate` places it at `where`)."""
     if p["pitch_min_deg"] >= p["pitch_max_deg"]:
-        raise ValueError(f"{where}: pitch_min_deg ({p['pitch_min_deg']}) must be < pitch_max_deg "
-                         f"({p['pitch_max_deg']}). Fix: swap or widen the limits.")
+        raise ValidationError(key="pitch_min_deg", value=p["pitch_min_deg"],
+                              problem=f"must be < pitch_max_deg ({p['pitch_max_deg']})",
+                              allowed=f"float in [-5.0, {p['pitch_max_deg']}) (below pitch_max_deg)",
+                              fix="swap or widen the limits")
     if not p["pitch_min_deg"] <= p["initial_pitch_deg"] <= p["pitch_max_deg"]:
-        raise ValueError(f"{where}: initial_pitch_deg ({p['initial_pitch_deg']}) must lie in [pitch_min_deg, "
-                         f"pitch_max_deg] = [{p['pitch_min_deg']}, {p['pitch_max_deg']}]. Fix: set it inside.")
+        raise ValidationError(key="initial_pitch_deg", value=p["initial_pitch_deg"],
+                              problem="must lie in [pitch_min_deg, pitch_max_deg]",
+                              allowed=f"float in [{p['pitch_min_deg']}, {p['pitch_max_deg']}]",
+                              fix="set it inside the pitch limits")
 
 
 class PitchController:
@@ -384,11 +391,13 @@ class STRController(PitchController):
     def _cross_check(self, p, where):
         _check_limits(p, where)
         if p["plant_gain_sign"] == 0:
-            raise ValueError(f"{where}: parameter 'plant_gain_sign' = 0; allowed: -1 or 1. Fix: -1 for pitch "
-                             f"control (more pitch, less speed).")
+            raise ValidationError(key="plant_gain_sign", value=0, problem="is not allowed", allowed="-1 or 1",
+                                  fix="set {key} = -1 for pitch control (more pitch, less speed)")
         if p["omega_min_pu"] >= p["omega_rated_pu"]:
-            raise ValueError(f"{where}: omega_min_pu ({p['omega_min_pu']}) must be < omega_rated_pu "
-                             f"({p['omega_rated_pu']}). Fix: lower omega_min_pu.")
+            raise ValidationError(key="omega_min_pu", value=p["omega_min_pu"],
+                                  problem=f"must be < omega_rated_pu ({p['omega_rated_pu']})",
+                                  allowed=f"float in [0.0, {p['omega_rated_pu']}) (below omega_rated_pu)",
+                                  fix="lower omega_min_pu")
 
     def required_keys(self):
         keys = ["t_s", "omega_r_pu"]

@@ -16,23 +16,135 @@ import math
 
 import numpy as np
 
+from hil.validate import Field, ValidationError, check_items, check_table, not_a_table
+
 from . import kernel as K
+from .dfig import DEFAULTS as DFIG_DEFAULTS
 from .dfig import DfigTurbine
 from .network import Network
 from .solver import Port, Simulator
 
-TOP_KEYS = {"dt_s", "f0_hz", "exchange_steps", "s_base_mva", "warmup_s", "boundaries", "turbines", "loads",
-            "faults", "lines", "transformers", "fdne_max_order", "name", "initialise", "meters", "sources"}
+# The declarations of the study-area tables (docs/emt.md), checked by check_config (hil/validate.py's mechanism).
+_NUM = Field(float)
+STUDY_AREA = {
+    "name": Field(str, None, "study-area name"),
+    "dt_s": Field(float, 50e-6, "EMT time step [s]", lo=1e-8, hi=1e-3),
+    "f0_hz": Field(float, 60.0, "nominal frequency [Hz]", lo=1.0, hi=1000.0),
+    "exchange_steps": Field(int, 20, "EMT steps per exchange (the EMT node sets it from run.exchange_period_s)",
+                            lo=1, whole=True),
+    "s_base_mva": Field(float, 100.0, "per-unit power base [MVA]", lo=1e-3, hi=1e6),
+    "warmup_s": Field(float, 0.1, "initialisation run before t = 0 [s]", lo=0.0, hi=60.0),
+    "initialise": Field(str, "phasor", "phasor: phasor steady state and warm-up; flat: zero state (passive study "
+                        "areas only)", choices=("phasor", "flat")),
+    "fdne_max_order": Field(int, 8, "largest FDNE order the EMT kernel takes", lo=1, hi=200),
+    "boundaries": Field(list, [], "boundary buses: the external equivalent's ports", item=dict),
+    "turbines": Field(list, [], "DFIG turbines (aggregated farms)", item=dict),
+    "loads": Field(list, [], "constant-impedance loads", item=dict),
+    "faults": Field(list, [], "fault switches", item=dict),
+    "lines": Field(list, [], "pi-section lines", item=dict),
+    "transformers": Field(list, [], "stand-alone transformers", item=dict),
+    "meters": Field(list, [], "buses whose voltage phasor is reported (PCC buses always)", item=str),
+    "sources": Field(list, [], "fixed power injections (constant P + jQ)", item=dict),
+}
+BOUNDARY = {
+    "name": Field(str, None, "boundary bus name", required=True),
+    "kv": Field(float, None, "line-to-line voltage [kV]", lo=0.0, lo_open=True, required=True),
+    "equivalent": Field(str, "thevenin", "external network model at this bus", choices=("thevenin", "fdne")),
+    "thevenin": Field(dict, {}, "Thevenin stand-in {e_pu, e_deg, r_pu, x_pu} (pu on s_base at kv)"),
+    "fdne": Field(dict, {}, "FDNE {a, b, b0, units, b_mutual, b0_mutual} (paper eq. 7)"),
+    "i_norton_pu": Field(object, 0.0, "initial Norton current [pu]: [re, im] or a number"),
+}
+THEVENIN = {
+    "e_pu": Field(float, 1.0, "EMF magnitude [pu]"),
+    "e_deg": Field(float, 0.0, "EMF angle [deg]"),
+    "r_pu": Field(float, 0.0, "resistance [pu on s_base at kv]", lo=0.0),
+    "x_pu": Field(float, 0.05, "reactance [pu on s_base at kv]", lo=0.0, lo_open=True),
+}
+FDNE = {
+    "a": Field(object, [], "denominator coefficients (direct form; parallel form: one row per section)"),
+    "b": Field(object, [], "numerator coefficients [pu or S]"),
+    "b0": Field(object, 0.0, "direct term [pu or S] (parallel form: one per section)"),
+    "units": Field(str, "pu", "pu: system base at the boundary kV; S: siemens", choices=("pu", "S")),
+    "b_mutual": Field(dict, {}, "mutual numerators {other FDNE boundary: [...]}"),
+    "b0_mutual": Field(dict, {}, "mutual direct terms {other FDNE boundary: x}"),
+}
+TURBINE = {
+    "name": Field(str, None, "turbine name (the <wtg> of key expressions)", required=True),
+    "boundary": Field(str, None, "boundary bus it connects to", required=True),
+    "pcc_bus": Field(str, None, "PCC bus name (default <name>.pcc)"),
+    "pcc_kv": Field(float, None, "line-to-line voltage of the PCC [kV] (default: the boundary's kv)", lo=1e-3,
+                    hi=2000.0),
+    "connection": Field(dict, {}, "PCC to boundary {r_pu, x_pu} (pu on s_base at pcc_kv)"),
+    "transformers": Field(list, None, "transformer chain from the 0.69 kV machine bus to the PCC", item=dict,
+                          required=True),
+    "wind_mps": Field(float, 10.0, "initial wind [m/s]", lo=0.0, hi=100.0),
+    "pitch_deg": Field(float, 0.0, "initial pitch [deg]", lo=-5.0, hi=90.0),
+    "dfig": Field(dict, {}, "overrides of hil.emt.dfig.DEFAULTS (n_units, q_mode, ...)"),
+}
+CONNECTION = {
+    "r_pu": Field(float, 0.0, "resistance [pu on s_base at pcc_kv]", lo=0.0),
+    "x_pu": Field(float, 0.05, "reactance [pu on s_base at pcc_kv] (reported as the turbine's x_pu)", lo=0.0,
+                  lo_open=True),
+}
+_XFMR = {
+    "name": Field(str, None, "transformer name"),
+    "s_mva": Field(float, None, "rating [MVA]", required=True),
+    "v1_kv": Field(float, None, "primary line-to-line voltage [kV]", required=True),
+    "v2_kv": Field(float, None, "secondary line-to-line voltage [kV]", required=True),
+    "r_pu": Field(float, 0.0, "resistance [pu on its rating]"),
+    "x_pu": Field(float, None, "leakage reactance [pu on its rating]", required=True),
+    "conn": Field(str, "YgYg", "winding connection: YgYg, DYg (delta primary), YgD, ..."),
+}
+TURBINE_TRANSFORMER = dict(_XFMR)
+TRANSFORMER = {**_XFMR, "from": Field(str, None, "primary bus", required=True),
+               "to": Field(str, None, "secondary bus", required=True)}
+LINE = {
+    "name": Field(str, "line", "line name"),
+    "from": Field(str, None, "from bus", required=True),
+    "to": Field(str, None, "to bus", required=True),
+    "length_km": Field(float, None, "length [km]", required=True),
+    "r1_ohm_km": Field(float, None, "positive-sequence resistance [ohm/km]", required=True),
+    "x1_ohm_km": Field(float, None, "positive-sequence reactance at f0 [ohm/km]", required=True),
+    "b1_us_km": Field(float, 0.0, "positive-sequence susceptance at f0 [uS/km]"),
+    "r0_ohm_km": Field(float, None, "zero-sequence resistance [ohm/km] (default r1_ohm_km)"),
+    "x0_ohm_km": Field(float, None, "zero-sequence reactance [ohm/km] (default x1_ohm_km)"),
+    "b0_us_km": Field(float, None, "zero-sequence susceptance [uS/km] (default b1_us_km)"),
+    "sections": Field(int, 1, "pi sections", lo=1),
+    "exact_at_f0": Field(bool, False, "sections corrected to the exact distributed line at f0"),
+}
+LOAD = {
+    "name": Field(str, "load", "load name"),
+    "bus": Field(str, None, "bus", required=True),
+    "p_mw": Field(float, None, "active power at the bus rated voltage [MW]", required=True),
+    "q_mvar": Field(float, 0.0, "reactive power at the bus rated voltage [Mvar]"),
+}
+SOURCE = {
+    "name": Field(str, None, "source name (default src<i>)"),
+    "bus": Field(str, None, "bus", required=True),
+    "p_mw": Field(float, 0.0, "injected active power [MW]"),
+    "q_mvar": Field(float, 0.0, "injected reactive power [Mvar]"),
+    "v_brk_pu": Field(float, 0.7, "below this voltage the injection fades to constant impedance [pu]", lo=0.0,
+                      hi=1.5, lo_open=True),
+}
+FAULT = {
+    "name": Field(str, None, "fault name (events and set_fault name it)", required=True),
+    "bus": Field(str, None, "faulted bus", required=True),
+    "kind": Field(str, "3ph", "three-phase or single-phase to ground", choices=("3ph", "1ph")),
+    "phase": Field(str, "a", "the phase of a 1ph fault", choices=("a", "b", "c")),
+    "r_ohm": Field(float, 0.01, "fault resistance [ohm]", lo=0.0),
+    "t_on_s": Field(float, None, "close at this time [s] (none: only by schedule_fault / set_fault)", nullable=True),
+    "t_off_s": Field(float, None, "clear at this time [s] (none: not cleared)", nullable=True),
+    "switch": Field(str, "resistive", "switch model", choices=("resistive", "ideal")),
+}
+DFIG = {**{k: Field(object, v, "hil.emt.dfig.DEFAULTS (docs/emt.md)") for k, v in DFIG_DEFAULTS.items()},
+        "wind_mps": Field(object, None, "accepted, not used (the turbine's wind_mps is)"),
+        "pitch_deg": Field(object, None, "accepted, not used (the turbine's pitch_deg is)")}
+ELEMENTS = {"boundaries": BOUNDARY, "turbines": TURBINE, "loads": LOAD, "faults": FAULT, "lines": LINE,
+            "transformers": TRANSFORMER, "sources": SOURCE}
+TOP_KEYS = set(STUDY_AREA)
 INPUT_KEYS = {"i_norton_pu", "e_thevenin_pu", "pitch_cmd_deg", "wind_mps", "q_ref_mvar", "v_ref_pu"}
-XFMR_KEYS = {"name", "from", "to", "s_mva", "v1_kv", "v2_kv", "r_pu", "x_pu", "conn"}
-BOUNDARY_KEYS = {"name", "kv", "equivalent", "thevenin", "fdne", "i_norton_pu"}
-TURBINE_KEYS = {"name", "boundary", "pcc_bus", "pcc_kv", "connection", "transformers", "wind_mps", "pitch_deg",
-                "dfig"}
-FAULT_KEYS = {"name", "bus", "kind", "phase", "r_ohm", "t_on_s", "t_off_s", "switch"}
-LOAD_KEYS = {"name", "bus", "p_mw", "q_mvar"}
-SOURCE_KEYS = {"name", "bus", "p_mw", "q_mvar", "v_brk_pu"}
-LINE_KEYS = {"name", "from", "to", "length_km", "r1_ohm_km", "x1_ohm_km", "b1_us_km", "r0_ohm_km", "x0_ohm_km",
-             "b0_us_km", "sections", "exact_at_f0"}
+XFMR_KEYS, BOUNDARY_KEYS, TURBINE_KEYS = set(TRANSFORMER), set(BOUNDARY), set(TURBINE)
+FAULT_KEYS, LOAD_KEYS, SOURCE_KEYS, LINE_KEYS = set(FAULT), set(LOAD), set(SOURCE), set(LINE)
 
 EXAMPLE_CONFIG = {
     "name": "single-turbine",
@@ -72,12 +184,6 @@ def _ieee39_example() -> dict:
     return c
 
 
-def _check(d: dict, allowed: set, where: str) -> None:
-    bad = set(d) - allowed
-    if bad:
-        raise ValueError(f"{where}: unknown keys {sorted(bad)}; allowed {sorted(allowed)}")
-
-
 def _cplx(v) -> complex:
     if isinstance(v, (list, tuple)):
         return complex(v[0], v[1])
@@ -89,37 +195,31 @@ def _is_num(v) -> bool:
 
 
 def check_config(config: dict) -> list[str]:
-    """Cheap check of a StudyArea config before anything is built (no network, no numerics): keys, names, the
-    references between items and the buses they name. Returns the study area's bus names; raises ValueError
-    "key = value: what is wrong; fix: ..." with the key relative to the config (e.g. faults[0].bus).
+    """Check a StudyArea config before anything is built (no network, no numerics): every element table against
+    its declaration (STUDY_AREA, BOUNDARY, THEVENIN, FDNE, TURBINE, CONNECTION, TURBINE_TRANSFORMER, DFIG,
+    TRANSFORMER, LINE, LOAD, SOURCE, FAULT), names, the references between items and the buses they name. Returns
+    the study area's bus names; raises ValidationError with the key relative to the config (e.g. faults[0].bus).
 
     Buses (as StudyArea creates them): the boundaries; per turbine its `<name>.lv` bus, the `<name>.x<i>` buses
     between its transformers and its pcc_bus (default `<name>.pcc`); both ends of stand-alone transformers and of
     lines. Loads, sources, faults and meters must name one of them."""
     if not isinstance(config, dict):
-        raise ValueError(f"= {config!r}: must be a table; fix: see docs/emt.md")
-    bad = sorted(set(config) - TOP_KEYS)
-    if bad:
-        raise ValueError(f"{bad[0]}: unknown key; fix: use one of {sorted(TOP_KEYS)}")
-    dt = config.get("dt_s", 50e-6)
-    if not (_is_num(dt) and 0 < dt <= 1e-3):
-        raise ValueError(f"dt_s = {dt!r}: the EMT time step must be a number in (0, 1e-3] s; fix: e.g. dt_s = 50e-6")
-
-    def items(key, allowed):
-        v = config.get(key, [])
-        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
-            raise ValueError(f"{key} = {v!r}: must be a list of tables; fix: see docs/emt.md")
-        for i, x in enumerate(v):
-            bad = sorted(set(x) - allowed)
-            if bad:
-                raise ValueError(f"{key}[{i}].{bad[0]}: unknown key; fix: use one of {sorted(allowed)}")
-        return v
+        raise not_a_table("study_area", config, STUDY_AREA, fix="see docs/emt.md")
+    check_table(config, STUDY_AREA, fill=False)
+    tables = {key: check_items(config.get(key, []), fields, key, fill=False) for key, fields in ELEMENTS.items()}
+    for i, b in enumerate(tables["boundaries"]):
+        check_table(b.get("thevenin", {}), THEVENIN, f"boundaries[{i}].thevenin.", fill=False)
+        check_table(b.get("fdne", {}), FDNE, f"boundaries[{i}].fdne.", fill=False)
+    for i, t in enumerate(tables["turbines"]):
+        check_table(t.get("connection", {}), CONNECTION, f"turbines[{i}].connection.", fill=False)
+        check_items(t["transformers"], TURBINE_TRANSFORMER, f"turbines[{i}].transformers", fill=False)
+        check_table(t.get("dfig", {}), DFIG, f"turbines[{i}].dfig.", fill=False)
 
     def name(x, key, taken):
-        n = x.get("name")
-        if not isinstance(n, str) or not n or n in taken:
-            raise ValueError(f"{key}.name = {n!r}: " + ("used twice" if n in taken else "a name (string) is required")
-                             + "; fix: give every item its own name")
+        n = x["name"]
+        if not n or n in taken:
+            raise ValidationError(key=f"{key}.name", value=n, problem="is used twice" if n in taken else "is empty",
+                                  allowed="a name of its own", fix="give every item its own name")
         taken.append(n)
         return n
 
@@ -127,66 +227,58 @@ def check_config(config: dict) -> list[str]:
 
     def add(b, key):
         if not isinstance(b, str) or not b:
-            raise ValueError(f"{key} = {b!r}: a bus name (string) is required; fix: e.g. \"PCC\"")
+            raise ValidationError(key=key, value=b, problem="is not a bus name", allowed="a non-empty string",
+                                  fix="set {key} to a bus name, e.g. \"PCC\"")
         if b not in buses:
             buses.append(b)
 
     def known(b, key):
         if b not in buses:
-            raise ValueError(f"{key} = {b!r}: not a bus of the study area (buses: {', '.join(buses)}); fix: use one of "
-                             "them, or add the bus (a turbine's pcc_bus, a transformer's or a line's from/to)")
+            raise ValidationError(key=key, value=b, problem="is not a bus of the study area",
+                                  allowed="buses " + ", ".join(buses),
+                                  fix="use one of them, or add the bus (a turbine's pcc_bus, a transformer's or a "
+                                      "line's from/to)")
 
     bnames: list[str] = []
-    bnds = items("boundaries", BOUNDARY_KEYS)
-    if not bnds:
-        raise ValueError("boundaries = []: the study area needs at least one boundary bus; fix: e.g. boundaries = "
-                         "[{name = \"B10\", kv = 230.0, equivalent = \"fdne\"}]")
-    for i, b in enumerate(bnds):
+    if not tables["boundaries"]:
+        raise ValidationError(key="boundaries", value=[], problem="is empty",
+                              allowed="at least one boundary bus (the external equivalent's port)",
+                              fix="add one, e.g. boundaries = [{name = \"B10\", kv = 230.0, equivalent = \"fdne\"}]")
+    for i, b in enumerate(tables["boundaries"]):
         add(name(b, f"boundaries[{i}]", bnames), f"boundaries[{i}].name")
-        if not (_is_num(b.get("kv")) and b["kv"] > 0):
-            raise ValueError(f"boundaries[{i}].kv = {b.get('kv')!r}: the boundary's line-to-line voltage [kV] (> 0) "
-                             "is required; fix: e.g. kv = 230.0")
-        if b.get("equivalent", "thevenin") not in ("thevenin", "fdne"):
-            raise ValueError(f"boundaries[{i}].equivalent = {b['equivalent']!r}: not allowed (allowed: 'thevenin', "
-                             "'fdne'); fix: use one of them")
     tnames: list[str] = []
-    for i, t in enumerate(items("turbines", TURBINE_KEYS)):
+    for i, t in enumerate(tables["turbines"]):
         n = name(t, f"turbines[{i}]", tnames)
-        if t.get("boundary") not in bnames:
-            raise ValueError(f"turbines[{i}].boundary = {t.get('boundary')!r}: not a boundary of the study area "
-                             f"(boundaries: {', '.join(bnames)}); fix: use one of them")
-        xfs = t.get("transformers")
-        if not isinstance(xfs, list) or not xfs or not all(isinstance(x, dict) for x in xfs):
-            raise ValueError(f"turbines[{i}].transformers = {xfs!r}: at least one transformer (0.69 kV -> PCC) is "
-                             "required; fix: e.g. [{s_mva = 250.0, v1_kv = 0.69, v2_kv = 230.0, x_pu = 0.12}]")
+        if t["boundary"] not in bnames:
+            raise ValidationError(key=f"turbines[{i}].boundary", value=t["boundary"],
+                                  problem="is not a boundary of the study area", allowed="boundaries "
+                                  + ", ".join(bnames), fix="set {key} to one of them")
+        xfs = t["transformers"]
+        if not xfs:
+            raise ValidationError(key=f"turbines[{i}].transformers", value=xfs, problem="is empty",
+                                  allowed="at least one transformer (0.69 kV -> PCC)",
+                                  fix="e.g. {key} = [{s_mva = 250.0, v1_kv = 0.69, v2_kv = 230.0, x_pu = 0.12}]")
         add(f"{n}.lv", f"turbines[{i}].name")
         for j in range(1, len(xfs)):
             add(f"{n}.x{j}", f"turbines[{i}].name")
         add(t.get("pcc_bus", f"{n}.pcc"), f"turbines[{i}].pcc_bus")
-    for key, allowed in (("transformers", XFMR_KEYS), ("lines", LINE_KEYS)):
-        for i, x in enumerate(items(key, allowed)):
-            add(x.get("from"), f"{key}[{i}].from")
-            add(x.get("to"), f"{key}[{i}].to")
-    for key, allowed in (("loads", LOAD_KEYS), ("sources", SOURCE_KEYS)):
-        for i, x in enumerate(items(key, allowed)):
-            known(x.get("bus"), f"{key}[{i}].bus")
+    for key in ("transformers", "lines"):
+        for i, x in enumerate(tables[key]):
+            add(x["from"], f"{key}[{i}].from")
+            add(x["to"], f"{key}[{i}].to")
+    for key in ("loads", "sources"):
+        for i, x in enumerate(tables[key]):
+            known(x["bus"], f"{key}[{i}].bus")
     fnames: list[str] = []
-    for i, f in enumerate(items("faults", FAULT_KEYS)):
+    for i, f in enumerate(tables["faults"]):
         name(f, f"faults[{i}]", fnames)
-        known(f.get("bus"), f"faults[{i}].bus")
-        kind = f.get("kind", "3ph")
-        if kind not in ("3ph", "1ph"):
-            raise ValueError(f"faults[{i}].kind = {kind!r}: not allowed (allowed: '3ph', '1ph'); fix: use one of them")
-        if kind == "1ph" and f.get("phase", "a") not in ("a", "b", "c"):
-            raise ValueError(f"faults[{i}].phase = {f['phase']!r}: not allowed (allowed: 'a', 'b', 'c')")
-        if "r_ohm" in f and not (_is_num(f["r_ohm"]) and f["r_ohm"] >= 0):
-            raise ValueError(f"faults[{i}].r_ohm = {f['r_ohm']!r}: the fault resistance must be a number >= 0 ohm; "
-                             "fix: e.g. r_ohm = 0.5")
-    meters = config.get("meters", [])
-    if not isinstance(meters, list):
-        raise ValueError(f"meters = {meters!r}: must be a list of bus names; fix: e.g. meters = [\"PCC\"]")
-    for i, m in enumerate(meters):
+        known(f["bus"], f"faults[{i}].bus")
+    for i, m in enumerate(config.get("meters", [])):
         known(m, f"meters[{i}]")
+    if config.get("initialise", "phasor") == "flat" and (tables["turbines"] or tables["sources"]):
+        raise ValidationError(key="initialise", value="flat", problem="is for passive study areas (no turbines, no "
+                              "sources)", allowed="'phasor' with turbines or sources",
+                              fix="remove {key} (phasor steady state) or the turbines and sources")
     return buses
 
 
@@ -195,32 +287,57 @@ class StudyArea:
 
     def __init__(self, config: dict):
         cfg = copy.deepcopy(config)
-        _check(cfg, TOP_KEYS, "study area")
+        self.validate(cfg)
         self.cfg = cfg
+        self._convert_units(cfg)
+        self.net = Network(self.dt_s, self.f0_hz)
+        self.bus_kv: dict[str, float] = {}
+        meters: list[str] = []          # metered buses: PCCs, source buses, then the config's meters
+        ports = self._build_boundaries(cfg.get("boundaries", []))
+        self._build_turbines(cfg.get("turbines", []), meters)
+        self._build_transformers(cfg.get("transformers", []))
+        self._build_lines(cfg.get("lines", []))
+        self._build_loads(cfg.get("loads", []))
+        self._build_sources(cfg.get("sources", []), meters)
+        self._build_faults(cfg.get("faults", []))
+        self._build_meters(cfg.get("meters", []), meters)
+        self.sim = Simulator(self.net, ports, meters, self.turbines, cfg.get("fdne_max_order", 8))
+        self._initialise_state(cfg)
+
+    # ------------------------------------------------------------- validate
+    @staticmethod
+    def validate(cfg: dict) -> None:
+        """Every table, name and reference (check_config, the common mechanism); errors say 'study area: <key> ...'."""
+        try:
+            check_config(cfg)
+        except ValidationError as e:
+            raise e.within(source="study area") from None
+
+    # -------------------------------------------------------- convert units
+    def _convert_units(self, cfg: dict) -> None:
+        """Time, frequency and the power base in SI (bus bases: _bases)."""
         self.dt_s = float(cfg.get("dt_s", 50e-6))
         self.f0_hz = float(cfg.get("f0_hz", 60.0))
         self.exchange_steps = int(cfg.get("exchange_steps", 20))
         self.s_base_va = float(cfg.get("s_base_mva", 100.0)) * 1e6
         self.w0 = 2 * math.pi * self.f0_hz
-        net = Network(self.dt_s, self.f0_hz)
-        self.net = net
-        self.bus_kv: dict[str, float] = {}
-        # --- boundaries
+
+    def _bases(self, kv: float) -> tuple[float, float, float]:
+        """Impedance [ohm], current [A] and phase-voltage [V] bases of a bus of line-to-line kv on s_base."""
+        return ((kv * 1e3) ** 2 / self.s_base_va, self.s_base_va / (math.sqrt(3) * kv * 1e3),
+                kv * 1e3 / math.sqrt(3))
+
+    # ------------------------------------------------------- build elements
+    def _build_boundaries(self, bnds: list[dict]) -> list[Port]:
+        """The boundary ports (Thevenin or FDNE, and the Norton current), with their mutual FDNE terms."""
         self.boundaries = []
         ports = []
-        for b in cfg.get("boundaries", []):
-            _check(b, BOUNDARY_KEYS, f"boundary {b.get('name')}")
+        for b in bnds:
             name, kv = b["name"], float(b["kv"])
             self.bus_kv[name] = kv
-            zb = (kv * 1e3) ** 2 / self.s_base_va
-            ib = self.s_base_va / (math.sqrt(3) * kv * 1e3)
-            vb = kv * 1e3 / math.sqrt(3)
+            zb, ib, vb = self._bases(kv)
             mode = b.get("equivalent", "thevenin")
             th = {"e_pu": 1.0, "e_deg": 0.0, "r_pu": 0.0, "x_pu": 0.05, **b.get("thevenin", {})}
-            if set(th) - {"e_pu", "e_deg", "r_pu", "x_pu"} or not th["x_pu"] > 0 or th["r_pu"] < 0:
-                raise ValueError(f"boundary {name}: thevenin={th}; allowed keys e_pu, e_deg, r_pu >= 0, x_pu > 0")
-            if mode not in ("thevenin", "fdne"):
-                raise ValueError(f"boundary {name}: equivalent={mode!r}; allowed 'thevenin', 'fdne'")
             fd = {"a": [], "b": [], "b0": 0.0, "units": "pu", **b.get("fdne", {})}
             fa, fb, fb0 = self._fdne_si(fd, zb)
             e = th["e_pu"] * np.exp(1j * math.radians(th["e_deg"])) * vb
@@ -229,19 +346,19 @@ class StudyArea:
             self.boundaries.append({"name": name, "kv": kv, "zb": zb, "ib": ib, "vb": vb, "mode": mode})
         self.boundary_index = {b["name"]: i for i, b in enumerate(self.boundaries)}
         self._thevenin_names = {b["name"] for b in self.boundaries if b["mode"] == "thevenin"}
-        for i, b in enumerate(cfg.get("boundaries", [])):
+        for i, b in enumerate(bnds):
             if self.boundaries[i]["mode"] == "fdne":
                 ports[i].b_mutual, ports[i].b0_mutual = self._fdne_mutual_si(i, b.get("fdne", {}))
-        # --- turbines
+        return ports
+
+    def _build_turbines(self, turbines: list[dict], meters: list[str]) -> None:
+        """Per turbine: the transformer chain from its LV bus to the PCC, the connection to its boundary, the DFIG."""
+        net = self.net
         self.turbines: list[DfigTurbine] = []
         self.turbine_info = []
-        meters = []
-        for t in cfg.get("turbines", []):
-            _check(t, TURBINE_KEYS, f"turbine {t.get('name')}")
+        for t in turbines:
             name = t["name"]
             bnd = t["boundary"]
-            if bnd not in self.boundary_index:
-                raise ValueError(f"turbine {name}: boundary={bnd!r}; allowed {sorted(self.boundary_index)}")
             pcc = t.get("pcc_bus", f"{name}.pcc")
             pcc_kv = float(t.get("pcc_kv", self.bus_kv[bnd]))
             self.bus_kv[pcc] = pcc_kv
@@ -256,11 +373,7 @@ class StudyArea:
                                     x["x_pu"], x.get("conn", "YgYg"), name=f"{name}.xf{i}")
                 self.bus_kv[nxt] = x["v2_kv"]
                 prev = nxt
-            if not xfs:
-                raise ValueError(f"turbine {name}: at least one transformer (0.69 kV -> PCC) is required")
             con = {"r_pu": 0.0, "x_pu": 0.05, **t.get("connection", {})}
-            if set(con) - {"r_pu", "x_pu"} or not con["x_pu"] > 0 or con["r_pu"] < 0:
-                raise ValueError(f"turbine {name}: connection={con}; allowed keys r_pu >= 0, x_pu > 0")
             zb_pcc = (pcc_kv * 1e3) ** 2 / self.s_base_va
             net.add_rl3(pcc, bnd, con["r_pu"] * zb_pcc, con["x_pu"] * zb_pcc / self.w0, name=f"{name}.conn")
             wt = DfigTurbine(name, dcfg, lv, pcc, pcc_kv, self.f0_hz)
@@ -271,73 +384,78 @@ class StudyArea:
                                       "wind": float(t.get("wind_mps", 10.0)), "pitch": float(t.get("pitch_deg", 0.0)),
                                       "q_ref_pu": wt.cfg["q_ref_mvar"] * 1e6 / wt.s_va})
         self.turbine_index = {t["name"]: i for i, t in enumerate(self.turbine_info)}
-        # --- stand-alone transformers
-        for i, x in enumerate(cfg.get("transformers", [])):
-            _check(x, XFMR_KEYS, f"transformer {x.get('name', i)}")
-            net.add_transformer(x["from"], x["to"], x["s_mva"], x["v1_kv"], x["v2_kv"], x.get("r_pu", 0.0),
-                                x["x_pu"], x.get("conn", "YgYg"), name=x.get("name", f"xf{i}"))
+
+    def _build_transformers(self, xfs: list[dict]) -> None:
+        for i, x in enumerate(xfs):
+            self.net.add_transformer(x["from"], x["to"], x["s_mva"], x["v1_kv"], x["v2_kv"], x.get("r_pu", 0.0),
+                                     x["x_pu"], x.get("conn", "YgYg"), name=x.get("name", f"xf{i}"))
             self.bus_kv.setdefault(x["from"], x["v1_kv"])
             self.bus_kv.setdefault(x["to"], x["v2_kv"])
-        # --- lines
-        for ln in cfg.get("lines", []):
-            _check(ln, LINE_KEYS, f"line {ln.get('name')}")
-            w = self.w0
+
+    def _build_lines(self, lines: list[dict]) -> None:
+        """Pi-section lines; per-km data to SI at f0 (L = X / w0, C = B / w0)."""
+        w = self.w0
+        for ln in lines:
             r1, x1, b1 = ln["r1_ohm_km"], ln["x1_ohm_km"], ln.get("b1_us_km", 0.0)
-            net.add_pi_line(ln["from"], ln["to"], ln["length_km"], r1, x1 / w, max(b1, 1e-9) * 1e-6 / w,
-                            ln.get("r0_ohm_km", r1), ln.get("x0_ohm_km", x1) / w,
-                            max(ln.get("b0_us_km", b1), 1e-9) * 1e-6 / w, ln.get("sections", 1),
-                            ln.get("exact_at_f0", False), name=ln.get("name", "line"))
+            self.net.add_pi_line(ln["from"], ln["to"], ln["length_km"], r1, x1 / w, max(b1, 1e-9) * 1e-6 / w,
+                                 ln.get("r0_ohm_km", r1), ln.get("x0_ohm_km", x1) / w,
+                                 max(ln.get("b0_us_km", b1), 1e-9) * 1e-6 / w, ln.get("sections", 1),
+                                 ln.get("exact_at_f0", False), name=ln.get("name", "line"))
             kv = self.bus_kv.get(ln["from"], self.bus_kv.get(ln["to"]))
             self.bus_kv.setdefault(ln["from"], kv)
             self.bus_kv.setdefault(ln["to"], kv)
-        # --- loads
-        for ld in cfg.get("loads", []):
-            _check(ld, LOAD_KEYS, f"load {ld.get('name')}")
-            kv = self.bus_kv.get(ld["bus"])
-            if kv is None:
-                raise ValueError(f"load {ld.get('name')}: bus={ld['bus']!r}; allowed {sorted(self.bus_kv)}")
-            net.add_shunt_rlc3(ld["bus"], ld["p_mw"] * 1e6, ld.get("q_mvar", 0.0) * 1e6, kv * 1e3,
-                               name=ld.get("name", "load"))
-        # --- fixed power injections (constant P + jQ into the bus; phasor from the bus voltage each exchange)
+
+    def _bus_kv_of(self, key: str, bus: str) -> float:
+        kv = self.bus_kv.get(bus)
+        if kv is None:        # a bus between lines only: no voltage level
+            raise ValidationError(source="study area", key=key, value=bus, problem="has no voltage level (a bus "
+                                  "between lines only)", allowed="buses " + ", ".join(
+                                      b for b, v in self.bus_kv.items() if v is not None),
+                                  fix="connect the bus to a transformer, a turbine or a boundary")
+        return kv
+
+    def _build_loads(self, loads: list[dict]) -> None:
+        """Constant-impedance loads: P + jQ at the bus rated voltage."""
+        for i, ld in enumerate(loads):
+            kv = self._bus_kv_of(f"loads[{i}].bus", ld["bus"])
+            self.net.add_shunt_rlc3(ld["bus"], ld["p_mw"] * 1e6, ld.get("q_mvar", 0.0) * 1e6, kv * 1e3,
+                                    name=ld.get("name", "load"))
+
+    def _build_sources(self, sources: list[dict], meters: list[str]) -> None:
+        """Fixed power injections (constant P + jQ into the bus; phasor from the bus voltage each exchange)."""
         self.sources = []
-        for i, sc in enumerate(cfg.get("sources", [])):
-            _check(sc, SOURCE_KEYS, f"source {sc.get('name', i)}")
+        for i, sc in enumerate(sources):
             sname = sc.get("name", f"src{i}")
-            kv = self.bus_kv.get(sc.get("bus"))
-            if kv is None:
-                raise ValueError(f"source {sname}: bus={sc.get('bus')!r}; allowed {sorted(self.bus_kv)}")
-            try:
-                p_mw, q_mvar = float(sc.get("p_mw", 0.0)), float(sc.get("q_mvar", 0.0))
-                v_brk = float(sc.get("v_brk_pu", 0.7))
-            except (TypeError, ValueError):
-                raise ValueError(f"source {sname}: p_mw, q_mvar, v_brk_pu must be numbers") from None
-            if not (math.isfinite(p_mw) and math.isfinite(q_mvar) and 0.0 < v_brk <= 1.5):
-                raise ValueError(f"source {sname}: p_mw, q_mvar finite and 0 < v_brk_pu <= 1.5 required")
+            kv = self._bus_kv_of(f"sources[{i}].bus", sc["bus"])
+            p_mw, q_mvar = float(sc.get("p_mw", 0.0)), float(sc.get("q_mvar", 0.0))
+            v_brk = float(sc.get("v_brk_pu", 0.7))
             self.sources.append({"name": sname, "bus": sc["bus"], "s_pu": complex(p_mw, q_mvar) * 1e6 / self.s_base_va,
                                  "v_brk": v_brk, "vb": kv * 1e3 / math.sqrt(3),
                                  "ib": self.s_base_va / (math.sqrt(3) * kv * 1e3),
-                                 "inj": net.add_injection3(sc["bus"])})
+                                 "inj": self.net.add_injection3(sc["bus"])})
             if sc["bus"] not in meters:
                 meters.append(sc["bus"])
-        # --- faults
+
+    def _build_faults(self, faults: list[dict]) -> None:
+        """One open switch per faulted phase, from the bus to ground."""
         self.faults = {}
-        for f in cfg.get("faults", []):
-            _check(f, FAULT_KEYS, f"fault {f.get('name')}")
+        for f in faults:
             kind = f.get("kind", "3ph")
-            if kind not in ("3ph", "1ph"):
-                raise ValueError(f"fault {f.get('name')}: kind={kind!r}; allowed '3ph', '1ph'")
-            nodes = net.bus(f["bus"])
+            nodes = self.net.bus(f["bus"])
             phases = [0, 1, 2] if kind == "3ph" else ["abc".index(f.get("phase", "a"))]
-            sws = [net.add_switch(nodes[p], -1, kind=f.get("switch", "resistive"),
-                                  r_on_ohm=max(f.get("r_ohm", 0.01), 1e-6), closed=False, name=f["name"])
+            sws = [self.net.add_switch(nodes[p], -1, kind=f.get("switch", "resistive"),
+                                       r_on_ohm=max(f.get("r_ohm", 0.01), 1e-6), closed=False, name=f["name"])
                    for p in phases]
             self.faults[f["name"]] = sws
-        for bname in cfg.get("meters", []):
-            if bname not in self.bus_kv:
-                raise ValueError(f"meters: bus {bname!r}; allowed {sorted(self.bus_kv)}")
+
+    def _build_meters(self, names: list[str], meters: list[str]) -> None:
+        for bname in names:
             if bname not in meters:
                 meters.append(bname)
-        self.sim = Simulator(net, ports, meters, self.turbines, cfg.get("fdne_max_order", 8))
+
+    # ----------------------------------------------------------- initialise
+    def _initialise_state(self, cfg: dict) -> None:
+        """Meter indices, scheduled faults, then the phasor steady state and warm-up (or a flat start)."""
         self._meter_vb = [self.bus_kv[b] * 1e3 / math.sqrt(3) for b in self.sim.meters]
         for info in self.turbine_info:
             info["meter"] = self.sim.meters.index(info["pcc"])
@@ -350,14 +468,9 @@ class StudyArea:
             if f.get("t_on_s") is not None:
                 self.schedule_fault(f["name"], f["t_on_s"], f.get("t_off_s"))
         self.exchange_count = 0
-        init = cfg.get("initialise", "phasor")
-        if init not in ("phasor", "flat"):
-            raise ValueError(f"study area: initialise={init!r}; allowed 'phasor', 'flat'")
-        if init == "phasor":
+        if cfg.get("initialise", "phasor") == "phasor":
             self._initialise(float(cfg.get("warmup_s", 0.1)))
         else:
-            if self.turbines or self.sources:
-                raise ValueError("study area: initialise='flat' is for passive study areas (no turbines, no sources)")
             self.init_phasors = None
 
     # ---------------------------------------------------------------- helpers

@@ -125,27 +125,39 @@ ALLOWED = {
 }
 
 
-def _check_keys(d: dict, kind: str, where: str):
-    bad = sorted(set(d) - ALLOWED[kind])
-    if bad:
-        raise CaseError(f"{where}: unknown key(s) {bad}; allowed for {kind}: {sorted(ALLOWED[kind])} "
-                        f"(fix the spelling or remove the key; format in docs/grid.md)")
+def _check_keys(d: dict, kind: str, path: str, key: str):
+    """The keys of one table of a case file against ALLOWED[kind] (hil/validate.py's mechanism: a CaseError that is
+    a ValidationError, '<file>: <key>.<name> = <value> is an unknown key (allowed: ...); fix: ...')."""
+    from hil.validate import ValidationError, error_class, not_a_table, unknown_key
+
+    try:
+        if not isinstance(d, dict):
+            raise not_a_table(key, d, dict.fromkeys(ALLOWED[kind]), fix="write it as a JSON object (format in "
+                              "docs/grid.md)")
+        for k, v in d.items():
+            if k not in ALLOWED[kind]:
+                e = unknown_key(k, v, ALLOWED[kind], f"{key}." if key else "")
+                e.fix += " (format in docs/grid.md)"
+                raise e
+    except ValidationError as e:
+        raise error_class(CaseError)(source=path, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed,
+                                     fix=e.fix) from None
 
 
 def _check_all(raw: dict, path: str):
-    _check_keys(raw, "top", path)
+    _check_keys(raw, "top", path, "")
     for lst, kind in (("buses", "bus"), ("extra_buses", "bus"), ("branches", "branch"), ("extra_branches", "branch"),
                       ("loads", "load"), ("wind_farms", "wind_farm"), ("generators", "generator")):
         for i, d in enumerate(raw.get(lst, [])):
-            _check_keys(d, kind, f"{path}: {lst}[{i}]")
+            _check_keys(d, kind, path, f"{lst}[{i}]")
             if kind == "generator":
                 for sub in ("machine", "exciter", "pss", "governor"):
                     if isinstance(d.get(sub), dict):
-                        _check_keys(d[sub], sub, f"{path}: {lst}[{i}].{sub}")
+                        _check_keys(d[sub], sub, path, f"{lst}[{i}].{sub}")
     for table, kind in (("machine_types", "machine"), ("exciter_types", "exciter"), ("pss_types", "pss"),
                         ("governor_types", "governor")):
         for name, d in raw.get(table, {}).items():
-            _check_keys(d, kind, f"{path}: {table}.{name}")
+            _check_keys(d, kind, path, f"{table}.{name}")
 
 
 def resolve_case_path(name_or_path: str) -> str:

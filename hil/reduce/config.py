@@ -1,4 +1,5 @@
-"""Reduction config (TOML), validated once: unknown keys and bad values fail with file, key, allowed values and a fix.
+"""Reduction config (TOML), validated once (TOP_FIELDS, SECTION_FIELDS: hil/validate.py's mechanism): unknown keys and
+bad values fail with file, key, value, allowed values and a fix.
 
     case = "kundur"                  # built-in name or path to a JSON case
     wind = true                      # include the case's wind farms (they are in the study area)
@@ -31,41 +32,131 @@ from __future__ import annotations
 import os
 import tomllib
 
+from typing import Callable
+
+from hil.validate import Field, ValidationError, check_table, error_class, not_a_table
+
 from .partition import ReductionError
 
-TOP = {"case", "wind", "study_area", "retained", "coherency", "fdne", "tsa", "name"}
-SECTIONS = {
-    "study_area": {"buses", "boundary_order"},
-    "retained": {"buses"},
-    "coherency": {"n_groups", "max_groups"},
-    "fdne": {"order", "dt_s", "f_lo_hz", "f_hi_hz", "sweep_s", "amplitude_pu", "forgetting", "p0", "prefilter_hz",
-             "band_hz", "target_60hz", "target_band_rms", "distributed_lines", "r_max", "passivity_margin", "form",
-             "vf_iters", "weight_hz", "vf_stride"},
-    "tsa": {"dt_s", "excitation", "pss", "governors"},
+def _int_list(v) -> str | None:
+    if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
+        return "is not a list of integer bus ids"
+    return None
+
+
+def _orders(v) -> str | None:
+    orders = v if isinstance(v, list) else [v]
+    if not orders or not all(isinstance(o, int) and not isinstance(o, bool) and 1 <= o <= 200 for o in orders):
+        return "is not allowed"
+    return None
+
+
+def _non_negative(v) -> str | None:
+    return None if isinstance(v, (int, float)) and not isinstance(v, bool) and not v < 0 else "is not allowed"
+
+
+def _band(v) -> str | None:
+    ok = isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                     for x in v) and 0 < v[0] < v[1]
+    return None if ok else "is not allowed"
+
+
+def _range(lo_open: float, hi: float, what: str) -> Callable:
+    def test(v) -> str | None:
+        if _non_negative(v) or not lo_open < v <= hi:
+            return f"is not allowed ({what})"
+        return None
+    return test
+
+
+def _nonneg(doc: str, default=None) -> Field:
+    return Field(float, default, doc, test=_non_negative, allowed_text="a number >= 0")
+
+
+# The declarations of the reduction config's tables (module doc, docs/reduction.md); values are kept as written.
+TOP_FIELDS = {
+    "case": Field(object, None, "built-in case name or path of a JSON case (relative to this file)", required=True,
+                  allowed_text="kundur, ieee39 or the path of a JSON case (format in docs/grid.md)"),
+    "name": Field(object, None, "name of the equivalent (default: the file name)"),
+    "wind": Field(object, True, "include the case's wind farms (they are in the study area)"),
+    "study_area": Field(dict, {}, "the study-area buses (EMT side)"),
+    "retained": Field(dict, {}, "extra external buses kept in the TSA equivalent"),
+    "coherency": Field(dict, {}, "coherent groups of generators"),
+    "fdne": Field(dict, {}, "identification of the FDNE"),
+    "tsa": Field(dict, {}, "the TSA equivalent's options"),
 }
+SECTION_FIELDS = {
+    "study_area": {
+        "buses": Field(list, None, "study-area bus ids, e.g. [12]; boundary buses follow from the topology",
+                       required=True, test=lambda v: _int_list(v) or (None if v else "is empty"),
+                       allowed_text="a non-empty list of integer bus ids"),
+        "boundary_order": Field(list, None, "FDNE port order (boundary bus ids)", test=_int_list,
+                                allowed_text="a list of integer bus ids"),
+    },
+    "retained": {"buses": Field(list, [], "external buses kept (faults, monitoring)", test=_int_list,
+                                allowed_text="a list of integer bus ids")},
+    "coherency": {
+        "n_groups": Field(int, "auto", "number of coherent groups, or \"auto\" (eigen-gap)", lo=1, choices=("auto",)),
+        "max_groups": Field(int, None, "upper bound of \"auto\"", lo=1),
+    },
+    "fdne": {
+        "order": Field(object, [8, 12, 16, 20, 24], "number of poles, or a list: the first meeting the targets is kept",
+                       test=_orders, allowed_text="an integer in [1, 200] or a non-empty list of them"),
+        "form": Field(str, "direct", "direct: eq. 7, one denominator; sections: parallel form (hil.reduce.vfit)",
+                      choices=("direct", "sections")),
+        "dt_s": Field(float, 50e-6, "EMT time step [s]", test=_range(0.0, 1e-3, "the EMT step, 0 < dt_s <= 1e-3 s"),
+                      allowed_text="a number in (0, 0.001]"),
+        "forgetting": Field(float, 1.0, "RLS forgetting factor gamma (eqs. 29-30), 1 = no forgetting",
+                            test=_range(0.0, 1.0, "0 < gamma <= 1"), allowed_text="a number in (0, 1]"),
+        "band_hz": Field(list, [5.0, 2000.0], "error band [low, high] [Hz]", test=_band,
+                         allowed_text="[low, high] with 0 < low < high"),
+        "vf_iters": Field(int, None, "sections only: pole-relocation passes", lo=1, hi=100),
+        "vf_stride": Field(int, None, "sections only: row stride", lo=1, hi=100),
+        "distributed_lines": Field(object, True, "exact distributed-parameter lines (false: pi sections)"),
+        **{k: _nonneg(doc) for k, doc in (
+            ("f_lo_hz", "lowest frequency of the sweep [Hz]"), ("f_hi_hz", "highest frequency of the sweep [Hz]"),
+            ("sweep_s", "duration of the identification sweep [s]"), ("amplitude_pu", "sweep amplitude [pu]"),
+            ("p0", "initial RLS covariance"), ("prefilter_hz", "corner of the equation-error prefilter [Hz] (0: none)"),
+            ("target_60hz", "target relative error at 60 Hz"), ("target_band_rms", "target RMS error in the band"),
+            ("r_max", "largest pole radius"), ("passivity_margin", "passivity margin"),
+            ("weight_hz", "sections only: weighting corner [Hz]"))},
+    },
+    "tsa": {
+        "dt_s": Field(object, 0.001, "TSA integration step [s]"),
+        "excitation": Field(str, "case", "exciters as the case gives them, or manual (constant field voltage)",
+                            choices=("case", "manual")),
+        "pss": Field(str, "case", "power-system stabilisers: as the case gives them, on or off",
+                     choices=("case", "on", "off")),
+        "governors": Field(str, "case", "\"case\", \"off\" or the name of one of the case's governor_types put on "
+                           "every machine (e.g. \"tgov1_typical\" for kundur)", test=lambda v: None if isinstance(
+                               v, str) and v else "is not allowed",
+                           allowed_text="'case', 'off' or the name of a governor_types entry of the case"),
+    },
+}
+TOP = set(TOP_FIELDS)
+SECTIONS = {s: set(fields) for s, fields in SECTION_FIELDS.items()}
+ReduceConfigError = error_class(ReductionError)
+
+
+def check_raw(raw: dict, path: str = "<dict>") -> None:
+    """Check a reduction config's tables against TOP_FIELDS and SECTION_FIELDS (ReductionError and ValidationError:
+    '<file>: <section>.<key> = <value> ... (allowed: ...); fix: ...')."""
+    try:
+        if not isinstance(raw, dict):
+            raise not_a_table("", raw, TOP_FIELDS)
+        check_table(raw, TOP_FIELDS, fill=False)
+        for sec, fields in SECTION_FIELDS.items():
+            check_table(raw.get(sec, {}), fields, f"{sec}.", fill=False)
+    except ValidationError as e:
+        raise ReduceConfigError(source=path, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed,
+                                doc=e.doc, fix=e.fix) from None
 
 
 class ReduceConfig:
     def __init__(self, raw: dict, path: str = "<dict>"):
+        check_raw(raw, path)
         self.raw = raw
         self.path = path
-        p = path
-
-        def err(key, msg):
-            raise ReductionError(f"{p}: {key}: {msg}")
-
-        for k in raw:
-            if k not in TOP:
-                err(k, f"unknown key; allowed {sorted(TOP)}")
-        for s, keys in SECTIONS.items():
-            sec = raw.get(s, {})
-            if not isinstance(sec, dict):
-                err(s, "must be a table")
-            for k in sec:
-                if k not in keys:
-                    err(f"{s}.{k}", f"unknown key; allowed {sorted(keys)}")
-        if "case" not in raw:
-            err("case", "missing; give a built-in case name (kundur, ieee39) or a path")
         self.case = str(raw["case"])
         if self.case not in ("kundur", "ieee39") and not os.path.isabs(self.case):
             cand = os.path.join(os.path.dirname(os.path.abspath(path)), self.case)
@@ -74,59 +165,22 @@ class ReduceConfig:
         self.name = str(raw.get("name", os.path.splitext(os.path.basename(path))[0]))
         self.wind = bool(raw.get("wind", True))
         sa = raw.get("study_area", {})
-        if "buses" not in sa or not isinstance(sa["buses"], list) or not sa["buses"]:
-            err("study_area.buses", "need a non-empty list of bus ids, e.g. [12]")
         self.study_buses = self._ints(sa["buses"], "study_area.buses")
         self.boundary_order = self._ints(sa["boundary_order"], "study_area.boundary_order") if "boundary_order" in sa else None
         self.retained_buses = self._ints(raw.get("retained", {}).get("buses", []), "retained.buses")
         co = raw.get("coherency", {})
         ng = co.get("n_groups", "auto")
-        if ng == "auto":
-            self.n_groups = None
-        elif isinstance(ng, int) and not isinstance(ng, bool) and ng >= 1:
-            self.n_groups = ng
-        else:
-            err("coherency.n_groups", f"{ng!r}: use \"auto\" or an integer >= 1")
-        mg = co.get("max_groups")
-        if mg is not None and (not isinstance(mg, int) or mg < 1):
-            err("coherency.max_groups", f"{mg!r}: use an integer >= 1")
-        self.max_groups = mg
+        self.n_groups = None if ng == "auto" else ng
+        self.max_groups = co.get("max_groups")
         fd = dict(raw.get("fdne", {}))
         order = fd.pop("order", [8, 12, 16, 20, 24])
-        orders = order if isinstance(order, list) else [order]
-        if not orders or not all(isinstance(o, int) and not isinstance(o, bool) and 1 <= o <= 200 for o in orders):
-            err("fdne.order", f"{order!r}: an integer 1..200 or a non-empty list of them")
-        self.orders = orders
+        self.orders = order if isinstance(order, list) else [order]
         self.distributed_lines = bool(fd.pop("distributed_lines", True))
-        form = fd.get("form", "direct")
-        if form not in ("direct", "sections"):
-            err("fdne.form", f"{form!r}: allowed 'direct' (eq. 7, one denominator), 'sections' (parallel form)")
-        for k in ("vf_iters", "vf_stride"):
-            if k in fd and not (isinstance(fd[k], int) and not isinstance(fd[k], bool) and 1 <= fd[k] <= 100):
-                err(f"fdne.{k}", f"{fd[k]!r}: an integer 1..100")
-        for k, v in fd.items():
-            if k == "form":
-                continue
-            if k == "band_hz":
-                if not (isinstance(v, list) and len(v) == 2 and 0 < v[0] < v[1]):
-                    err("fdne.band_hz", f"{v!r}: need [low, high] with 0 < low < high")
-                fd[k] = tuple(float(x) for x in v)
-            elif not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-                err(f"fdne.{k}", f"{v!r}: need a non-negative number")
-        if "forgetting" in fd and not (0 < fd["forgetting"] <= 1):
-            err("fdne.forgetting", f"{fd['forgetting']!r}: need 0 < gamma <= 1 (1 = no forgetting)")
-        if "dt_s" in fd and not (0 < fd["dt_s"] <= 1e-3):
-            err("fdne.dt_s", f"{fd['dt_s']!r}: the EMT step, 0 < dt_s <= 1e-3 s")
+        if "band_hz" in fd:
+            fd["band_hz"] = tuple(float(x) for x in fd["band_hz"])
         self.fdne_options = fd
         ts = raw.get("tsa", {})
-        if ts.get("excitation", "case") not in ("case", "manual"):
-            err("tsa.excitation", f"{ts['excitation']!r}: allowed 'case', 'manual'")
-        if ts.get("pss", "case") not in ("case", "on", "off"):
-            err("tsa.pss", f"{ts['pss']!r}: allowed 'case', 'on', 'off'")
         gov = ts.get("governors", "case")
-        if not isinstance(gov, str) or not gov:
-            err("tsa.governors", f"{gov!r}: allowed 'case', 'off' or the name of a governor_types entry of the case "
-                                 f"(e.g. \"tgov1_typical\" for kundur)")
         self.governors = gov
         self.tsa_options = {"dt_s": float(ts.get("dt_s", 0.001)), "excitation": ts.get("excitation", "case"),
                             "pss": ts.get("pss", "case")}

@@ -1,12 +1,11 @@
 """Scenario configuration: TOML files validated once, before any process starts.
 
-Errors name the file, the key, the allowed values and a fix, e.g.
-  configs/x.toml: [run] mode = 'fast' is not allowed (allowed: 'realtime', 'lockstep'); fix: set run.mode ...
+Errors name the file, the key, the value, the allowed values and a fix (hil/validate.py), e.g.
+  configs/x.toml: [run] mode = 'fast' is not allowed (allowed: one of 'realtime', 'lockstep'); fix: set run.mode ...
 """
 from __future__ import annotations
 
 import copy
-import difflib
 import json
 import math
 import os
@@ -17,24 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from hil.runtime import registry  # noqa: F401  (first: `import nodes` then finds the adapters, installed or not)
+from hil.validate import MISSING, Field, ValidationError, check_table as _check_table, missing, not_a_table, toml_value
+from hil.validate import check_value as _check_value, unknown_key
 
 
-class ConfigError(ValueError):
-    """A configuration mistake; the message says where it is and how to fix it."""
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One config key: type (bool, int, float, str, list), default (None = required), range or choices, unit, doc."""
-
-    type: type
-    default: Any = None
-    doc: str = ""
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple | None = None
-    item: type | None = None  # element type of list values
-    required: bool = False
+# One validation mechanism for every config table (hil/validate.py, docs/architecture.md "Validation"): a config
+# error is a ValidationError (a ValueError) in the common shape; ConfigError and Spec are its names here.
+ConfigError = ValidationError
+Spec = Field
 
 
 RUN_SPEC = {
@@ -102,170 +91,87 @@ NODE_COMMON = {
 }
 
 
-def _where(source: str, section: str, key: str) -> str:
-    return f"{source}: [{section}] {key}"
+def fix_for(section: str, key: str, spec: Field, hint: str = "") -> str:
+    """The fix of a bad value, e.g. 'fix: set run.duration_s to an allowed value or remove it (default 10.0)'."""
+    return "fix: " + spec.fix(hint).replace("{key}", f"{section}.{key}")
 
 
-def toml_value(v: Any) -> str:
-    """A value as written in TOML (true, "text", [1, 2], { a = 1 })."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + " }"
-    return repr(v)
+def check_value(source: str, section: str, key: str, value: Any, spec: Field, hint: str = "") -> Any:
+    """Check one value against its Field; return it coerced (int -> float where a float is expected). Errors in the
+    common shape: '<file>: [section] key = value <problem> (allowed: ...); fix: ...'."""
+    try:
+        return _check_value(spec, value, key, hint)
+    except ValidationError as e:
+        raise e.within(source, section) from None
 
 
-def fix_for(section: str, key: str, spec: Spec, hint: str = "") -> str:
-    """The fix of a bad value: what to put, with an example, e.g.
-    'fix: set run.duration_s to a number in [0.0, 1000000.0], e.g. run.duration_s = 10.0'."""
-    what = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
-            dict: "a table"}.get(spec.type, spec.type.__name__)
-    if spec.choices is not None:
-        what = "one of " + ", ".join(toml_value(c) for c in spec.choices)
-    elif spec.lo is not None and spec.hi is not None:
-        what += f" in [{spec.lo}, {spec.hi}]"
-    elif spec.lo is not None or spec.hi is not None:
-        what += f" >= {spec.lo}" if spec.lo is not None else f" <= {spec.hi}"
-    eg = spec.default if spec.default not in (None, "", [], {}) else (spec.choices or [None])[0]
-    if isinstance(eg, (int, float)) and not isinstance(eg, bool) and spec.lo is not None and eg < spec.lo:
-        eg = spec.lo
-    example = f", e.g. {section}.{key} = {toml_value(eg)}" if eg is not None and spec.type is not bool else ""
-    return f"fix: set {section}.{key} to {what}{example}" + (f"; {hint}" if hint else "")
+def check_nested(source: str, section: str, kind: str, params: dict) -> None:
+    """Check the nested tables of a built-in kind's node with the declarations of the package they configure, before
+    the kind's own checks, errors placed in [section]: an EMT node's study_area (every element table,
+    hil.emt.study_area.check_config) and wind.<wtg> (hil.wind.source.check_config); a controller node's params and
+    params_by_controller.<its algorithm> (the algorithm's PARAMS, hil.control; integers must be integers here)."""
+    if kind == "emt":
+        from hil.emt.study_area import check_config as check_study_area
+        from hil.wind.source import check_config as check_wind
+
+        if not params.get("study_area_file"):
+            try:
+                check_study_area(params.get("study_area", {}))
+            except ValidationError as e:
+                raise e.within(source, section, "study_area.") from None
+        for w, wc in params.get("wind", {}).items():
+            try:
+                check_wind(wc, where="")
+            except ValidationError as e:
+                raise e.within(source, section, f"wind.{w}.") from None
+    elif kind == "controller":
+        _check_controller_params(source, section, params)
 
 
-def check_value(source: str, section: str, key: str, value: Any, spec: Spec, hint: str = "") -> Any:
-    """Check one value against its Spec; return it coerced (int -> float where a float is expected). Errors:
-    '<file>: [section] key = value <what is wrong> (<doc>); fix: set section.key to <what>, e.g. ...'."""
-    w = _where(source, section, key)
-    t = spec.type
-    doc = f" ({spec.doc})" if spec.doc else ""
-    fix = fix_for(section, key, spec, hint)
-    if t is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if t is float and isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{w} = {value} is not a finite number{doc}; {fix}")
-    if not isinstance(value, t) or (t in (int, float) and isinstance(value, bool)):
-        raise ConfigError(f"{w} = {value!r} has type {type(value).__name__}, expected {t.__name__}{doc}; {fix}")
-    if spec.choices is not None and value not in spec.choices:
-        allowed = ", ".join(repr(c) for c in spec.choices)
-        raise ConfigError(f"{w} = {value!r} is not allowed (allowed: {allowed}); {fix}")
-    if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
-        raise ConfigError(f"{w} = {value!r} is out of range [{spec.lo}, {spec.hi}]{doc}; {fix}")
-    if t is list and spec.item is not None:
-        for i, v in enumerate(value):
-            if not isinstance(v, spec.item):
-                raise ConfigError(f"{w}[{i}] = {v!r} must be {spec.item.__name__}; fix: give {section}.{key} a list "
-                                  f"of {spec.item.__name__} values")
-    return value
+def _check_controller_params(source: str, section: str, params: dict) -> None:
+    from dataclasses import replace
+
+    from hil.control import CONTROLLERS, build_controller
+
+    name = params.get("controller", "")
+    cls = CONTROLLERS.get(name)
+    if cls is None:
+        return
+    by = params.get("params_by_controller", {})
+    for c, t in by.items():
+        if c not in CONTROLLERS:
+            raise unknown_key(c, t, CONTROLLERS, "params_by_controller.", what="controller").within(source, section)
+        if not isinstance(t, dict):
+            raise not_a_table(f"params_by_controller.{c}", t, cls.PARAMS if c == name else None).within(source,
+                                                                                                        section)
+    extra = by.get(name) or {}
+    merged = {**params.get("params", {}), **extra}
+
+    def place(e: ValidationError) -> ValidationError:
+        k = e.key.split("[")[0].split(".")[0]
+        return e.within(source, section, f"params_by_controller.{name}." if k in extra else "params.")
+
+    strict = {k: replace(f, whole=False) if f.type is int else f for k, f in cls.PARAMS.items()}
+    try:
+        _check_table(merged, strict, fill=False, unknown=False)     # a config's integers are integers
+        build_controller(name, merged)                               # unknown keys, values, cross-checks
+    except ValidationError as e:
+        raise place(e) from None
 
 
 # Hints added to the fix of a value of a built-in kind: (kind, key) -> text
 HINTS = {("controller", "controller"): "for a controller of your own (another process): [nodes.controller] kind = "
                                        "'external' (what `--controller external` sets)"}
 
-# Nested tables of the built-in kinds, checked (present keys only) before the kind's own checks, with the same errors
-STUDY_AREA_SPEC = {
-    "name": Spec(str, "study-area", "study-area name"),
-    "dt_s": Spec(float, 50e-6, "EMT time step [s]", lo=1e-8, hi=1e-3),
-    "f0_hz": Spec(float, 60.0, "nominal frequency [Hz]", lo=1.0, hi=1000.0),
-    "s_base_mva": Spec(float, 100.0, "per-unit power base [MVA]", lo=1e-3, hi=1e6),
-    "warmup_s": Spec(float, 0.1, "initialisation run before t = 0 [s]", lo=0.0, hi=60.0),
-    "fdne_max_order": Spec(int, 8, "largest FDNE order the EMT kernel takes", lo=1, hi=200),
-}
-TURBINE_SPEC = {
-    "name": Spec(str, "wt1", "turbine name"),
-    "pcc_kv": Spec(float, 230.0, "line-to-line voltage of the PCC [kV]", lo=1e-3, hi=2000.0),
-    "wind_mps": Spec(float, 12.0, "initial wind [m/s]", lo=0.0, hi=100.0),
-    "pitch_deg": Spec(float, 0.0, "initial pitch [deg]", lo=-5.0, hi=90.0),
-}
-WIND_SPEC = {
-    "mean_mps": Spec(float, 15.0, "mean wind speed [m/s]", lo=0.0, hi=100.0),
-    "min_mps": Spec(float, 0.0, "lowest wind applied [m/s]", lo=0.0, hi=100.0),
-    "csv": Spec(str, "wind.csv", "CSV file of time [s], wind [m/s] (relative to the config file)"),
-    "turbulence": Spec(dict, {}, "IEC 61400-1 turbulence: category, duration_s, dt_s, hub_height_m, ..."),
-    "events": Spec(list, [], "gusts, ramps and steps", item=dict),
-}
-TURBULENCE_SPEC = {
-    "category": Spec(str, "A", "IEC 61400-1 turbulence category", choices=("A+", "A", "B", "C")),
-    "i_ref": Spec(float, 0.16, "reference turbulence intensity", lo=0.0, hi=1.0),
-    "seed": Spec(int, 0, "random seed (default: from the run seed)", lo=0, hi=2**63 - 1),
-    "duration_s": Spec(float, 600.0, "length of the generated series [s]", lo=1e-3, hi=1e6),
-    "dt_s": Spec(float, 0.05, "time step of the series [s]", lo=1e-4, hi=10.0),
-    "hub_height_m": Spec(float, 80.0, "hub height [m]", lo=1.0, hi=500.0),
-    "rotor_diameter_m": Spec(float, 71.0, "rotor diameter [m] (rotor-effective wind)", lo=1.0, hi=500.0),
-    "v_hub_mps": Spec(float, 15.0, "hub wind speed of the turbulence model [m/s]", lo=1e-3, hi=100.0),
-    "scale_to_sigma": Spec(bool, True, "scale the series to the IEC standard deviation"),
-}
 
-
-def _controller_specs(name: str) -> dict[str, Spec]:
-    """The parameters of a pitch-control algorithm (hil.control Param) as Specs (numbers, booleans, choices)."""
-    from hil.control import CONTROLLERS
-
-    specs = {}
-    for key, p in getattr(CONTROLLERS.get(name), "PARAMS", {}).items():
-        if p.kind in ("float", "int") and not (p.lo_open or p.hi_open):
-            specs[key] = Spec(float if p.kind == "float" else int, p.default, p.doc, lo=p.lo, hi=p.hi)
-        elif p.kind == "bool":
-            specs[key] = Spec(bool, p.default, p.doc)
-        elif p.kind == "choice":
-            specs[key] = Spec(str, p.default, p.doc, choices=tuple(p.choices))
-    return specs
-
-
-def check_nested(source: str, section: str, kind: str, params: dict) -> None:
-    """Check the nested tables of a built-in kind's node (present keys only; the kind checks the rest): an EMT
-    node's study_area (and its turbines) and wind.<wtg> (and its turbulence), a controller node's params and
-    params_by_controller.<its algorithm>."""
-    def table(prefix: str, t: Any, specs: dict[str, Spec]) -> None:
-        if not isinstance(t, dict):
-            raise ConfigError(f"{_where(source, section, prefix[:-1])} = {t!r} must be a table; fix: write it as "
-                              f"[{section}.{prefix[:-1]}] or {{ key = value }}")
-        for k, v in t.items():
-            if k in specs:
-                check_value(source, section, prefix + k, v, specs[k])
-
-    if kind == "emt":
-        if not params.get("study_area_file"):
-            sa = params.get("study_area", {})
-            table("study_area.", sa, STUDY_AREA_SPEC)
-            for i, t in enumerate(sa.get("turbines", []) if isinstance(sa.get("turbines"), list) else []):
-                if isinstance(t, dict):
-                    table(f"study_area.turbines[{i}].", t, TURBINE_SPEC)
-        for w, wc in params.get("wind", {}).items():
-            table(f"wind.{w}.", wc, WIND_SPEC)
-            if isinstance(wc.get("turbulence"), dict):
-                table(f"wind.{w}.turbulence.", wc["turbulence"], TURBULENCE_SPEC)
-    elif kind == "controller":
-        specs = _controller_specs(params.get("controller", ""))
-        table("params.", params.get("params", {}), specs)
-        extra = params.get("params_by_controller", {}).get(params.get("controller"))
-        if extra is not None:
-            table(f"params_by_controller.{params['controller']}.", extra, specs)
-
-
-def check_table(source: str, section: str, table: Any, specs: dict[str, Spec], kind: str = "") -> dict:
+def check_table(source: str, section: str, table: Any, specs: dict[str, Field], kind: str = "") -> dict:
     """Validate a table: unknown keys fail (with a suggestion), missing keys take defaults or fail if required."""
     if not isinstance(table, dict):
-        raise ConfigError(f"{source}: [{section}] must be a table, not {type(table).__name__}")
-    out = {}
-    for key, value in table.items():
-        if key not in specs:
-            close = difflib.get_close_matches(key, specs, n=1)
-            hint = f" Did you mean '{close[0]}'?" if close else ""
-            raise ConfigError(f"{source}: unknown key [{section}] {key}; allowed keys: {', '.join(sorted(specs))}.{hint}")
-        out[key] = check_value(source, section, key, value, specs[key], HINTS.get((kind, key), ""))
-    for key, spec in specs.items():
-        if key not in out:
-            if spec.required:
-                raise ConfigError(f"{source}: [{section}] {key} is required ({spec.doc}); fix: add {key} = ... "
-                                  f"to [{section}]")
-            out[key] = copy.deepcopy(spec.default)
-    return out
+        raise not_a_table(section, table, specs, fix=f"write it as a [{section}] table").within(source)
+    try:
+        return _check_table(table, specs, hints={k: h for (kd, k), h in HINTS.items() if kd == kind})
+    except ValidationError as e:
+        raise e.within(source, section) from None
 
 
 def node_ref(cfg: dict, source: str, section: str, key: str, value: str, kind: str = "", clock: bool = False) -> dict:
@@ -277,15 +183,19 @@ def node_ref(cfg: dict, source: str, section: str, key: str, value: str, kind: s
     nodes = cfg["nodes"]
     if value not in nodes:
         add = f" or add [nodes.{value}] kind = {kind!r}" if kind else ""
-        raise ConfigError(f"{source}: [{section}] {key} = {value!r}: no node of this config has that name (nodes: "
-                          f"{', '.join(nodes)}); fix: set {section}.{key} to one of them{add}")
+        raise ValidationError(source=source, section=section, key=key, value=value,
+                              problem="names no node of this config", allowed="nodes " + ", ".join(nodes),
+                              fix=f"set {{key}} to one of them{add}")
     if clock and value != cfg["clock"]:
-        raise ConfigError(f"{source}: [{section}] {key} = {value!r} is not the clock node of this run (the node it "
-                          f"subscribes to); fix: set {section}.{key} = {cfg['clock']!r}")
+        raise ValidationError(source=source, section=section, key=key, value=value,
+                              problem="is not the clock node of this run (the node it subscribes to)",
+                              allowed=repr(cfg["clock"]), fix=f"set {{key}} = {cfg['clock']!r}")
     other = nodes[value]["kind"]
     if kind and other != kind and other != "external" and other in registry.NODE_KINDS:
-        raise ConfigError(f"{source}: [{section}] {key} = {value!r} names a node of kind {other!r}, expected {kind!r}; "
-                          f"fix: set {section}.{key} to the name of the {kind} node")
+        raise ValidationError(source=source, section=section, key=key, value=value,
+                              problem=f"names a node of kind {other!r}, expected {kind!r}",
+                              allowed=f"the name of a {kind!r} or 'external' node",
+                              fix=f"set {{key}} to the name of the {kind} node")
     return nodes[value]
 
 
@@ -444,15 +354,52 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     return validate(raw, str(path))
 
 
-def validate(raw: dict, source: str = "<config>") -> dict:
+TOP = {"run": "[run]: the run (id, mode, duration, exchange period, seed, recording, timeouts)",
+       "bus": "[bus]: the zenoh bus", "nodes": "[nodes.<name>]: one table per node, with its kind",
+       "meta": "[meta]: free-form notes, copied into the recording"}
+
+
+def _name_ok(name: Any) -> bool:
+    return isinstance(name, str) and bool(name) and all(c.isalnum() or c in "-_" for c in name)
+
+
+def check_node(source: str, name: str, table: Any) -> tuple[dict, type]:
+    """One [nodes.<name>] table: its name, its kind, its keys (NODE_COMMON and the kind's PARAMS), its nested tables
+    (check_nested) and the kind's own checks (check_params). Returns (resolved table, node class)."""
     from hil.runtime import registry  # late: the registry imports node modules
 
-    allowed = {"run", "bus", "nodes", "meta"}
+    section = f"nodes.{name}"
+    if not _name_ok(name) or name == "alive":
+        raise ValidationError(source=source, key=section, value=MISSING, problem="is not a node name",
+                              allowed="letters, digits, '-' and '_' (and not 'alive'): it is part of key expressions",
+                              fix="rename the table, e.g. [nodes.emt]")
+    if not isinstance(table, dict):
+        raise not_a_table(section, table, fix=f"write it as a table: [{section}] kind = ...").within(source)
+    kinds = f"one of {', '.join(registry.kinds())}, or 'package.module:Class'"
+    if "kind" not in table:
+        raise ValidationError(source=source, section=section, key="kind", problem="is missing", allowed=kinds,
+                              doc=NODE_COMMON["kind"].doc, fix=f"add kind = ... to [{section}]")
+    if not isinstance(table["kind"], str):
+        raise ValidationError(source=source, section=section, key="kind", value=table["kind"],
+                              problem=f"has type {type(table['kind']).__name__}, expected str", allowed=kinds,
+                              fix="set {key} to the name of a kind, e.g. {key} = \"emt\"")
+    cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
+    params = check_table(source, section, table, {**NODE_COMMON, **cls.PARAMS}, kind=table["kind"])
+    check_nested(source, section, table["kind"], params)
+    cls.check_params(params, source, section)
+    return params, cls
+
+
+def validate(raw: dict, source: str = "<config>") -> dict:
     for top in raw:
-        if top not in allowed:
-            close = difflib.get_close_matches(top, allowed, n=1)
-            hint = f" Did you mean [{close[0]}]?" if close else ""
-            raise ConfigError(f"{source}: unknown section [{top}]; allowed: {', '.join(sorted(allowed))}.{hint}")
+        if top not in TOP:
+            e = unknown_key(top, raw[top], TOP, what="section")
+            raise ValidationError(source=source, key=top, value=raw[top], problem=e.problem, allowed=e.allowed,
+                                  fix=e.fix.replace("Did you mean '", "Did you mean [").replace("'?", "]?"))
+    for top in ("run", "bus", "nodes"):
+        if top in raw and not isinstance(raw[top], dict):
+            raise not_a_table(top, raw[top], RUN_SPEC if top == "run" else BUS_SPEC if top == "bus" else None,
+                              fix=f"write it as a [{top}] table").within(source)
     cfg = {
         "run": check_table(source, "run", raw.get("run", {}), RUN_SPEC),
         "bus": check_table(source, "bus", raw.get("bus", {}), BUS_SPEC),
@@ -465,15 +412,20 @@ def validate(raw: dict, source: str = "<config>") -> dict:
     impair.check(cfg["bus"]["impair"], source)
     run = cfg["run"]
     if run["duration_s"] < run["exchange_period_s"] * (1 - 1e-9):
-        raise ConfigError(f"{source}: [run] duration_s = {run['duration_s']!r} is shorter than one exchange period "
-                          f"(exchange_period_s = {run['exchange_period_s']!r}): the run would do nothing; fix: set "
-                          f"run.duration_s to at least {run['exchange_period_s']!r} s, e.g. 10.0")
+        raise ValidationError(source=source, section="run", key="duration_s", value=run["duration_s"],
+                              problem=f"is shorter than one exchange period (exchange_period_s = "
+                                      f"{run['exchange_period_s']!r}): the run would do nothing",
+                              allowed=f"float in [{run['exchange_period_s']!r}, {RUN_SPEC['duration_s'].hi!r}]",
+                              fix=f"set {{key}} to at least {run['exchange_period_s']!r} s, e.g. 10.0")
     rid = cfg["run"]["id"]
-    if not rid or not all(c.isalnum() or c in "-_" for c in rid):
-        raise ConfigError(f"{source}: [run] id = {rid!r}: use letters, digits, '-' and '_' only (it is part of key expressions)")
+    if not _name_ok(rid):
+        raise ValidationError(source=source, section="run", key="id", value=rid, problem="is not allowed",
+                              allowed="letters, digits, '-' and '_' (it is part of key expressions)",
+                              fix="set {key} to a name of those, e.g. {key} = \"kundur\"")
     nodes = raw.get("nodes", {})
-    if not isinstance(nodes, dict) or not nodes:
-        raise ConfigError(f"{source}: [nodes] needs at least one node, e.g. [nodes.emt] kind = 'emt'")
+    if not nodes:
+        raise ValidationError(source=source, key="nodes", value=nodes, problem="has no node",
+                              allowed="one [nodes.<name>] table per node", fix="add one, e.g. [nodes.emt] kind = 'emt'")
     nodes = dict(nodes)
     if cfg["run"]["record"] and not any(isinstance(t, dict) and t.get("kind") == "recorder" for t in nodes.values()):
         # --record adds the recorder node (with the options given as --set nodes.recorder.KEY=VALUE, if any)
@@ -481,20 +433,8 @@ def validate(raw: dict, source: str = "<config>") -> dict:
         nodes["recorder"] = {"kind": "recorder", "path": cfg["run"]["record"], **extra}
     clocks, classes = [], {}
     for name, table in nodes.items():
-        section = f"nodes.{name}"
-        if not name or not all(c.isalnum() or c in "-_" for c in name) or name == "alive":
-            raise ConfigError(f"{source}: [{section}]: node names use letters, digits, '-' and '_' (and not 'alive')")
-        if not isinstance(table, dict) or not isinstance(table.get("kind"), str):
-            raise ConfigError(f"{source}: [{section}] kind (a string) is required; known kinds: "
-                              f"{', '.join(registry.kinds())}, or 'package.module:Class'")
-        cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
-        specs = {**NODE_COMMON, **cls.PARAMS}
-        params = check_table(source, section, table, specs, kind=table["kind"])
-        check_nested(source, section, table["kind"], params)
-        cls.check_params(params, source, section)
-        cfg["nodes"][name] = params
-        classes[name] = cls
-        if cls.CLOCK:
+        cfg["nodes"][name], classes[name] = check_node(source, name, table)
+        if classes[name].CLOCK:
             clocks.append(name)
     if len(clocks) != 1:
         raise ConfigError(f"{source}: a run needs exactly one clock node (found {clocks or 'none'}); the EMT node is the "

@@ -1,6 +1,7 @@
 """WindSource: base (constant mean or CSV record) + optional IEC turbulence + events. Pure, seeded, deterministic.
 
-Config (plain dict; unknown keys / bad values raise ValueError naming the key, the allowed values and a fix)::
+Config (plain dict, declared in WIND, TURBULENCE and EVENTS: unknown keys / bad values raise a ValidationError, a
+ValueError in the common shape of hil/validate.py, naming the key, the value, the allowed values and a fix)::
 
     {"mean_mps": 15.0,                       # base speed (ignored if "csv" given) [m/s]
      "csv": "path/to/wind.csv",              # optional: base signal from a record (time_s, wind_mps)
@@ -21,44 +22,111 @@ import math
 
 import numpy as np
 
+from hil.validate import MISSING, Field, ValidationError, check_table, check_value, missing
+
 from .csv_source import CsvWind
 from .events import V_REF, eog_gust_mps, eog_speed_mps, gust_1mcos_mps, ramp_mps, step_mps
 from .turbulence import I_REF, KaimalTurbulence, integral_scale_m, sigma1_mps
 
 
-def _fail(where, key, value, allowed, fix):
-    raise ValueError(f"{where}.{key} = {value!r} is not allowed (allowed: {allowed}); fix: {fix}")
+def _path(v) -> str | None:
+    return None if isinstance(v, str) and v else "is not a file path"
 
 
-def _num(where, cfg, key, default, lo=None, hi=None, lo_open=False, required=False):
-    if key not in cfg:
-        if required:
-            raise ValueError(f"{where}.{key} is missing; fix: add {key} (a number)")
-        return default
-    v = cfg[key]
-    rng = f"number in {'(' if lo_open else '['}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        _fail(where, key, v, rng, f"set {key} to a finite number")
-    if (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and v > hi):
-        _fail(where, key, v, rng, f"set {key} inside the range")
-    return float(v)
-
-
-def _keys(where, cfg, allowed):
-    if not isinstance(cfg, dict):
-        raise ValueError(f"{where}: expected a dict, got {type(cfg).__name__}; fix: write a mapping.")
-    unknown = sorted(set(cfg) - set(allowed))
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; allowed: "
-                         f"{', '.join(sorted(allowed))}; fix: check the spelling or remove them.")
-
-
-EVENT_KEYS = {
-    "ramp": {"type", "t_start_s", "duration_s", "delta_mps"},
-    "step": {"type", "t_s", "delta_mps"},
-    "eog": {"type", "t_start_s", "turbine_class", "rotor_diameter_m", "v_gust_mps", "period_s", "v_hub_mps"},
-    "gust_1mcos": {"type", "t_start_s", "duration_s", "amplitude_mps"},
+# The declarations of the wind tables ([nodes.<emt>.wind.<wtg>] and its turbulence and events), with the ranges of
+# the scenario configs (docs/wind.md).
+WIND = {
+    "mean_mps": Field(float, None, "mean wind speed, the base signal [m/s]; required unless csv is given", lo=0.0,
+                      hi=100.0),
+    "min_mps": Field(float, 0.0, "lowest wind applied [m/s]", lo=0.0, hi=100.0),
+    "csv": Field(str, None, "CSV file of time_s, wind_mps (relative to the config file): the base signal instead of "
+                 "mean_mps", test=_path, allowed_text="a file path string"),
+    "turbulence": Field(dict, None, "IEC 61400-1 normal turbulence: category or i_ref, seed, duration_s, dt_s, "
+                        "hub_height_m, rotor_diameter_m, v_hub_mps, scale_to_sigma", nullable=True),
+    "events": Field(list, [], "gusts, ramps and steps: {type = 'ramp' | 'step' | 'eog' | 'gust_1mcos', ...}",
+                    item=dict),
 }
+TURBULENCE = {
+    "category": Field(str, "A", "IEC 61400-1 turbulence category (I_ref 0.18 / 0.16 / 0.14 / 0.12)",
+                      choices=tuple(I_REF)),
+    "i_ref": Field(float, None, "reference turbulence intensity (instead of category)", lo=0.0, hi=1.0),
+    "seed": Field(int, 0, "random seed (in a run: from the run seed)", lo=0, hi=2**63 - 1),
+    "duration_s": Field(float, 600.0, "length of the generated (periodic) series [s], at least 16 dt_s", lo=1e-3,
+                        hi=1e6),
+    "dt_s": Field(float, 0.05, "time step of the series [s]", lo=1e-4, hi=10.0),
+    "hub_height_m": Field(float, 80.0, "hub height [m]", lo=1.0, hi=500.0),
+    "rotor_diameter_m": Field(float, None, "rotor diameter [m]: rotor-effective (disc-averaged) wind; none: the hub "
+                              "point", lo=1.0, hi=500.0, nullable=True),
+    "v_hub_mps": Field(float, None, "hub wind speed of the turbulence model [m/s] (default: mean_mps or the CSV "
+                       "mean)", lo=1e-3, hi=100.0, nullable=True),
+    "scale_to_sigma": Field(bool, True, "scale the series to the IEC standard deviation"),
+}
+_TYPE = Field(str, None, "event type", choices=("ramp", "step", "eog", "gust_1mcos"), required=True)
+EVENTS = {
+    "ramp": {"type": _TYPE,
+             "t_start_s": Field(float, None, "start [s]", required=True),
+             "duration_s": Field(float, None, "ramp time [s]", lo=0.0, required=True),
+             "delta_mps": Field(float, None, "change of the wind [m/s]", required=True)},
+    "step": {"type": _TYPE,
+             "t_s": Field(float, None, "time of the step [s]", required=True),
+             "delta_mps": Field(float, None, "step of the wind [m/s]", required=True)},
+    "eog": {"type": _TYPE,
+            "t_start_s": Field(float, None, "start of the IEC extreme operating gust [s]", required=True),
+            "turbine_class": Field(str, "I", "IEC turbine class (V_ref 50 / 42.5 / 37.5 m/s)", choices=tuple(V_REF)),
+            "rotor_diameter_m": Field(float, 80.0, "rotor diameter [m] (for the IEC gust amplitude)", lo=1.0,
+                                      hi=500.0),
+            "v_gust_mps": Field(float, None, "gust amplitude [m/s] (default: the IEC formula)", lo=0.0,
+                                nullable=True),
+            "period_s": Field(float, 10.5, "gust period [s]", lo=0.0, lo_open=True),
+            "v_hub_mps": Field(float, None, "hub speed of the gust formula [m/s] (default: mean_mps)", lo=0.0)},
+    "gust_1mcos": {"type": _TYPE,
+                   "t_start_s": Field(float, None, "start [s]", required=True),
+                   "duration_s": Field(float, None, "gust duration [s]", lo=0.0, lo_open=True, required=True),
+                   "amplitude_mps": Field(float, None, "gust amplitude [m/s]", required=True)},
+}
+EVENT_KEYS = {typ: set(fields) for typ, fields in EVENTS.items()}
+
+
+def check_config(cfg: dict, where: str = "wind", mean_mps: float | None = None) -> dict:
+    """Check a wind table (WIND, TURBULENCE, EVENTS and the rules between them) without reading the CSV; return it
+    checked (numbers as floats). `mean_mps`: the CSV's mean when known. ValidationError in section `where`."""
+    try:
+        return _check(cfg, mean_mps)
+    except ValidationError as e:
+        raise e.within(section=where) from None
+
+
+def _check(cfg: dict, mean_csv: float | None) -> dict:
+    out = check_table(cfg, WIND, fill=False)
+    if "csv" not in out and "mean_mps" not in out:
+        raise missing("mean_mps", WIND["mean_mps"])
+    mean = mean_csv if "csv" in out else out.get("mean_mps")
+    tc = out.get("turbulence")
+    if tc is not None:
+        tc = out["turbulence"] = check_table(tc, TURBULENCE, "turbulence.", fill=False)
+        if "category" in tc and "i_ref" in tc:
+            raise ValidationError(key="turbulence.i_ref", value=tc["i_ref"], problem="is given with category",
+                                  allowed="either category or i_ref", fix="remove one of them")
+        v_hub = tc.get("v_hub_mps")
+        v_hub = mean if v_hub is None else v_hub
+        if v_hub is not None and v_hub <= 0:
+            raise ValidationError(key="turbulence.v_hub_mps", value=MISSING, problem=f"defaults to the mean ({v_hub}): "
+                                  "turbulence needs a positive hub speed", allowed=TURBULENCE["v_hub_mps"].allowed(),
+                                  fix="set mean_mps > 0 or turbulence.v_hub_mps")
+        dt = tc.get("dt_s", TURBULENCE["dt_s"].default)
+        dur = tc.get("duration_s", TURBULENCE["duration_s"].default)
+        if dur < dt * 16:
+            raise ValidationError(key="turbulence.duration_s", value=dur, problem="is out of range",
+                                  allowed=f"float in [{dt * 16!r}, {TURBULENCE['duration_s'].hi!r}] (at least 16 dt_s)",
+                                  fix="set {key} to at least 16 dt_s")
+    events = []
+    for i, ev in enumerate(out.get("events", [])):
+        if "type" not in ev:
+            raise missing(f"events[{i}].type", _TYPE)
+        typ = check_value(_TYPE, ev["type"], f"events[{i}].type")
+        events.append(check_table(ev, EVENTS[typ], f"events[{i}].", fill=False))
+    out["events"] = events
+    return out
 
 
 class WindSource:
@@ -75,86 +143,45 @@ class WindSource:
     # ---------------------------------------------------------------------------------------------------------
     @classmethod
     def from_config(cls, cfg: dict, where: str = "wind") -> "WindSource":
-        _keys(where, cfg, {"mean_mps", "csv", "turbulence", "events", "min_mps"})
+        c = check_config(cfg, where)
         csv_wind = None
-        if "csv" in cfg:
-            if not isinstance(cfg["csv"], str) or not cfg["csv"]:
-                _fail(where, "csv", cfg.get("csv"), "a file path string", "give the CSV path")
-            csv_wind = CsvWind(cfg["csv"])
+        if "csv" in c:
+            csv_wind = CsvWind(c["csv"])
             mean = csv_wind.mean_mps
+            c = check_config(cfg, where, mean_mps=mean)      # the rules that depend on the record's mean
         else:
-            mean = _num(where, cfg, "mean_mps", None, lo=0.0, required=True)
-        min_mps = _num(where, cfg, "min_mps", 0.0, lo=0.0)
+            mean = c["mean_mps"]
+        min_mps = c.get("min_mps", 0.0)
         turb = None
-        if cfg.get("turbulence") is not None:
-            tw = f"{where}.turbulence"
-            tc = cfg["turbulence"]
-            _keys(tw, tc, {"category", "i_ref", "seed", "duration_s", "dt_s", "hub_height_m", "scale_to_sigma",
-                           "v_hub_mps", "rotor_diameter_m"})
-            if "category" in tc and "i_ref" in tc:
-                raise ValueError(f"{tw}: give either 'category' or 'i_ref', not both; fix: remove one.")
-            if "i_ref" in tc:
-                i_ref = _num(tw, tc, "i_ref", None, lo=0.0, hi=1.0)
-            else:
-                catg = tc.get("category", "A")
-                if catg not in I_REF:
-                    _fail(tw, "category", catg, ", ".join(I_REF), "use A, B or C (IEC 61400-1 ed. 3)")
-                i_ref = I_REF[catg]
-            seed = tc.get("seed", 0)
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                _fail(tw, "seed", seed, "integer >= 0", "set seed to a non-negative integer")
-            sts = tc.get("scale_to_sigma", True)
-            if not isinstance(sts, bool):
-                _fail(tw, "scale_to_sigma", sts, "true or false", "use a boolean")
-            v_hub = tc.get("v_hub_mps")
-            v_hub = mean if v_hub is None else _num(tw, tc, "v_hub_mps", None, lo=0.0, lo_open=True)
-            if v_hub <= 0:
-                raise ValueError(f"{tw}: turbulence needs a positive hub speed (mean is {v_hub}); fix: set "
-                                 f"mean_mps > 0 or turbulence.v_hub_mps.")
-            dt = _num(tw, tc, "dt_s", 0.05, lo=1e-4, hi=10.0)
-            dur = _num(tw, tc, "duration_s", 600.0, lo=dt * 16, hi=1e6)
-            turb = KaimalTurbulence(v_hub, i_ref=i_ref, seed=seed, duration_s=dur, dt_s=dt,
-                                    hub_height_m=_num(tw, tc, "hub_height_m", 80.0, lo=1.0, hi=500.0),
-                                    scale_to_sigma=sts,
-                                    rotor_diameter_m=None if tc.get("rotor_diameter_m") is None else
-                                    _num(tw, tc, "rotor_diameter_m", None, lo=1.0, hi=500.0))
+        tc = c.get("turbulence")
+        if tc is not None:
+            i_ref = tc["i_ref"] if "i_ref" in tc else I_REF[tc.get("category", "A")]
+            v_hub = mean if tc.get("v_hub_mps") is None else tc["v_hub_mps"]
+            turb = KaimalTurbulence(v_hub, i_ref=i_ref, seed=tc.get("seed", 0), duration_s=tc.get("duration_s", 600.0),
+                                    dt_s=tc.get("dt_s", 0.05), hub_height_m=tc.get("hub_height_m", 80.0),
+                                    scale_to_sigma=tc.get("scale_to_sigma", True),
+                                    rotor_diameter_m=tc.get("rotor_diameter_m"))
         events = []
-        evs = cfg.get("events", [])
-        if not isinstance(evs, list):
-            _fail(where, "events", evs, "a list of event dicts", "write events as a list")
-        for i, ev in enumerate(evs):
-            ew = f"{where}.events[{i}]"
-            if not isinstance(ev, dict) or ev.get("type") not in EVENT_KEYS:
-                _fail(ew, "type", ev.get("type") if isinstance(ev, dict) else ev, ", ".join(EVENT_KEYS),
-                      "set type to one of them")
+        for ev in c["events"]:
             typ = ev["type"]
-            _keys(ew, ev, EVENT_KEYS[typ])
             if typ == "ramp":
-                events.append(("ramp", _num(ew, ev, "t_start_s", None, required=True),
-                               _num(ew, ev, "duration_s", None, lo=0.0, required=True),
-                               _num(ew, ev, "delta_mps", None, required=True)))
+                events.append(("ramp", ev["t_start_s"], ev["duration_s"], ev["delta_mps"]))
             elif typ == "step":
-                events.append(("step", _num(ew, ev, "t_s", None, required=True),
-                               _num(ew, ev, "delta_mps", None, required=True)))
+                events.append(("step", ev["t_s"], ev["delta_mps"]))
             elif typ == "gust_1mcos":
-                events.append(("gust_1mcos", _num(ew, ev, "t_start_s", None, required=True),
-                               _num(ew, ev, "duration_s", None, lo=0.0, lo_open=True, required=True),
-                               _num(ew, ev, "amplitude_mps", None, required=True)))
+                events.append(("gust_1mcos", ev["t_start_s"], ev["duration_s"], ev["amplitude_mps"]))
             else:
                 cl = ev.get("turbine_class", "I")
-                if cl not in V_REF:
-                    _fail(ew, "turbine_class", cl, ", ".join(V_REF), "use I, II or III")
-                v_hub = _num(ew, ev, "v_hub_mps", mean, lo=0.0)
-                period = _num(ew, ev, "period_s", 10.5, lo=0.0, lo_open=True)
+                v_hub = ev.get("v_hub_mps", mean)
+                period = ev.get("period_s", 10.5)
                 if ev.get("v_gust_mps") is not None:
-                    vg = _num(ew, ev, "v_gust_mps", None, lo=0.0)
+                    vg = ev["v_gust_mps"]
                 else:
                     i_ref = turb.i_ref if turb is not None else I_REF["A"]
                     hub = cfg.get("turbulence", {}).get("hub_height_m", 80.0) if turb is not None else 80.0
                     lam1 = integral_scale_m(hub) / 8.1
-                    vg = eog_gust_mps(v_hub, sigma1_mps(v_hub, i_ref),
-                                      _num(ew, ev, "rotor_diameter_m", 80.0, lo=1.0, hi=500.0), lam1, cl)
-                events.append(("eog", _num(ew, ev, "t_start_s", None, required=True), vg, period))
+                    vg = eog_gust_mps(v_hub, sigma1_mps(v_hub, i_ref), ev.get("rotor_diameter_m", 80.0), lam1, cl)
+                events.append(("eog", ev["t_start_s"], vg, period))
         return cls(mean_mps=mean, csv_wind=csv_wind, turbulence=turb, events=events, min_mps=min_mps)
 
     # ---------------------------------------------------------------------------------------------------------

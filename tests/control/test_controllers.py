@@ -31,18 +31,19 @@ def test_registry_example_config_builds_and_steps(name):
 def test_unknown_controller_and_unknown_key_and_bad_value():
     with pytest.raises(ValueError, match="unknown controller 'pid'.*allowed: none, pi, str"):
         build_controller("pid")
-    with pytest.raises(ValueError, match=r"unknown parameter\(s\) 'alfa'.*Fix"):
+    with pytest.raises(ValueError, match=r"controller 'str': alfa = 0.9 is an unknown key \(allowed: keys .*\); "
+                                         r"fix: remove alfa .*Did you mean 'alpha'"):
         build_controller("str", {"alfa": 0.9})
-    with pytest.raises(ValueError, match=r"'alpha' = 1.5 is above the allowed range; allowed: float in \(0.0, 1.0\]"
-                                         r".*Fix: set alpha"):
+    with pytest.raises(ValueError, match=r"alpha = 1.5 is out of range \(allowed: float in \(0.0, 1.0\]"
+                                         r".*fix: set alpha to a number in \(0.0, 1.0\], e.g. alpha = 0.98"):
         build_controller("str", {"alpha": 1.5})
-    with pytest.raises(ValueError, match="'extra_pole' = 'papr' is not a known choice.*'paper'"):
+    with pytest.raises(ValueError, match="extra_pole = 'papr' is not allowed.*'paper'.*fix: "):
         build_controller("str", {"extra_pole": "papr"})
-    with pytest.raises(ValueError, match="'forgetting' = nan is not finite"):
+    with pytest.raises(ValueError, match="forgetting = nan is not finite.*fix: "):
         build_controller("str", {"forgetting": float("nan")})
-    with pytest.raises(ValueError, match="pitch_min_deg .* must be < pitch_max_deg"):
+    with pytest.raises(ValueError, match="pitch_min_deg = 30.0 must be < pitch_max_deg .*fix: "):
         build_controller("pi", {"pitch_min_deg": 30.0})
-    with pytest.raises(ValueError, match="'kpp_deg_per_pu' = 'x' is not a number"):
+    with pytest.raises(ValueError, match="kpp_deg_per_pu = 'x' has type str, expected float.*fix: "):
         build_controller("pi", {"kpp_deg_per_pu": "x"})
 
 

@@ -73,8 +73,10 @@ def test_starts_in_steady_state_and_recovers_after_a_fault():
 
 
 def test_source_config_errors_name_the_key():
-    for bad, match in (({"pmw": 1.0}, "unknown keys"), ({"bus": "NOPE"}, "bus='NOPE'"),
-                       ({"v_brk_pu": 0.0}, "v_brk_pu"), ({"p_mw": "x"}, "numbers")):
+    for bad, match in (({"pmw": 1.0}, r"sources\[0\]\.pmw = 1.0 is an unknown key.*fix: .*Did you mean 'p_mw'"),
+                       ({"bus": "NOPE"}, r"sources\[0\]\.bus = 'NOPE' is not a bus of the study area.*fix: "),
+                       ({"v_brk_pu": 0.0}, r"v_brk_pu = 0.0 is out of range \(allowed: float in \(0.0, 1.5\]"),
+                       ({"p_mw": "x"}, r"p_mw = 'x' has type str, expected float.*fix: ")):
         c = copy.deepcopy(CFG)
         c["sources"][0].update(bad)
         with pytest.raises(ValueError, match=match):

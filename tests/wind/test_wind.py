@@ -137,16 +137,16 @@ def test_csv_missing_file():
 
 
 @pytest.mark.parametrize("cfg,match", [
-    ({"mean_mps": 10, "turbulance": {}}, r"unknown key\(s\) 'turbulance'"),
+    ({"mean_mps": 10, "turbulance": {}}, r"turbulance = \{\} is an unknown key \(allowed: keys csv, events, .*fix: remove wind.turbulance"),
     ({}, r"mean_mps is missing"),
-    ({"mean_mps": -1}, r"mean_mps = -1 is not allowed"),
-    ({"mean_mps": 10, "turbulence": {"category": "D"}}, r"category = 'D' is not allowed \(allowed: A\+, A, B, C"),
+    ({"mean_mps": -1}, r"mean_mps = -1.0 is out of range \(allowed: float in \[0.0, 100.0\].*fix: set wind.mean_mps"),
+    ({"mean_mps": 10, "turbulence": {"category": "D"}}, r"category = 'D' is not allowed \(allowed: one of 'A\+', 'A', 'B', 'C'"),
     ({"mean_mps": 10, "turbulence": {"seed": -3}}, r"seed = -3"),
     ({"mean_mps": 10, "events": [{"type": "gust"}]}, r"type = 'gust' is not allowed"),
     ({"mean_mps": 10, "events": [{"type": "ramp", "t_start_s": 1, "duration_s": 1}]}, r"delta_mps is missing"),
     ({"mean_mps": 0, "turbulence": {}}, r"positive hub speed"),
-    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": 0.0}}, r"rotor_diameter_m = 0.0 is not allowed"),
-    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": "71"}}, r"rotor_diameter_m = '71' is not allowed"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": 0.0}}, r"rotor_diameter_m = 0.0 is out of range \(allowed: float in \[1.0, 500.0\]"),
+    ({"mean_mps": 10, "turbulence": {"rotor_diameter_m": "71"}}, r"rotor_diameter_m = '71' has type str, expected float"),
 ])
 def test_config_errors(cfg, match):
     with pytest.raises(ValueError, match=match):
