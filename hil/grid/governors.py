@@ -1,5 +1,6 @@
-"""Turbine-governor models of the TSA engine, one class per model (parameters with units and defaults, states,
-initialisation); their equations are the compiled functions `kernels.tgov1_f` and `kernels.ieeeg1_f`.
+"""Turbine-governor models of the TSA engine, one class per model (hil/grid/devices.py: parameters with units,
+defaults and per-unit bases, states, packing, initialisation); their equations are the compiled functions
+`kernels.tgov1_f` and `kernels.ieeeg1_f`.
 
 Per-unit bases: a governor's power-like parameters are on its turbine rating `tn_mva` (default: the machine's
 `mbase_mva`), as in PSS/E and ANDES (`Tn`). `setup` converts them to the machine base the kernel works on with
@@ -10,72 +11,36 @@ No numba import here (hil.grid.case reads the key sets); kernel columns are name
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from .devices import Device, GovernorModel, Param, model_class, registry_of
+
+COMMON = frozenset({"model", "tn_mva", "in_service", "note"})
 
 
-@dataclass(frozen=True)
-class Param:
-    """key in the case's governor dict, unit, default (None = required), description, kernel column name,
-    base conversion ("power": times tn/mbase, "ipower": divided by it, "": none), lower bound, strict (> lo)."""
-    key: str
-    unit: str
-    default: float | None
-    info: str
-    col: str
-    base: str = ""
-    lo: float | None = None
-    strict: bool = False
-
-
-COMMON = {"model", "tn_mva", "in_service", "note"}
-
-
-class Governor:
-    model = ""
-    code = 0.0
-    params: tuple = ()
-    states: tuple = ()          # kernel slot names (kernels.STATE_NAMES)
+class Governor(Device):
+    """Common to the governor models: turbine-rating conversion, reference Pref = tm0, strict keys (unknown keys of
+    the model are an error)."""
+    kind = "governor"
+    type_col = "gov"
+    common = COMMON
+    strict_keys = True
+    derived = ("pref_pu",)
+    needs = ("mech_power",)
 
     @classmethod
-    def keys(cls) -> set:
-        return COMMON | {p.key for p in cls.params}
-
-    @classmethod
-    def values(cls, gv: dict, where: str) -> dict:
-        """Validated parameter values (their own bases) with defaults filled in."""
-        bad = sorted(set(gv) - cls.keys())
-        if bad:
-            raise ValueError(f"{where}: governor {cls.model}: unknown key(s) {bad}; allowed {sorted(cls.keys())}")
-        out = {}
-        for p in cls.params:
-            v = gv.get(p.key, p.default)
-            if v is None:
-                raise ValueError(f"{where}: governor {cls.model}: missing parameter {p.key!r} ({p.info}, {p.unit})")
-            v = float(v)
-            if p.lo is not None and (v <= p.lo if p.strict else v < p.lo):
-                raise ValueError(f"{where}: governor {cls.model}: {p.key} = {v}: must be {'>' if p.strict else '>='} "
-                                 f"{p.lo} ({p.info})")
-            out[p.key] = v
-        return out
-
-    @classmethod
-    def setup(cls, gv: dict, row, x, o: int, act: list, tm0: float, mbase_mva: float, K, where: str):
-        """Fill the kernel parameter row and the initial states (steady state at mechanical power tm0, machine
-        base), append the active state slots to act."""
-        v = cls.values(gv, where)
-        tn = float(gv.get("tn_mva") or mbase_mva)
+    def setup(cls, d: dict, row, x, o: int, act: list, op, K):
+        """Fill the kernel parameter row (on the machine base) and the initial states (steady state at the machine's
+        mechanical power op.tm0), append the active state slots to act."""
+        v = cls.values(d, op.where)
+        tn = float(d.get("tn_mva") or op.mbase_mva)
         if tn <= 0:
-            raise ValueError(f"{where}: governor {cls.model}: tn_mva = {tn}: must be > 0")
-        scale = tn / mbase_mva
-        row[K.P_GOV] = cls.code
-        for p in cls.params:
-            val = v[p.key] * (scale if p.base == "power" else 1.0 / scale if p.base == "ipower" else 1.0)
-            row[K.PAR_NAMES.index(p.col)] = val
-        row[K.P_PREF] = tm0
-        cls.init_states(row, x, o, act, tm0, K, where)
+            cls._fail(op.where, f"tn_mva = {tn}: must be > 0")
+        cls.pack(v, row, K, tn / op.mbase_mva)
+        row[K.P_PREF] = op.tm0
+        cls.init(row, x, o, act, op, K)
 
     @classmethod
-    def init_states(cls, row, x, o, act, tm0, K, where):
+    def gain(cls, v: dict) -> float:
+        """Steady-state droop gain 1/R on the turbine base from the parameter values `v`."""
         raise NotImplementedError
 
 
@@ -83,7 +48,7 @@ class Tgov1(Governor):
     """TGOV1 (IEEE PES TR-1 2013; PSS/E TGOV1): steam turbine with droop R, valve lag T1 and limits, reheat lead-lag
     (1 + s T2)/(1 + s T3), turbine damping Dt. Pm = LL(valve) - Dt dw, valve' = (Pref - dw/R - valve)/T1."""
     model = "tgov1"
-    code = 1.0
+    code = GovernorModel.TGOV1
     params = (
         Param("r_pu", "pu (turbine base)", None, "permanent droop R", "r_pu", "ipower", 0.0, True),
         Param("t1_s", "s", None, "valve time constant T1", "t1_s", "", 0.0, True),
@@ -96,7 +61,12 @@ class Tgov1(Governor):
     states = ("gov_valve_pu", "gov_ll_pu")
 
     @classmethod
-    def init_states(cls, row, x, o, act, tm0, K, where):
+    def gain(cls, v):
+        return 1.0 / v["r_pu"]
+
+    @classmethod
+    def init(cls, row, x, o, act, op, K):
+        tm0, where = op.tm0, op.where
         if not (row[K.P_VMIN] - 1e-9 <= tm0 <= row[K.P_VMAX] + 1e-9):
             raise ValueError(f"{where}: governor tgov1: initial valve position {tm0:.4f} pu (machine base) outside "
                              f"[{row[K.P_VMIN]:.4f}, {row[K.P_VMAX]:.4f}]; fix: v_min_pu / v_max_pu or tn_mva")
@@ -111,7 +81,7 @@ class Ieeeg1(Governor):
     four cascaded stages 1/(1 + s T4..T7) (steam chest, reheater, crossover, second reheat) tapped with fractions
     K1..K8 (HP: odd, LP: even). One shaft: Pm = HP + LP. The fractions must sum to 1 (checked, then normalised)."""
     model = "ieeeg1"
-    code = 2.0
+    code = GovernorModel.IEEEG1
     params = (
         Param("k_pu", "pu (turbine base)", None, "gain K = 1/R", "gk_pu", "power", 0.0, True),
         Param("t1_s", "s", 0.0, "speed-relay lag T1 (0: no lead-lag)", "t1_s", "", 0.0),
@@ -137,7 +107,12 @@ class Ieeeg1(Governor):
     states = ("gov_valve_pu", "gov_ll_pu", "gov_l4_pu", "gov_l5_pu", "gov_l6_pu", "gov_l7_pu")
 
     @classmethod
-    def init_states(cls, row, x, o, act, tm0, K, where):
+    def gain(cls, v):
+        return v["k_pu"]
+
+    @classmethod
+    def init(cls, row, x, o, act, op, K):
+        tm0, where = op.tm0, op.where
         ks = [K.P_GK1, K.P_GK2, K.P_GK3, K.P_GK4, K.P_GK5, K.P_GK6, K.P_GK7, K.P_GK8]
         tot = float(sum(row[c] for c in ks))
         if abs(tot - 1.0) > 1e-3:
@@ -163,19 +138,16 @@ class Ieeeg1(Governor):
                 act.append(o + slot)
 
 
-MODELS = {c.model: c for c in (Tgov1, Ieeeg1)}
+MODELS = registry_of(Tgov1, Ieeeg1)
+DEFAULT = "tgov1"
 KEYS = set().union(*(c.keys() for c in MODELS.values()))
 
 
 def governor_class(gv: dict, where: str):
-    model = gv.get("model", "tgov1")
-    if model not in MODELS:
-        raise ValueError(f"{where}: governor model {model!r} not one of {sorted(MODELS)}")
-    return MODELS[model]
+    return model_class(MODELS, "governor", DEFAULT, gv, where)
 
 
 def gain_pu(gv: dict) -> float:
     """Steady-state droop gain 1/R of a governor on its turbine base (tgov1: 1/r_pu, ieeeg1: k_pu)."""
     cls = governor_class(gv, "governor")
-    v = cls.values(gv, "governor")
-    return 1.0 / v["r_pu"] if cls is Tgov1 else v["k_pu"]
+    return cls.gain(cls.values(gv, "governor"))

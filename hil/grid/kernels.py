@@ -1,9 +1,11 @@
 """Compiled (numba) kernels of the phasor transient-stability engine.
 
 One flat state vector holds NS slots per machine (machine, exciter, governor, PSS); unused slots are frozen and left
-out of the Newton unknowns. Governor models (TGOV1, IEEEG1) are one small function each (`tgov1_f`, `ieeeg1_f`:
-derivatives of their states and the mechanical power); their parameters, units, defaults and initialisation are in
-hil/grid/governors.py. Bus voltages are real/imag pairs. The DAE is integrated by the implicit trapezoidal rule,
+out of the Newton unknowns; a P row per machine holds the parameters of its devices (columns PAR_NAMES) and their
+model types (P_MODEL, P_EXC, P_PSS, P_GOV). The device classes that declare the parameters (units, defaults), the
+states and the packing into P, and initialise the states, are in hil/grid/machines.py, exciters.py, pss.py and
+governors.py (base and model types: devices.py). Governor models (TGOV1, IEEEG1) are one small function each
+(`tgov1_f`, `ieeeg1_f`: derivatives of their states and the mechanical power). Bus voltages are real/imag pairs. The DAE is integrated by the implicit trapezoidal rule,
 solved simultaneously with the network by Newton's method with a finite-difference Jacobian that is reused across steps
 (refreshed after events, on step change or slow convergence).
 """
@@ -43,7 +45,26 @@ NPAR = len(PAR_NAMES)
  P_PSS, P_KS, P_TW, P_PT1, P_PT2, P_PT3, P_PT4, P_VSMAX, P_VSMIN,
  P_GK, P_T4, P_T5, P_T6, P_T7, P_GK1, P_GK2, P_GK3, P_GK4, P_GK5, P_GK6, P_GK7, P_GK8, P_UO, P_UC,
  P_GHOLD) = range(NPAR)
-GOV_TGOV1, GOV_IEEEG1 = 1.0, 2.0
+# model types in the type columns P_MODEL, P_EXC, P_PSS, P_GOV: the values of the IntEnums of hil/grid/devices.py
+# (MachineModel, ExciterModel, PssModel, GovernorModel; checked below at import), as float literals here because
+# numba compiles module globals into its cached code and only watches this file for changes
+GEN_CLASSICAL, GEN_TWO_AXIS, GEN_GENROU = 2.0, 4.0, 6.0
+EXC_NONE, EXC_ST1A, EXC_DC1A = 0.0, 1.0, 2.0
+PSS_NONE, PSS_LEAD_LAG = 0.0, 1.0
+GOV_NONE, GOV_TGOV1, GOV_IEEEG1 = 0.0, 1.0, 2.0
+
+
+def _check_model_types():
+    from .devices import ExciterModel, GovernorModel, MachineModel, PssModel
+    here = {MachineModel: (GEN_CLASSICAL, GEN_TWO_AXIS, GEN_GENROU), ExciterModel: (EXC_NONE, EXC_ST1A, EXC_DC1A),
+            PssModel: (PSS_NONE, PSS_LEAD_LAG), GovernorModel: (GOV_NONE, GOV_TGOV1, GOV_IEEEG1)}
+    for enum, vals in here.items():
+        if tuple(float(e) for e in enum) != vals:
+            raise ImportError(f"hil.grid.kernels: model types {vals} differ from devices.{enum.__name__} "
+                              f"{[(e.name, int(e)) for e in enum]}; change both (and so the kernel cache)")
+
+
+_check_model_types()
 
 
 @njit(cache=True)
@@ -62,7 +83,7 @@ def machine_outputs(x, Vr, Vi, P, mbus, m):
     delta = x[o + S_DELTA]
     model = P[m, P_MODEL]
     xd2 = P[m, P_XD2]; xq2 = P[m, P_XQ2]; xl = P[m, P_XL]; ra = P[m, P_RA]
-    if model == 6.0:
+    if model == GEN_GENROU:
         xd1 = P[m, P_XD1]; xq1 = P[m, P_XQ1]
         psid2 = (xd2 - xl) / (xd1 - xl) * x[o + S_EQ1] + (xd1 - xd2) / (xd1 - xl) * x[o + S_PSI1D]
         psiq2 = -(xq2 - xl) / (xq1 - xl) * x[o + S_ED1] + (xq1 - xq2) / (xq1 - xl) * x[o + S_PSI2Q]
@@ -87,7 +108,7 @@ def machine_outputs(x, Vr, Vi, P, mbus, m):
 @njit(cache=True)
 def pss_output(x, P, m):
     o = m * NS
-    if P[m, P_PSS] == 0.0:
+    if P[m, P_PSS] == PSS_NONE:
         return 0.0
     u = P[m, P_KS] * (x[o + S_OMEGA] - 1.0)
     yw = u - x[o + S_P0]
@@ -101,9 +122,9 @@ def field_voltage(x, P, m, vt):
     """Field voltage of machine m (pu) from its exciter; manual excitation returns the constant efd0."""
     o = m * NS
     exc = P[m, P_EXC]
-    if exc == 0.0:
+    if exc == EXC_NONE:
         return P[m, P_EFD0]
-    if exc == 2.0:
+    if exc == EXC_DC1A:
         return x[o + S_EFD]
     # ST1A-like
     if P[m, P_TA] > 0.0:
@@ -125,7 +146,7 @@ def store_field_voltage(x, V, P, mbus):
     nb = V.shape[0] // 2
     for m in range(P.shape[0]):
         exc = P[m, P_EXC]
-        if exc == 0.0 or (exc == 1.0 and P[m, P_TA] <= 0.0):
+        if exc == EXC_NONE or (exc == EXC_ST1A and P[m, P_TA] <= 0.0):
             b = mbus[m]
             x[m * NS + S_EFD] = field_voltage(x, P, m, math.sqrt(V[b] * V[b] + V[nb + b] * V[nb + b]))
 
@@ -146,7 +167,7 @@ def _windup(v, dv, P, m):
 def gov_hold(x, P):
     """P_GHOLD of every governed machine from its valve / gate state at the start of a step."""
     for m in range(P.shape[0]):
-        if P[m, P_GOV] != 0.0:
+        if P[m, P_GOV] != GOV_NONE:
             v = x[m * NS + S_G0]
             P[m, P_GHOLD] = 1.0 if v >= P[m, P_VMAX] else (-1.0 if v <= P[m, P_VMIN] else 0.0)
 
@@ -230,7 +251,7 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
         f[o + S_DELTA] = ws * dw
         f[o + S_OMEGA] = (tm - te - P[m, P_D] * dw) / (2.0 * P[m, P_H])
         # PSS
-        if P[m, P_PSS] != 0.0:
+        if P[m, P_PSS] != PSS_NONE:
             u = P[m, P_KS] * dw
             yw = u - x[o + S_P0]
             f[o + S_P0] = (u - x[o + S_P0]) / P[m, P_TW]
@@ -239,14 +260,14 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
             f[o + S_P2] = (y1 - x[o + S_P2]) / P[m, P_PT4]
         # exciter
         exc = P[m, P_EXC]
-        if exc != 0.0:
+        if exc != EXC_NONE:
             if P[m, P_TR] > 0.0:
                 f[o + S_VM] = (vt - x[o + S_VM]) / P[m, P_TR]
                 vm = x[o + S_VM]
             else:
                 vm = vt
             vs = pss_output(x, P, m)
-            if exc == 2.0:
+            if exc == EXC_DC1A:
                 efd = x[o + S_EFD]
                 vf = 0.0
                 if P[m, P_KF] > 0.0:
@@ -260,7 +281,7 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
                 f[o + S_XLL] = (u - x[o + S_XLL]) / P[m, P_TB]
             else:
                 y = u
-            if exc == 2.0:
+            if exc == EXC_DC1A:
                 f[o + S_VR] = (P[m, P_KA] * y - x[o + S_VR]) / P[m, P_TA]
                 efd = x[o + S_EFD]
                 se = P[m, P_SEA] * math.exp(P[m, P_SEB] * abs(efd)) if P[m, P_SEA] > 0.0 else 0.0
@@ -270,7 +291,7 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
         efd = field_voltage(x, P, m, vt)
         # machine electrical states
         model = P[m, P_MODEL]
-        if model >= 4.0:
+        if model >= GEN_TWO_AXIS:      # field and transient circuits (the type is the model order)
             xd = P[m, P_XD]; xq = P[m, P_XQ]; xd1 = P[m, P_XD1]; xq1 = P[m, P_XQ1]; xl = P[m, P_XL]
             satd = 0.0
             satq = 0.0
@@ -280,7 +301,7 @@ def eval_machines(x, Vr, Vi, P, mbus, ws, f, Ir, Ii):
                     se = P[m, P_SATA] * math.exp(P[m, P_SATB] * (psiat - P[m, P_SATT1])) / psiat
                     satd = psid2 * se
                     satq = (xq - xl) / (xd - xl) * edpp * se
-            if model == 6.0:
+            if model == GEN_GENROU:
                 xd2 = P[m, P_XD2]; xq2 = P[m, P_XQ2]
                 gd = (xd1 - xd2) / ((xd1 - xl) * (xd1 - xl))
                 gq = (xq1 - xq2) / ((xq1 - xl) * (xq1 - xl))
@@ -440,15 +461,15 @@ def clip_states(x, P):
     changed = False
     for m in range(nm):
         o = m * NS
-        if P[m, P_EXC] == 2.0:
+        if P[m, P_EXC] == EXC_DC1A:
             v = _clip(x[o + S_VR], P[m, P_VRMIN], P[m, P_VRMAX])
             if v != x[o + S_VR]:
                 x[o + S_VR] = v; changed = True
-        elif P[m, P_EXC] == 1.0 and P[m, P_TA] > 0.0:
+        elif P[m, P_EXC] == EXC_ST1A and P[m, P_TA] > 0.0:
             v = _clip(x[o + S_EFD], P[m, P_EFMIN], P[m, P_EFMAX])
             if v != x[o + S_EFD]:
                 x[o + S_EFD] = v; changed = True
-        if P[m, P_GOV] != 0.0:
+        if P[m, P_GOV] != GOV_NONE:
             v = _clip(x[o + S_G0], P[m, P_VMIN], P[m, P_VMAX])
             if v != x[o + S_G0]:
                 x[o + S_G0] = v; changed = True

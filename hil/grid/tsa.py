@@ -14,14 +14,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import fsolve
 
-from . import governors as G
 from . import kernels as K
+from . import registry as R
 from .case import Case, load_case
+from .devices import OperatingPoint
 from .powerflow import PowerFlowResult, build_ybus, solve_powerflow
-
-MODEL_ORDER = {"classical": 2, "gencls": 2, "two_axis": 4, "genrou4": 4, "genrou": 6, "sixth_order": 6}
 
 
 class Network:
@@ -130,15 +128,6 @@ class Trajectory:
         np.savetxt(path, np.column_stack(data), delimiter=",", header=",".join(cols), comments="")
 
 
-def _p(d: dict, key: str, default=None):
-    if d is None:
-        return default
-    v = d.get(key, default)
-    if v is None:
-        raise ValueError(f"missing parameter {key!r} in {d}")
-    return float(v)
-
-
 class TransientSimulator:
     """Phasor TSA engine. Build with `from_case(case)` or directly from a `Network` and an operating point.
 
@@ -232,191 +221,43 @@ class TransientSimulator:
         sim.pf = pf
         return sim
 
+    @staticmethod
+    def _devices(ms: MachineSpec, excitation: str, pss_mode: str, governor: str) -> dict:
+        """The device dicts of machine `ms` by kind (registry.KINDS order); None: absent or switched off."""
+        ex = ms.exciter if excitation == "case" else None
+        ps = ms.pss
+        gv = ms.governor if governor == "case" else None
+        return {"machine": ms.machine,
+                "exciter": ex if ex and ex.get("in_service", True) else None,
+                "pss": ps if ps is not None and (pss_mode == "on" or (pss_mode == "case" and ps.get("in_service", True)))
+                else None,
+                "governor": gv if gv and gv.get("in_service", True) else None}
+
     def _build_params(self, s_gen, excitation, pss_mode, governor="case"):
+        """Kernel parameter matrix P (row per machine), initial states x and active slots: every machine's device
+        classes (hil/grid/registry.py) pack their parameters and initialise their states at the operating point, in
+        the order machine, exciter, PSS, governor. A device whose needs are not provided by those before it is left
+        out: an exciter on a classical machine (constant E'), a PSS without an exciter."""
         nm = len(self.machines)
-        base = self.net.base_mva
         P = np.zeros((nm, K.NPAR))
         x = np.zeros(nm * K.NS)
         act = []
         self.mbus = np.array([self.net.index[m.bus] for m in self.machines], dtype=np.int64)
         self.names = [m.name for m in self.machines]
         for k, ms in enumerate(self.machines):
-            md = ms.machine
-            model = md.get("model", "genrou")
-            if model not in MODEL_ORDER:
-                raise ValueError(f"machine {ms.name}: model {model!r} not one of {sorted(MODEL_ORDER)}")
-            order = MODEL_ORDER[model]
-            mbase = float(md.get("mbase_mva", base))
-            row = P[k]
-            row[K.P_MODEL] = order
-            row[K.P_H] = _p(md, "h_s")
-            row[K.P_D] = _p(md, "d_pu", 0.0)
-            row[K.P_RA] = _p(md, "ra_pu", 0.0)
-            row[K.P_MSCALE] = mbase / base
-            xd1 = _p(md, "xd1_pu")
-            if order == 2:
-                row[[K.P_XD, K.P_XQ, K.P_XD1, K.P_XQ1, K.P_XD2, K.P_XQ2]] = xd1
-                row[K.P_XL] = 0.0
-            else:
-                xd, xq = _p(md, "xd_pu"), _p(md, "xq_pu")
-                tq01 = _p(md, "tq01_s", 0.0)
-                xq1 = _p(md, "xq1_pu", xq) if tq01 > 0 else xq
-                row[[K.P_XD, K.P_XQ, K.P_XD1, K.P_XQ1]] = xd, xq, xd1, xq1
-                row[K.P_XL] = _p(md, "xl_pu", 0.0)
-                row[K.P_TD01] = _p(md, "td01_s")
-                row[K.P_TQ01] = tq01
-                row[K.P_QAX] = 1.0 if tq01 > 0 else 0.0
-                if order == 6:
-                    row[K.P_XD2], row[K.P_XQ2] = _p(md, "xd2_pu"), _p(md, "xq2_pu")
-                    row[K.P_TD02], row[K.P_TQ02] = _p(md, "td02_s"), _p(md, "tq02_s")
-                    row[K.P_SATA] = _p(md, "sat_a", 0.0)
-                    row[K.P_SATB] = _p(md, "sat_b", 0.0)
-                    row[K.P_SATT1] = _p(md, "sat_psi_t1_pu", 0.8)
-                else:
-                    row[K.P_XD2], row[K.P_XQ2] = xd1, xq1
-            o = k * K.NS
-            act += [o + K.S_DELTA, o + K.S_OMEGA]
-            if order >= 4:
-                act.append(o + K.S_EQ1)
-                if row[K.P_QAX]:
-                    act.append(o + K.S_ED1)
-            if order == 6:
-                act += [o + K.S_PSI1D, o + K.S_PSI2Q]
-            # machine steady state
-            ib = self.mbus[k]
-            vt = self.v0[ib]
-            it = np.conj(s_gen[k] / vt) / row[K.P_MSCALE]
-            xs, efd, te = self._init_machine(row, vt, it)
-            x[o:o + 6] = xs
-            row[K.P_TM0] = te
-            row[K.P_EFD0] = efd
-            x[o + K.S_EFD] = efd     # the recorded field voltage (a state only with ST1A's TA or DC1A; else kept by
-            #                          kernels.store_field_voltage after each step)
-            # exciter
-            ex = ms.exciter if (excitation == "case" and order > 2) else None   # classical: E' is constant
-            vm = abs(vt)
-            if ex and ex.get("in_service", True):
-                kind = ex.get("model", "st1a")
-                row[K.P_KA] = _p(ex, "ka")
-                row[K.P_TA] = _p(ex, "ta_s", 0.0)
-                row[K.P_TB] = _p(ex, "tb_s", 0.0)
-                row[K.P_TC] = _p(ex, "tc_s", 0.0)
-                row[K.P_TR] = _p(ex, "tr_s", 0.0)
-                row[K.P_EFMAX] = _p(ex, "efd_max_pu", 99.0)
-                row[K.P_EFMIN] = _p(ex, "efd_min_pu", -99.0)
-                x[o + K.S_VM] = vm
-                if row[K.P_TR] > 0:
-                    act.append(o + K.S_VM)
-                if kind == "st1a":
-                    row[K.P_EXC] = 1.0
-                    u = efd / row[K.P_KA]
-                    if row[K.P_TA] > 0:
-                        x[o + K.S_EFD] = efd
-                        act.append(o + K.S_EFD)
-                elif kind == "dc1a":
-                    row[K.P_EXC] = 2.0
-                    for key, col in (("vr_max_pu", K.P_VRMAX), ("vr_min_pu", K.P_VRMIN)):
-                        row[col] = _p(ex, key, 99.0 if "max" in key else -99.0)
-                    row[K.P_KE] = _p(ex, "ke", 1.0)
-                    row[K.P_TE] = _p(ex, "te_s")
-                    row[K.P_KF] = _p(ex, "kf", 0.0)
-                    row[K.P_TF] = _p(ex, "tf_s", 1.0)
-                    row[K.P_SEA] = _p(ex, "se_a", 0.0)
-                    row[K.P_SEB] = _p(ex, "se_b", 0.0)
-                    if row[K.P_TA] <= 0:
-                        raise ValueError(f"machine {ms.name}: dc1a needs ta_s > 0")
-                    se = row[K.P_SEA] * math.exp(row[K.P_SEB] * abs(efd)) if row[K.P_SEA] > 0 else 0.0
-                    vr = (row[K.P_KE] + se) * efd
-                    x[o + K.S_EFD] = efd
-                    x[o + K.S_VR] = vr
-                    x[o + K.S_XRF] = efd
-                    u = vr / row[K.P_KA]
-                    act += [o + K.S_VR, o + K.S_EFD]
-                    if row[K.P_KF] > 0:
-                        act.append(o + K.S_XRF)
-                else:
-                    raise ValueError(f"machine {ms.name}: exciter model {kind!r} not one of st1a, dc1a")
-                row[K.P_VREF] = vm + u
-                if row[K.P_TB] > 0:
-                    x[o + K.S_XLL] = u
-                    act.append(o + K.S_XLL)
-                if not (row[K.P_EFMIN] <= efd <= row[K.P_EFMAX]):
-                    raise ValueError(f"machine {ms.name}: initial efd {efd:.3f} outside exciter limits")
-            # PSS
-            ps = ms.pss
-            use_pss = ps is not None and (pss_mode == "on" or (pss_mode == "case" and ps.get("in_service", True)))
-            if use_pss and row[K.P_EXC] != 0:
-                row[K.P_PSS] = 1.0
-                row[K.P_KS] = _p(ps, "k")
-                row[K.P_TW] = _p(ps, "tw_s")
-                row[K.P_PT1], row[K.P_PT2] = _p(ps, "t1_s"), _p(ps, "t2_s")
-                row[K.P_PT3], row[K.P_PT4] = _p(ps, "t3_s"), _p(ps, "t4_s")
-                row[K.P_VSMAX], row[K.P_VSMIN] = _p(ps, "vs_max_pu", 0.2), _p(ps, "vs_min_pu", -0.2)
-                act += [o + K.S_P0, o + K.S_P1, o + K.S_P2]
-            # governor (hil/grid/governors.py: TGOV1, IEEEG1)
-            gv = ms.governor if governor == "case" else None
-            if gv and gv.get("in_service", True):
-                G.governor_class(gv, f"machine {ms.name}").setup(gv, row, x, o, act, te, mbase, K,
-                                                                 f"machine {ms.name}")
+            op = OperatingPoint(f"machine {ms.name}", self.net.base_mva, self.v0[self.mbus[k]], s_gen[k])
+            have = set()
+            for kind, d in self._devices(ms, excitation, pss_mode, governor).items():
+                if d is None:
+                    continue
+                cls = R.device_class(kind, d, op.where)
+                if not set(cls.needs) <= have:
+                    continue
+                cls.setup(d, P[k], x, k * K.NS, act, op, K)
+                have.update(cls.provides)
         self.P = P
         self.x = x
         self.act = np.array(sorted(act), dtype=np.int64)
-
-    @staticmethod
-    def _init_machine(row, vt: complex, it: complex):
-        """Steady-state machine states [delta, omega, eq1, ed1, psi1d, psi2q], field voltage and torque (pu)."""
-        ra, xd, xq, xd1, xq1, xl = row[[K.P_RA, K.P_XD, K.P_XQ, K.P_XD1, K.P_XQ1, K.P_XL]]
-        order = row[K.P_MODEL]
-        if order == 2:
-            e = vt + complex(ra, xd1) * it
-            delta = np.angle(e)
-            xs = np.array([delta, 1.0, abs(e), 0.0, 0.0, 0.0])
-        else:
-            eq_ph = vt + complex(ra, xq) * it
-            delta = np.angle(eq_ph)
-            rot = np.exp(-1j * (delta - np.pi / 2))
-            vdq, idq = vt * rot, it * rot
-            vd, vq, i_d, i_q = vdq.real, vdq.imag, idq.real, idq.imag
-            eq1 = vq + ra * i_q + xd1 * i_d
-            ed1 = vd + ra * i_d - xq1 * i_q
-            efd = eq1 + (xd - xd1) * i_d
-            p1d = eq1 - (xd1 - xl) * i_d
-            p2q = -ed1 - (xq1 - xl) * i_q
-            free = [K.S_EQ1] + ([K.S_ED1] if row[K.P_QAX] else []) + ([K.S_PSI1D, K.S_PSI2Q] if order == 6 else [])
-            z0 = np.r_[delta, efd, np.array([eq1, ed1, p1d, p2q])[[s - 2 for s in free]]]
-            Pm = row.copy().reshape(1, -1)
-            Pm[0, K.P_MSCALE] = 1.0
-            Pm[0, K.P_EXC] = 0.0
-            Pm[0, K.P_GOV] = 0.0
-            Pm[0, K.P_PSS] = 0.0
-            mbus = np.zeros(1, dtype=np.int64)
-            Vr, Vi = np.array([vt.real]), np.array([vt.imag])
-            xs0 = np.array([delta, 1.0, eq1, ed1, p1d, p2q] + [0.0] * (K.NS - 6))
-
-            def res(z):
-                xx = xs0.copy()
-                xx[K.S_DELTA] = z[0]
-                Pm[0, K.P_EFD0] = z[1]
-                for s, v in zip(free, z[2:]):
-                    xx[s] = v
-                f = np.zeros(K.NS); Ir = np.zeros(1); Ii = np.zeros(1)
-                K.eval_machines(xx, Vr, Vi, Pm, mbus, 1.0, f, Ir, Ii)
-                return np.r_[Ir[0] - it.real, Ii[0] - it.imag, f[free]]
-
-            z = fsolve(res, z0, xtol=1e-13)
-            if np.max(np.abs(res(z))) > 1e-9:
-                raise RuntimeError("machine initialisation did not converge")
-            xs = xs0[:6].copy()
-            xs[0] = z[0]
-            for s, v in zip(free, z[2:]):
-                xs[s] = v
-            efd = z[1]
-        xx = np.r_[xs, np.zeros(K.NS - 6)]
-        i_d, i_q, te, *_ = K.machine_outputs(xx, np.array([vt.real]), np.array([vt.imag]), row.reshape(1, -1),
-                                             np.zeros(1, dtype=np.int64), 0)
-        if order == 2:
-            efd = xs[2]
-        return xs, float(efd), float(te)
 
     def _update_y(self):
         Y = self.net.y_pu + np.diag(self.y_load + self.y_fault)

@@ -1,0 +1,158 @@
+"""Device classes of the TSA engine (hil/grid/devices.py, machines.py, exciters.py, pss.py, governors.py,
+registry.py): every class's parameter table is complete against the case data (hil.grid.case's key sets and the
+built-in cases' dicts), names real kernel columns and slots, packs only what it declares, and is documented in
+docs/grid.md."""
+import os
+
+import numpy as np
+import pytest
+
+from hil.grid import case as C
+from hil.grid import kernels as K
+from hil.grid import registry as R
+from hil.grid.devices import ExciterModel, GovernorModel, MachineModel, OperatingPoint, PssModel
+from hil.grid.tsa import TransientSimulator
+
+from .andes_governors import IEEEG1_ANDES
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+TABLES = {"machine": "machine_types", "exciter": "exciter_types", "pss": "pss_types", "governor": "governor_types"}
+
+
+def _case_dicts(kind):
+    """(where, dict, complete) of every `kind` dict in the built-in cases: the named tables (a machine type is not
+    complete: the generators add h_s) and the generators' resolved dicts (what the engine gets)."""
+    out = []
+    for name in C.BUILTIN:
+        case = C.load_case(name)
+        out += [(f"{name}.{TABLES[kind]}.{k}", d, kind != "machine")
+                for k, d in case.raw.get(TABLES[kind], {}).items()]
+        out += [(f"{name}: generator {g.name}.{kind}", getattr(g, kind), True) for g in case.generators
+                if getattr(g, kind) is not None]
+    return out
+
+
+@pytest.mark.parametrize("kind", R.KINDS)
+def test_parameter_tables_cover_exactly_the_case_keys(kind):
+    """The keys hil.grid.case accepts for a kind are the union of its classes' parameters and common keys: a key in
+    the case format that no class reads, or a parameter the case format rejects, fails here."""
+    keys = set().union(*(c.keys() for c in R.classes(kind)))
+    assert keys == C.ALLOWED[kind], (sorted(keys - C.ALLOWED[kind]), sorted(C.ALLOWED[kind] - keys))
+
+
+@pytest.mark.parametrize("kind", R.KINDS)
+def test_every_case_dict_is_read_by_its_class(kind):
+    """Every device dict in the built-in cases names a registered model and carries only keys of that model's
+    class (a parameter of another model would be silently ignored), and has the model's required parameters."""
+    dicts = _case_dicts(kind)
+    assert dicts, f"no {kind} data in the built-in cases"
+    for where, d, complete in dicts:
+        cls = R.device_class(kind, d, where)
+        assert set(d) <= cls.keys(), (where, sorted(set(d) - cls.keys()))
+        if complete:
+            cls.values(d, where, {"base_mva": 100.0})
+
+
+def test_registry_names_codes_and_kernel_constants():
+    """Model names (with aliases) map to one class each; default models exist; the model types are distinct per
+    kind and equal the kernels' float constants."""
+    for kind in R.KINDS:
+        assert R.DEFAULTS[kind] in R.REGISTRY[kind]
+        codes = [int(c.code) for c in R.classes(kind)]
+        assert len(set(codes)) == len(codes) and 0 not in codes, (kind, codes)
+        for name, cls in R.REGISTRY[kind].items():
+            assert cls.kind == kind and name in cls.names()
+    assert (K.GEN_CLASSICAL, K.GEN_TWO_AXIS, K.GEN_GENROU) == tuple(map(float, MachineModel))
+    assert (K.EXC_NONE, K.EXC_ST1A, K.EXC_DC1A) == tuple(map(float, ExciterModel))
+    assert (K.PSS_NONE, K.PSS_LEAD_LAG) == tuple(map(float, PssModel))
+    assert (K.GOV_NONE, K.GOV_TGOV1, K.GOV_IEEEG1) == tuple(map(float, GovernorModel))
+    assert set(R.REGISTRY["machine"]) == {"classical", "gencls", "two_axis", "genrou4", "genrou", "sixth_order"}
+    with pytest.raises(ValueError, match=r"machine G: exciter model 'st2a' not one of \['dc1a', 'st1a'\]"):
+        R.device_class("exciter", {"model": "st2a"}, "machine G")
+
+
+def test_columns_and_slots_are_kernel_names_and_kinds_do_not_share_columns():
+    cols = {}
+    for cls in R.classes():
+        own = [p.col for p in cls.params if p.col is not None]
+        assert len(own) == len(set(own)), (cls.__name__, own)
+        assert len({p.key for p in cls.params}) == len(cls.params), cls.__name__
+        for c in own + list(cls.derived) + [cls.type_col]:
+            assert c in K.PAR_NAMES, (cls.__name__, c)
+        for s in cls.states:
+            assert s in K.STATE_NAMES, (cls.__name__, s)
+        assert set(cls.constant_states) <= set(cls.states)
+        cols.setdefault(cls.kind, set()).update(own + list(cls.derived) + [cls.type_col])
+    kinds = list(cols)
+    for i, a in enumerate(kinds):
+        for b in kinds[i + 1:]:
+            assert not cols[a] & cols[b], (a, b, sorted(cols[a] & cols[b]))
+
+
+def _full_data():
+    """Data that switches on every optional state of each model."""
+    raw = C.load_case("kundur").raw
+    gen = dict(raw["machine_types"]["kundur_900mva"], h_s=6.5)
+    st1a = dict(raw["exciter_types"]["kundur_thyristor"], ta_s=0.02, tb_s=1.0, tc_s=0.5)
+    dc1a = dict(raw["exciter_types"]["dc1a_typical"], tb_s=1.0, tc_s=0.5)
+    return {"machine": {"classical": dict(gen, model="classical"), "two_axis": dict(gen, model="two_axis"),
+                        "genrou": gen},
+            "exciter": {"st1a": st1a, "dc1a": dc1a},
+            "pss": {"lead_lag": dict(raw["pss_types"]["kundur_pss"])},
+            "governor": {"tgov1": dict(raw["governor_types"]["tgov1_typical"]), "ieeeg1": dict(IEEEG1_ANDES)}}
+
+
+@pytest.mark.parametrize("kind", R.KINDS)
+def test_setup_writes_only_declared_columns_and_integrates_declared_states(kind):
+    """Each class's setup, run on its own after a genrou machine (and an ST1A for the PSS) at a Kundur operating
+    point, writes only its type column, parameter columns and declared derived columns, and integrates exactly its
+    declared states (all of them with data that switches every option on)."""
+    data = _full_data()
+    for model, d in data[kind].items():
+        cls = R.device_class(kind, d, model)
+        row, x, act = np.zeros(K.NPAR), np.zeros(K.NS), []
+        op = OperatingPoint(f"test {model}", 100.0, 1.03 * np.exp(1j * np.deg2rad(20.0)), complex(7.0, 1.85))
+        before = [R.device_class(k, data[k][m], k) for k, m in (("machine", "genrou"), ("exciter", "st1a"))
+                  if R.KINDS.index(k) < R.KINDS.index(kind)]
+        for b in before:
+            b.setup(data[b.kind][b.model], row, x, 0, act, op, K)
+        row0, act0 = row.copy(), list(act)
+        cls.setup(d, row, x, 0, act, op, K)
+        written = {K.PAR_NAMES[j] for j in np.flatnonzero(row != row0)}
+        allowed = {cls.type_col} | {p.col for p in cls.params if p.col} | set(cls.derived)
+        assert written <= allowed, (model, sorted(written - allowed))
+        assert cls.type_col in written
+        new = [K.STATE_NAMES[s] for s in act if s not in act0]
+        assert len(new) == len(set(new))
+        assert set(new) == set(cls.states) - set(cls.constant_states), (model, new, cls.states)
+
+
+@pytest.mark.parametrize("model", ["classical", "two_axis"])
+def test_lower_order_machines_ignore_higher_order_data(model):
+    """Packing follows the model, not the data: a two-axis machine with GENROU data gets X'' = X' and no
+    saturation, a classical one every reactance X'd."""
+    case = C.load_case("kundur", wind=False)
+    for g in case.generators:
+        g.machine = dict(g.machine, model=model)
+    P = TransientSimulator.from_case(case).P
+    assert np.all(P[:, K.P_MODEL] == float(R.REGISTRY["machine"][model].code))
+    assert np.all(P[:, K.P_XD2] == P[:, K.P_XD1]) and np.all(P[:, K.P_SATA] == 0)
+    if model == "classical":
+        assert np.all(P[:, K.P_XD] == 0.3) and np.all(P[:, K.P_EXC] == K.EXC_NONE)
+
+
+def test_docs_table_lists_every_class_parameter_and_state():
+    """docs/grid.md's device table has a row per class with its model names, class name, parameter keys and
+    states."""
+    text = open(os.path.join(ROOT, "docs", "grid.md")).read()
+    rows = [ln for ln in text.splitlines() if ln.startswith("|")]
+    for cls in R.classes():
+        mine = [ln for ln in rows if f"`{cls.__name__}`" in ln]
+        assert len(mine) == 1, (cls.__name__, len(mine))
+        row = mine[0]
+        for name in cls.names():
+            assert f"`{name}`" in row, (cls.__name__, name)
+        for p in cls.params:
+            assert f"`{p.key}`" in row, (cls.__name__, p.key)
+        for s in cls.states:
+            assert s in row, (cls.__name__, s)
