@@ -38,29 +38,78 @@ def test_thyristor_exciter_destabilises_inter_area_mode():
     assert all(m.eigenvalue.real < 0 for m in modes[1:])
 
 
+def _relative_angles(A, labels):
+    """The state matrix with rotor angles relative to the first machine's (its angle state dropped; Kundur, Power
+    System Stability and Control, 12.1: with no infinite bus the absolute angles are not independent): the
+    eigenvalues of A less the zero eigenvalue of the angle reference, whose eigenvector is the uniform angle shift v0
+    (A v0 = 0: the network equations only see angle differences)."""
+    d = [k for k, (_, s) in enumerate(labels) if s == "delta_rad"]
+    n = A.shape[0]
+    T = np.eye(n)
+    T[d[1:], d[0]] = -1.0                 # delta_i - delta_1
+    keep = [k for k in range(n) if k != d[0]]
+    return T[keep] @ A[:, keep]           # the dropped column multiplies delta_1 = 0 in relative angles
+
+
 @pytest.mark.reference
 def test_pss_damps_inter_area_mode():
     """Kundur Example 12.6 PSS (K 20, TW 10, T1 0.05, T2 0.02, T3 3, T4 5.4) on all units damps every
     electromechanical mode (damping ratio > 0.05 for the inter-area mode) and no eigenvalue is unstable.
-    Without governors the angle reference and the common speed form a double zero eigenvalue; the finite-difference
-    Jacobian splits it into a pair of about +-3e-5 (seen with numpy 2.4 / scipy 1.17), so that pair (|lambda| < 1e-3,
-    at most two of them) is not a mode and is left out of the stability check."""
+    Without governors (and D = 0) the angle reference and the common speed form a double zero eigenvalue (a Jordan
+    block: A v1 = w_b v0 for the common speed v1); the finite-difference Jacobian's small error (|A v0| = 1.2e-8
+    instead of 0) splits it into a real pair +-2.78e-5 (numpy 2.4 / scipy 1.17: a defective eigenvalue moves by the
+    square root of a perturbation), which a fixed threshold on the largest real part mistakes for an unstable mode. So the pair is identified, not thresholded: v0 is checked
+    to be a null vector within the central difference's rounding bound eta = |A| eps / h (h = 1e-6, the step of
+    linearize: eta = 2.8e-7 here), then removed exactly by taking angles relative to G1; what is left of the pair is
+    a simple zero (the common speed, computed to 1.8e-14). Then every eigenvalue must have a real part below eta
+    (zero within rounding, or damped: the next largest is -0.102). A negative damping D = -0.002 pu on all units
+    (common-speed mode +1.05e-5 /s) fails this, as it should; the |lambda| < 1e-3 exclusion it replaces passed it."""
     sim = TransientSimulator.from_case("kundur", wind=False, excitation="case", pss="on")
     lam, modes = analyse(sim)
     assert modes[0].damping_ratio > 0.05
-    structural = np.abs(lam) < 1e-3
-    assert structural.sum() <= 2
-    assert np.max(lam[~structural].real) < 1e-6
+    A, labels = linearize(sim)
+    eta = np.linalg.norm(A, 2) * np.finfo(float).eps / 1e-6
+    v0 = np.array([1.0 if s == "delta_rad" else 0.0 for _, s in labels])
+    assert np.linalg.norm(A @ v0) / np.linalg.norm(v0) < eta
+    lam_r = np.linalg.eigvals(_relative_angles(A, labels))
+    assert len(lam_r) == len(lam) - 1
+    assert np.max(lam_r.real) < eta, lam_r[np.argsort(-lam_r.real)[:3]]
 
 
-def test_participation_factors_sum_to_one_and_linearisation_matches_time_domain():
-    """Participation columns sum to 1; the linear model predicts the early response of the nonlinear engine to a
-    small speed perturbation (x(t) = expm(A t) x0, 2 % of the peak after 0.5 s)."""
+@pytest.mark.reference
+def test_participation_factors_are_eigenvalue_sensitivities():
+    """Participation factors against their definition as eigenvalue sensitivities (Perez-Arriaga, Verghese, Schweppe,
+    IEEE Trans. PAS 101(9), 1982; Kundur 12.3.3): p_ki = d lambda_i / d a_kk, computed here without eigenvectors by
+    perturbing each diagonal entry of A by 1e-6 |lambda_i| and re-solving the eigenvalues; normalised as
+    participation() does (|p_ki| / sum_k |p_ki|) for the three electromechanical modes of Kundur with constant field
+    voltage. The unnormalised sensitivities sum to 1 (A + e I shifts every eigenvalue by e), which checks the
+    reference itself. Tolerances: 1e-6 on each normalised factor (measured 1.5e-8: the first-order finite-difference
+    error), 1e-5 on the sum (measured 1.2e-6)."""
+    sim = TransientSimulator.from_case("kundur", wind=False, excitation="manual")
+    A, labels = linearize(sim)
+    lam, P = participation(A)
+    rotor = [k for k, (_, s) in enumerate(labels) if s in ("delta_rad", "omega_pu")]
+    em = [i for i, l in enumerate(lam) if 0.1 < l.imag / (2 * np.pi) < 3.0 and P[rotor, i].sum() > 0.3]
+    assert len(em) == 3
+    n = A.shape[0]
+    for i in em:
+        e = 1e-6 * abs(lam[i])
+        s = np.zeros(n, complex)
+        for k in range(n):
+            Ak = A.copy()
+            Ak[k, k] += e
+            lk = np.linalg.eigvals(Ak)
+            s[k] = (lk[np.argmin(np.abs(lk - lam[i]))] - lam[i]) / e
+        assert abs(s.sum() - 1.0) < 1e-5
+        assert np.max(np.abs(P[:, i] - np.abs(s) / np.abs(s).sum())) < 1e-6, lam[i]
+
+
+def test_linearisation_matches_time_domain():
+    """The linear model predicts the early response of the nonlinear engine to a small speed perturbation
+    (x(t) = expm(A t) x0, 2 % of the peak after 0.5 s)."""
     import scipy.linalg as sl
     sim = TransientSimulator.from_case("kundur", wind=False, excitation="manual", dt_s=0.001)
     A, labels = linearize(sim)
-    lam, P = participation(A)
-    assert np.allclose(P.sum(axis=0), 1.0)
     k = labels.index(("G1", "omega_pu"))
     dx = np.zeros(A.shape[0]); dx[k] = 1e-5
     x0 = sim.x.copy()
