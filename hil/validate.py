@@ -92,7 +92,8 @@ class ValidationError(ValueError):
         key = ".".join(p for p in (self.section, self.key) if p).replace(".[", "[") if section is not None \
             else self.key
         e = type(self)(source=self.source if source is None else source,
-                       section=self.section if section is None else section, key=prefix + key, value=self.value,
+                       section=self.section if section is None else section,
+                       key=prefix + key if key else prefix.rstrip("."), value=self.value,
                        problem=self.problem, allowed=self.allowed, doc=self.doc, fix=self.fix)
         return e
 
@@ -123,7 +124,7 @@ class Field:
     must be given); range lo..hi (closed, or open with lo_open / hi_open) or choices (with a number type: a number
     or one of them); item: the type of a list's elements; whole: an int key also takes a float with an integral value;
     nullable: None is allowed (Python callers); test: a bespoke rule, value -> None (fine) or the problem, with
-    `allowed` the text of what it allows."""
+    `allowed_text` the text of what it allows; eg: the example in the fix of a key without a default."""
 
     type: Any = float
     default: Any = None
@@ -139,6 +140,7 @@ class Field:
     nullable: bool = False
     test: Callable[[Any], str | None] | None = None
     allowed_text: str = ""
+    eg: Any = None              # the example of the fix when the default is none
 
     def allowed(self) -> str:
         """What the key takes, e.g. 'float in (0.0, 1.0]', 'one of 'A', 'B'', 'int in [0, inf)'."""
@@ -185,7 +187,8 @@ class Field:
         return ""
 
     def example(self) -> Any:
-        eg = self.default if self.default not in (None, "", [], {}) else (self.choices or [None])[0]
+        eg = self.default if self.default not in (None, "", [], {}) else self.eg if self.eg is not None else \
+            (self.choices or [None])[0]
         if isinstance(eg, (int, float)) and not isinstance(eg, bool) and self.lo is not None and eg < self.lo:
             eg = self.lo
         return eg

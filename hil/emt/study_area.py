@@ -48,7 +48,7 @@ STUDY_AREA = {
 }
 BOUNDARY = {
     "name": Field(str, None, "boundary bus name", required=True),
-    "kv": Field(float, None, "line-to-line voltage [kV]", lo=0.0, lo_open=True, required=True),
+    "kv": Field(float, None, "line-to-line voltage [kV]", lo=0.0, lo_open=True, required=True, eg=230.0),
     "equivalent": Field(str, "thevenin", "external network model at this bus", choices=("thevenin", "fdne")),
     "thevenin": Field(dict, {}, "Thevenin stand-in {e_pu, e_deg, r_pu, x_pu} (pu on s_base at kv)"),
     "fdne": Field(dict, {}, "FDNE {a, b, b0, units, b_mutual, b0_mutual} (paper eq. 7)"),
@@ -73,7 +73,7 @@ TURBINE = {
     "boundary": Field(str, None, "boundary bus it connects to", required=True),
     "pcc_bus": Field(str, None, "PCC bus name (default <name>.pcc)"),
     "pcc_kv": Field(float, None, "line-to-line voltage of the PCC [kV] (default: the boundary's kv)", lo=1e-3,
-                    hi=2000.0),
+                    hi=2000.0, eg=230.0),
     "connection": Field(dict, {}, "PCC to boundary {r_pu, x_pu} (pu on s_base at pcc_kv)"),
     "transformers": Field(list, None, "transformer chain from the 0.69 kV machine bus to the PCC", item=dict,
                           required=True),

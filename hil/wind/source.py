@@ -37,7 +37,7 @@ def _path(v) -> str | None:
 # the scenario configs (docs/wind.md).
 WIND = {
     "mean_mps": Field(float, None, "mean wind speed, the base signal [m/s]; required unless csv is given", lo=0.0,
-                      hi=100.0),
+                      hi=100.0, eg=15.0),
     "min_mps": Field(float, 0.0, "lowest wind applied [m/s]", lo=0.0, hi=100.0),
     "csv": Field(str, None, "CSV file of time_s, wind_mps (relative to the config file): the base signal instead of "
                  "mean_mps", test=_path, allowed_text="a file path string"),

@@ -1,0 +1,279 @@
+"""One validation mechanism (hil/validate.py, docs/architecture.md "Validation"): every table of every shipped config
+refuses an unknown key, and every refusal has the one error shape
+
+    <file>: [<section>] <key> = <value> <problem> (allowed: <allowed>); fix: <fix>
+
+The tables are found by walking the files (not listed here), so a table added to a shipped config is covered; the
+few that another module checks with its own message are listed in NOT_YET, and are still refused."""
+import copy
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from hil.grid.case import CaseError, load_case
+from hil.reduce.config import ReduceConfig
+from hil.reduce.partition import ReductionError
+from hil.runtime import config
+from hil.runtime.config import ConfigError
+from hil.validate import MISSING, ValidationError, show
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+UNKNOWN = "zz_not_a_key"
+SHAPE = re.compile(r"^(?P<source>.+?): (?:\[(?P<section>[^\]]+)\] )?(?P<key>[^\s=]+)(?: = (?P<value>.+?))? "
+                   r"(?P<problem>(?:is|has|must|names|defaults) .+?) \(allowed: (?P<allowed>.+)\); fix: (?P<fix>.+)$")
+# tables whose keys are names of other things (nodes, turbines, algorithms): an unknown one is refused, as a table
+# that is not one (a node, a wind table) or as an unknown name (an algorithm)
+NAME_TABLES = {(): "is an unknown section", ("nodes",): "is not a table", ("nodes", "*", "wind"): "is not a table",
+               ("nodes", "*", "params_by_controller"): "is an unknown controller"}
+# tables the node adapters check with messages of their own (nodes/, not yet on the mechanism): still refused.
+# Not covered either: configs/sweeps (hil/sweep.py's own checks); [meta] is free-form by design.
+NOT_YET = [("nodes", "*", "events", "*"), ("nodes", "*", "updates", "*"), ("nodes", "*", "ports")]
+
+
+def _match(path: tuple, pattern: tuple) -> bool:
+    return len(path) == len(pattern) and all(p == "*" or p == x for x, p in zip(path, pattern))
+
+
+def _tables(d, path=()):
+    """Every table (dict) in a TOML/JSON document, as a path of keys and list indices."""
+    if isinstance(d, dict):
+        yield path
+        for k, v in d.items():
+            yield from _tables(v, path + (k,))
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            yield from _tables(v, path + (i,))
+
+
+def _with_unknown(raw: dict, path: tuple) -> dict:
+    raw = copy.deepcopy(raw)
+    t = raw
+    for p in path:
+        t = t[p]
+    t[UNKNOWN] = 1
+    return raw
+
+
+def _dotted(path: tuple) -> str:
+    return "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path).lstrip(".")
+
+
+def assert_shape(e: ValidationError, source: str, path: str, problem: str | None = None) -> re.Match:
+    """`e` has the common shape: from `source`, at the dotted key `path`, its fields and its text agree."""
+    msg = str(e)
+    m = SHAPE.match(msg)
+    assert m, f"not the common shape: {msg}"
+    assert isinstance(e, ValidationError) and isinstance(e, ValueError) and e.structured, msg
+    assert m["source"] == e.source == source, msg
+    assert e.path == path and (m["section"] or "") == e.section and m["key"] == e.key, (e.path, path, msg)
+    assert (m["value"] is None) == (e.value is MISSING) and (m["value"] is None or m["value"] == show(e.value)), msg
+    assert m["problem"] == e.problem and m["allowed"] and m["fix"], msg
+    if problem is not None:
+        assert e.problem == problem, msg
+    return m
+
+
+def _resolved(path: Path) -> dict:
+    return config.resolve_paths(config.read_file(path), path.resolve().parent, str(path))
+
+
+def _scenario_cases():
+    out = []
+    for p in sorted(CONFIGS.glob("*.toml")) + sorted((CONFIGS / "validation").glob("*.toml")):
+        raw = tomllib.loads(p.read_text())
+        out += [(p, t) for t in _tables(raw)]
+    return out
+
+
+SCENARIOS = _scenario_cases()
+
+
+def test_the_walk_finds_the_tables_of_the_shipped_configs():
+    """The walk is not empty and reaches the nested tables (guards the tests below against testing nothing)."""
+    paths = {t for _, t in SCENARIOS}
+    for t in [(), ("run",), ("nodes", "emt"), ("nodes", "emt", "study_area"), ("nodes", "emt", "study_area",
+              "turbines", 0, "transformers", 1), ("nodes", "emt", "study_area", "turbines", 0, "connection"),
+              ("nodes", "emt", "study_area", "faults", 0), ("nodes", "emt", "study_area", "sources", 0),
+              ("nodes", "emt", "wind", "wt1", "turbulence"), ("nodes", "emt", "wind", "wt1", "events", 1),
+              ("nodes", "controller", "params_by_controller", "str"), ("nodes", "tsa", "events", 0)]:
+        assert t in paths, t
+
+
+@pytest.mark.parametrize("path, table", SCENARIOS, ids=[f"{p.relative_to(CONFIGS)}:{_dotted(t) or '<top>'}"
+                                                       for p, t in SCENARIOS])
+def test_every_table_of_a_scenario_config_refuses_an_unknown_key(path, table):
+    raw = _with_unknown(_resolved(path), table)
+    if any(_match(table, n) for n in NOT_YET):
+        with pytest.raises(ValueError, match=re.escape(str(path))):
+            config.validate(raw, str(path))
+        return
+    with pytest.raises(ConfigError) as ei:
+        config.validate(raw, str(path))
+    problem = next((p for n, p in NAME_TABLES.items() if _match(table, n)), "is an unknown key")
+    assert_shape(ei.value, str(path), _dotted(table + (UNKNOWN,)), problem)
+
+
+EXAMPLES = sorted((CONFIGS / "examples").glob("*.toml"))
+EXAMPLE_CASES = [(p, t) for p in EXAMPLES for t in _tables(tomllib.loads(p.read_text())) if t not in ((), ("nodes",))]
+
+
+@pytest.mark.parametrize("path, table", EXAMPLE_CASES, ids=[f"{p.name}:{_dotted(t)}" for p, t in EXAMPLE_CASES])
+def test_every_table_of_an_example_refuses_an_unknown_key(path, table):
+    """configs/examples: one [nodes.<name>] (or [bus]) table each, checked as a config checks it."""
+    raw = _with_unknown(tomllib.loads(path.read_text()), table)
+
+    def check():
+        if table[0] == "bus":
+            config.check_table(str(path), "bus", raw["bus"], config.BUS_SPEC)
+        for name, t in raw.get("nodes", {}).items():
+            config.check_node(str(path), name, t)
+
+    if any(_match(table, n) for n in NOT_YET):
+        with pytest.raises(ValueError, match=re.escape(str(path))):
+            check()
+        return
+    with pytest.raises(ConfigError) as ei:
+        check()
+    problem = next((p for n, p in NAME_TABLES.items() if _match(table, n)), "is an unknown key")
+    assert_shape(ei.value, str(path), _dotted(table + (UNKNOWN,)), problem)
+
+
+def test_the_examples_pass_unchanged():
+    for path in EXAMPLES:
+        raw = tomllib.loads(path.read_text())
+        if "bus" in raw:
+            config.check_table(str(path), "bus", raw["bus"], config.BUS_SPEC)
+        for name, t in raw.get("nodes", {}).items():
+            config.check_node(str(path), name, t)
+
+
+REDUCE = [(p, t) for p in sorted((CONFIGS / "reduce").glob("*.toml")) for t in _tables(tomllib.loads(p.read_text()))]
+
+
+@pytest.mark.parametrize("path, table", REDUCE, ids=[f"{p.name}:{_dotted(t) or '<top>'}" for p, t in REDUCE])
+def test_every_table_of_a_reduction_config_refuses_an_unknown_key(path, table):
+    raw = _with_unknown(tomllib.loads(path.read_text()), table)
+    ReduceConfig(tomllib.loads(path.read_text()), str(path))          # as shipped: fine
+    with pytest.raises(ReductionError) as ei:
+        ReduceConfig(raw, str(path))
+    assert_shape(ei.value, str(path), _dotted(table + (UNKNOWN,)), "is an unknown key")
+
+
+def _case_tables(raw: dict) -> list[tuple]:
+    """The tables of a case file that are declared (hil.grid.case.ALLOWED): the top, the first item of each list,
+    a generator's machine/exciter/pss/governor tables, the named *_types entries."""
+    out = [()]
+    for lst in ("buses", "extra_buses", "branches", "extra_branches", "loads", "wind_farms", "generators"):
+        for i, d in enumerate(raw.get(lst, [])):
+            out += [(lst, i)] + [(lst, i, s) for s in ("machine", "exciter", "pss", "governor")
+                                 if isinstance(d.get(s), dict)]
+    for table in ("machine_types", "exciter_types", "pss_types", "governor_types"):
+        out += [(table, name) for name in raw.get(table, {})]
+    return out
+
+
+CASES = [(n, t) for n in ("kundur", "ieee39")
+         for t in _case_tables(json.loads((ROOT / "hil" / "grid" / "cases" / f"{n}.json").read_text()))]
+
+
+@pytest.mark.parametrize("name, table", CASES, ids=[f"{n}:{_dotted(t) or '<top>'}" for n, t in CASES])
+def test_every_declared_table_of_a_case_file_refuses_an_unknown_key(tmp_path, name, table):
+    raw = json.loads((ROOT / "hil" / "grid" / "cases" / f"{name}.json").read_text())
+    p = tmp_path / f"{name}.json"
+    p.write_text(json.dumps(_with_unknown(raw, table)))
+    with pytest.raises(CaseError) as ei:
+        load_case(str(p))
+    assert_shape(ei.value, str(p), _dotted(table + (UNKNOWN,)), "is an unknown key")
+
+
+def test_the_shape_is_the_same_across_tables_and_kinds_of_mistake(tmp_path):
+    """Bad values, wrong types, missing keys and cross-checks of each package: one shape, the file and the full key."""
+    k = str(CONFIGS / "kundur_two_area.toml")
+    kundur = _resolved(Path(k))
+
+    def scenario(change, path, problem):
+        raw = copy.deepcopy(kundur)
+        change(raw)
+        with pytest.raises(ConfigError) as ei:
+            config.validate(raw, k)
+        return assert_shape(ei.value, k, path, problem)
+
+    emt = lambda raw: raw["nodes"]["emt"]                                         # noqa: E731
+    sa = lambda raw: emt(raw)["study_area"]                                       # noqa: E731
+    m = scenario(lambda r: r["run"].update(mode="fast"), "run.mode", "is not allowed")
+    assert m["section"] == "run" and m["value"] == "'fast'" and "'realtime', 'lockstep'" in m["allowed"]
+    scenario(lambda r: r["run"].update(duration_s="long"), "run.duration_s", "has type str, expected float")
+    scenario(lambda r: r["run"].update(duration_s=0.0), "run.duration_s", None)           # the cross-check
+    scenario(lambda r: emt(r).update(controller_period_steps=0), "nodes.emt.controller_period_steps", "is out of range")
+    scenario(lambda r: emt(r).pop("kind"), "nodes.emt.kind", "is missing")
+    m = scenario(lambda r: emt(r)["wind"]["wt1"].update(mean_mps=-3), "nodes.emt.wind.wt1.mean_mps", "is out of range")
+    assert m["section"] == "nodes.emt" and m["key"] == "wind.wt1.mean_mps" and m["value"] == "-3.0"
+    assert m["allowed"].startswith("float in [0.0, 100.0]") and "[m/s]" in m["allowed"]
+    assert m["fix"].startswith("set nodes.emt.wind.wt1.mean_mps to a number in [0.0, 100.0], e.g.")
+    scenario(lambda r: emt(r)["wind"]["wt1"]["events"][0].pop("amplitude_mps"),
+             "nodes.emt.wind.wt1.events[0].amplitude_mps", "is missing")
+    scenario(lambda r: sa(r)["faults"][0].update(kind="2ph"), "nodes.emt.study_area.faults[0].kind", "is not allowed")
+    scenario(lambda r: sa(r)["faults"][0].update(bus="NOPE"), "nodes.emt.study_area.faults[0].bus",
+             "is not a bus of the study area")
+    scenario(lambda r: sa(r)["turbines"][0]["connection"].update(x_pu=0.0),
+             "nodes.emt.study_area.turbines[0].connection.x_pu", "is out of range")
+    scenario(lambda r: sa(r)["turbines"][0]["transformers"][0].pop("s_mva"),
+             "nodes.emt.study_area.turbines[0].transformers[0].s_mva", "is missing")
+    scenario(lambda r: sa(r).update(initialise="flat"), "nodes.emt.study_area.initialise", None)
+    ctl = lambda r: r["nodes"]["controller"]                                      # noqa: E731
+    scenario(lambda r: ctl(r).update(params={"alpha": 1.5}), "nodes.controller.params.alpha", "is out of range")
+    scenario(lambda r: ctl(r).update(params={"pitch_min_deg": 30.0}), "nodes.controller.params.pitch_min_deg", None)
+    scenario(lambda r: ctl(r)["params_by_controller"]["str"].update(min_updates=2.0),
+             "nodes.controller.params_by_controller.str.min_updates", "has type float, expected int")
+    scenario(lambda r: emt(r).update(tsa="fdne"), "nodes.emt.tsa", "names a node of kind 'fdne', expected 'tsa'")
+
+    rc = CONFIGS / "reduce" / "kundur.toml"
+    raw = tomllib.loads(rc.read_text())
+    raw["fdne"]["order"] = 0
+    with pytest.raises(ReductionError) as ei:
+        ReduceConfig(raw, str(rc))
+    m = assert_shape(ei.value, str(rc), "fdne.order", "is not allowed")
+    assert m["section"] is None and m["value"] == "0"
+
+    case = json.loads((ROOT / "hil" / "grid" / "cases" / "kundur.json").read_text())
+    case["buses"][0]["vm"] = 1.0
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(case))
+    with pytest.raises(CaseError) as ei:
+        load_case(str(p))
+    assert_shape(ei.value, str(p), "buses[0].vm", "is an unknown key")
+
+
+def test_packages_used_from_python_name_what_they_check():
+    """Without a file, the error names what was checked where the file would be: same shape."""
+    from hil.control import build_controller
+    from hil.emt import EXAMPLE_CONFIG, StudyArea
+    from hil.wind import WindSource
+
+    with pytest.raises(ValueError) as ei:
+        build_controller("str", {"alpha": 1.5})
+    assert_shape(ei.value, "controller 'str'", "alpha", "is out of range")
+    c = copy.deepcopy(EXAMPLE_CONFIG)
+    c["turbines"][0]["windspeed"] = 3
+    with pytest.raises(ValueError) as ei:
+        StudyArea(c)
+    assert_shape(ei.value, "study area", "turbines[0].windspeed", "is an unknown key")
+    with pytest.raises(ValueError) as ei:
+        WindSource.from_config({"mean_mps": 10.0, "turbulence": {"category": "D"}}, where="wind.wt1")
+    m = SHAPE.match("x: " + str(ei.value))          # no file: the section leads
+    assert m and m["section"] == "wind.wt1" and m["key"] == "turbulence.category", str(ei.value)
+
+
+def test_an_error_placed_in_its_file_keeps_its_fields():
+    e = ValidationError(key="faults[0].bus", value="X", problem="is not a bus of the study area", allowed="buses B1",
+                        fix="set {key} to one of them")
+    assert str(e) == "faults[0].bus = 'X' is not a bus of the study area (allowed: buses B1); fix: set faults[0].bus " \
+                     "to one of them"
+    f = e.within("c.toml", "nodes.emt", "study_area.")
+    assert str(f) == ("c.toml: [nodes.emt] study_area.faults[0].bus = 'X' is not a bus of the study area (allowed: "
+                      "buses B1); fix: set nodes.emt.study_area.faults[0].bus to one of them")
+    assert f.path == "nodes.emt.study_area.faults[0].bus" and type(f) is ValidationError
