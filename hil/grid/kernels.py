@@ -5,9 +5,10 @@ out of the Newton unknowns; a P row per machine holds the parameters of its devi
 model types (P_MODEL, P_EXC, P_PSS, P_GOV). The device classes that declare the parameters (units, defaults), the
 states and the packing into P, and initialise the states, are in hil/grid/machines.py, exciters.py, pss.py and
 governors.py (base and model types: devices.py). Governor models (TGOV1, IEEEG1) are one small function each
-(`tgov1_f`, `ieeeg1_f`: derivatives of their states and the mechanical power). Bus voltages are real/imag pairs. The DAE is integrated by the implicit trapezoidal rule,
-solved simultaneously with the network by Newton's method with a finite-difference Jacobian that is reused across steps
-(refreshed after events, on step change or slow convergence).
+(`tgov1_f`, `ieeeg1_f`: derivatives of their states and the mechanical power). Bus voltages are real/imag pairs.
+The DAE is integrated by the implicit trapezoidal rule, solved simultaneously with the network by Newton's method
+with a finite-difference Jacobian that is reused across steps (refreshed after events, on step change or slow
+convergence).
 """
 from __future__ import annotations
 

@@ -226,11 +226,11 @@ class TransientSimulator:
         """The device dicts of machine `ms` by kind (registry.KINDS order); None: absent or switched off."""
         ex = ms.exciter if excitation == "case" else None
         ps = ms.pss
+        use_pss = ps is not None and (pss_mode == "on" or (pss_mode == "case" and ps.get("in_service", True)))
         gv = ms.governor if governor == "case" else None
         return {"machine": ms.machine,
                 "exciter": ex if ex and ex.get("in_service", True) else None,
-                "pss": ps if ps is not None and (pss_mode == "on" or (pss_mode == "case" and ps.get("in_service", True)))
-                else None,
+                "pss": ps if use_pss else None,
                 "governor": gv if gv and gv.get("in_service", True) else None}
 
     def _build_params(self, s_gen, excitation, pss_mode, governor="case"):
