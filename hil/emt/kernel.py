@@ -72,9 +72,10 @@ def dft_push(dft_buf, dft_sum, z, pos, xa, xb, xc, cw, sw, nwin, frac):
 # are (re, im) pairs: "nominal frame" = demodulated by e^{-j w0 t}; "PLL frame" = nominal frame rotated by -thp
 # (thp = theta_pll - w0 t, ts[S_THPLL], its cos/sin kept in ts[S_CTHP], ts[S_STHP]); "SFO frame" = stator-flux
 # frame = PLL frame rotated by +90 deg. Each function reads and writes its own states in the order of the original
-# single function, so the step is bit-identical to it. INLINE: numba IR inlining of these helpers into
-# _turbine_step (see docs/emt.md "Kernel structure" for the measured effect).
-INLINE = "never"
+# single function, so the step is bit-identical to it. INLINE = "always": numba inlines them into _turbine_step
+# (with plain @njit LLVM left _rsc_reactive_reference, _rsc_current_control and _gsc_control as calls); the speed
+# is the same within the noise either way (docs/emt.md "Kernel structure").
+INLINE = "always"
 
 
 @njit(cache=True, inline=INLINE)
