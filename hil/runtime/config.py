@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import os
 import sys
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from hil.runtime import registry  # noqa: F401  (first: `import nodes` then finds the adapters, installed or not)
-from hil.validate import MISSING, Field, ValidationError, check_table as _check_table, missing, not_a_table, toml_value
-from hil.validate import check_value as _check_value, unknown_key
+from hil.validate import MISSING, Field, ValidationError, not_a_table, unknown_key
+from hil.validate import check_table as _check_table
+from hil.validate import check_value as _check_value
+from hil.validate import toml_value  # noqa: F401  (hil.sweep writes overrides with it)
 
 
 # One validation mechanism for every config table (hil/validate.py, docs/architecture.md "Validation"): a config
@@ -141,9 +141,8 @@ def _check_controller_params(source: str, section: str, params: dict) -> None:
     for c, t in by.items():
         if c not in CONTROLLERS:
             raise unknown_key(c, t, CONTROLLERS, "params_by_controller.", what="controller").within(source, section)
-        if not isinstance(t, dict):
-            raise not_a_table(f"params_by_controller.{c}", t, cls.PARAMS if c == name else None).within(source,
-                                                                                                        section)
+        if c == name and not isinstance(t, dict):      # (another algorithm's table is its own, when selected)
+            raise not_a_table(f"params_by_controller.{c}", t, cls.PARAMS).within(source, section)
     extra = by.get(name) or {}
     merged = {**params.get("params", {}), **extra}
 
@@ -152,9 +151,13 @@ def _check_controller_params(source: str, section: str, params: dict) -> None:
         return e.within(source, section, f"params_by_controller.{name}." if k in extra else "params.")
 
     strict = {k: replace(f, whole=False) if f.type is int else f for k, f in cls.PARAMS.items()}
+    for prefix, table in (("params.", params.get("params", {})), (f"params_by_controller.{name}.", extra)):
+        try:        # each table's values as written (a config's integers are integers)
+            _check_table(table, strict, fill=False, unknown=False)
+        except ValidationError as e:
+            raise e.within(source, section, prefix) from None
     try:
-        _check_table(merged, strict, fill=False, unknown=False)     # a config's integers are integers
-        build_controller(name, merged)                               # unknown keys, values, cross-checks
+        build_controller(name, merged)          # unknown keys, the values as merged, cross-checks
     except ValidationError as e:
         raise place(e) from None
 
