@@ -190,10 +190,6 @@ def _cplx(v) -> complex:
     return complex(v)
 
 
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def check_config(config: dict) -> list[str]:
     """Check a StudyArea config before anything is built (no network, no numerics): every element table against
     its declaration (STUDY_AREA, BOUNDARY, THEVENIN, FDNE, TURBINE, CONNECTION, TURBINE_TRANSFORMER, DFIG,
