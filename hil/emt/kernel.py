@@ -72,13 +72,14 @@ def dft_push(dft_buf, dft_sum, z, pos, xa, xb, xc, cw, sw, nwin, frac):
 # are (re, im) pairs: "nominal frame" = demodulated by e^{-j w0 t}; "PLL frame" = nominal frame rotated by -thp
 # (thp = theta_pll - w0 t, ts[S_THPLL], its cos/sin kept in ts[S_CTHP], ts[S_STHP]); "SFO frame" = stator-flux
 # frame = PLL frame rotated by +90 deg. Each function reads and writes its own states in the order of the original
-# single function, so the step is bit-identical to it. INLINE = "always": numba inlines them into _turbine_step
-# (with plain @njit LLVM left _rsc_reactive_reference, _rsc_current_control and _gsc_control as calls); the speed
-# is the same within the noise either way (docs/emt.md "Kernel structure").
-INLINE = "always"
+# single function, so the step is bit-identical to it.
+# Speed (docs/emt.md "Kernel structure"): plain @njit, so LLVM inlines them (the RSC current control and the GSC are
+# two functions each: as one, each stayed a call), and _nrt=False: they only index the arrays they are passed
+# (borrowed from _turbine_step), so no reference counting. With NRT, or with numba's inline="always", the call
+# sites add NRT_incref/decref pairs on tp/ts/tin (24/37 instead of 6/7 per step): the kernel was ~5 % slower.
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _measure(tp, ts, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0):
     """Terminal measurements in pu, nominal frame. va..vc: terminal phase voltages (V); isa..isc: stator current
     into the machine (A); jga..jgc: current into the GSC (A); c0, s0 = cos/sin(w0 t). The positive-sequence space
@@ -103,7 +104,7 @@ def _measure(tp, ts, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0):
     return vsr, vsi, isr, isi, jgr, jgi, irr, iri, vmag
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _pll(tp, ts, vsr, vsi, vmag, dt):
     """SRF-PLL, normalised error: v_s (vsr, vsi: pu, nominal frame, |v_s| = vmag) in the PLL frame, the PI on
     v_q/|v| sets the PLL frequency ts[S_WPLL] (pu, limited to 0.8..1.2), frozen below 0.1 pu (no angle in a
@@ -124,7 +125,7 @@ def _pll(tp, ts, vsr, vsi, vmag, dt):
     return vpd, vpq, ts[S_WPLL]
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _stator_flux_estimate(ts, vmag, wp, dt):
     """Stator flux magnitude |psi_s| ~ |v_s|/w (pu) filtered over 20 ms, floored at 0.05 pu for the divisions.
     vmag: |v_s| (pu), wp: PLL frequency (pu), dt: s. Why: the SFO rotor-current references scale with it."""
@@ -135,7 +136,7 @@ def _stator_flux_estimate(ts, vmag, wp, dt):
     return psis
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _terminal_power(ts, tacc, vsr, vsi, isr, isi, jgr, jgi):
     """P and Q at the terminal (pu, generator convention: stator + GSC current out of the turbine) from v_s, i_s,
     j_g (pu, nominal frame); stored in ts and summed in the per-exchange accumulators (with the stator P) for the
@@ -151,7 +152,7 @@ def _terminal_power(ts, tacc, vsr, vsi, isr, isi, jgr, jgi):
     return qe
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _crowbar(tp, ts, irr, iri, vmag, dt):
     """Fault ride-through crowbar: fires when |i_r| (irr, iri: pu) > P_CBION (2 pu) or Vdc > 1.25 pu (counted in
     ts[S_CBN]), releases after >= P_CBTMIN (s) once |v_s| (vmag, pu) > P_CBVREL. dt: s. Why: protects the RSC
@@ -168,7 +169,7 @@ def _crowbar(tp, ts, irr, iri, vmag, dt):
             ts[S_CB] = 0.0
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _rsc_torque_reference(tp, ts, vsr, vsi, isr, isi, vmag, psis, wr, dt):
     """RSC q-axis (torque) rotor-current reference (pu, SFO frame). MPPT tracking P_ref = k_opt w_r^3 limited to
     0..P_PMAX (pu; stored in ts[S_PREF]), T_ref = P_ref/max(w_r, 0.3), i_rq* = T_ref Ls/(Lm |psi_s|) plus a slow
@@ -195,7 +196,7 @@ def _rsc_torque_reference(tp, ts, vsr, vsi, isr, isi, vmag, psis, wr, dt):
     return te_ref * tp[P_LS] / (tp[P_LM] * psis) + ts[S_XT]
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _rsc_reactive_reference(tp, ts, tin, vmag, qe, psis, v_pcc, dt):
     """RSC d-axis (magnetising + reactive) rotor-current reference (pu, SFO frame). Q reference (pu delivered,
     ts[S_QREF]): tin[I_QREF] in Q mode, or a PI on tin[I_VREF] - v_pcc (pu) in V mode (integral +-0.5). i_rd* =
@@ -224,7 +225,7 @@ def _rsc_reactive_reference(tp, ts, tin, vmag, qe, psis, v_pcc, dt):
     return ird_ref
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _rotor_current_limit(tp, ird_ref, irq_ref):
     """|i_r*| <= P_IRMAX (pu) with d priority (magnetising + Q first, the torque current gets what is left).
     ird_ref, irq_ref: SFO-frame references (pu). Returns the limited pair."""
@@ -238,69 +239,74 @@ def _rotor_current_limit(tp, ird_ref, irq_ref):
     return ird_ref, irq_ref
 
 
-@njit(cache=True, inline=INLINE)
-def _rsc_current_control(tp, ts, ird_ref, irq_ref, irr, iri, wp, wr, psis, vdc, dt):
-    """Rotor voltage (pu, nominal frame; ts[S_VRD], ts[S_VRQ]) from the rotor-current PI in the SFO frame with
-    slip feed-forward (slip w = wp - wr, pu), limited to P_VRMAX * vdc (pu) with anti-windup; in crowbar the rotor
-    is shorted through P_CBR and the integrators track the applied voltage (bumpless re-entry). ird_ref, irq_ref:
-    references (pu, SFO); irr, iri: rotor current (pu, nominal); psis: |psi_s| (pu); dt: s.
-    Returns (vrr, vri, p_rotor): the voltage and the power into the rotor (pu, drawn from the DC link)."""
+@njit(cache=True, _nrt=False)
+def _rsc_feedforward(tp, ts, irr, iri, wp, wr, psis):
+    """Rotor current in the SFO frame and the slip feed-forward of the rotor-current PI (pu, SFO frame):
+    ff = w_slip (-sigma Lr i_rq, sigma Lr i_rd + (Lm/Ls) |psi_s|). irr, iri: rotor current (pu, nominal frame);
+    wp: PLL frequency, wr: generator speed (pu; w_slip = wp - wr); psis: |psi_s| (pu).
+    Returns (ir_sd, ir_sq, ffd, ffq)."""
     cp_, sp_ = ts[S_CTHP], ts[S_STHP]
-    lm, ls, siglr = tp[P_LM], tp[P_LS], tp[P_SIGLR]
     # SFO = PLL frame x exp(j pi/2)
     irpr = irr * cp_ + iri * sp_
     irpi = iri * cp_ - irr * sp_
     ir_sd, ir_sq = -irpi, irpr
     wslip = wp - wr
-    if ts[S_CB] > 0.5:
-        vrr = -tp[P_CBR] * irr
-        vri = -tp[P_CBR] * iri
-        vsd_ = -(vri * cp_ - vrr * sp_)
-        vsq_ = vrr * cp_ + vri * sp_
-        ffd = -wslip * siglr * ir_sq
-        ffq = wslip * (siglr * ir_sd + lm / ls * psis)
-        ts[S_XRD] = vsd_ - ffd
-        ts[S_XRQ] = vsq_ - ffq
-    else:
-        ed = ird_ref - ir_sd
-        eq = irq_ref - ir_sq
-        ffd = -wslip * siglr * ir_sq
-        ffq = wslip * (siglr * ir_sd + lm / ls * psis)
-        xd = ts[S_XRD] + tp[P_KIR] * ed * dt
-        xq = ts[S_XRQ] + tp[P_KIR] * eq * dt
-        vd = tp[P_KPR] * ed + xd + ffd
-        vq = tp[P_KPR] * eq + xq + ffq
-        vmax = tp[P_VRMAX] * vdc
-        vm = math.sqrt(vd * vd + vq * vq)
-        if vm > vmax:
-            sc = vmax / vm
-            vd *= sc
-            vq *= sc
-            xd = vd - tp[P_KPR] * ed - ffd
-            xq = vq - tp[P_KPR] * eq - ffq
-        ts[S_XRD] = xd
-        ts[S_XRQ] = xq
-        # sfo -> pll frame (multiply by -j) -> nominal frame (rotate by thp)
-        vpr, vpi = vq, -vd
-        vrr = vpr * cp_ - vpi * sp_
-        vri = vpi * cp_ + vpr * sp_
-    ts[S_VRD] = vrr
-    ts[S_VRQ] = vri
-    return vrr, vri, vrr * irr + vri * iri
+    siglr = tp[P_SIGLR]
+    ffd = -wslip * siglr * ir_sq
+    ffq = wslip * (siglr * ir_sd + tp[P_LM] / tp[P_LS] * psis)
+    return ir_sd, ir_sq, ffd, ffq
 
 
-@njit(cache=True, inline=INLINE)
-def _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt):
-    """GSC (average model, PLL frame): d current from the DC-voltage PI (integral ts[S_XDC]) plus the rotor-power
-    feed-forward p_rotor/v_d; q current from the set point P_IGQREF plus FRT support P_FRTK (0.9 - |v_s|) below
-    0.9 pu, with q priority within |i_g| <= P_IGMAX; current PI with decoupling gives the converter EMF, limited to
-    P_EGMAX * vdc (integrators ts[S_XGD], ts[S_XGQ] held when limited). jgr, jgi: current into the GSC (pu,
-    nominal); vpd, vpq: v_s in the PLL frame (pu); vmag: |v_s| (pu); wp: PLL frequency (pu); vdc: DC voltage (pu);
-    p_rotor: power into the rotor (pu); dt: s. Returns (egd, egq, p_gsc): EMF (pu, PLL frame) and the AC power into
-    the GSC at that EMF (pu)."""
+@njit(cache=True, _nrt=False)
+def _rsc_crowbar_voltage(tp, ts, irr, iri, ffd, ffq):
+    """Rotor voltage in crowbar: the rotor shorted through P_CBR (pu), v_r = -R_cb i_r (irr, iri: pu, nominal
+    frame); the rotor-current PI integrators track the applied voltage minus the feed-forward (ffd, ffq: pu, SFO)
+    so the RSC re-enters bumplessly. Returns (vrr, vri) (pu, nominal frame)."""
     cp_, sp_ = ts[S_CTHP], ts[S_STHP]
-    jgpr = jgr * cp_ + jgi * sp_
-    jgpi = jgi * cp_ - jgr * sp_
+    vrr = -tp[P_CBR] * irr
+    vri = -tp[P_CBR] * iri
+    vsd_ = -(vri * cp_ - vrr * sp_)
+    vsq_ = vrr * cp_ + vri * sp_
+    ts[S_XRD] = vsd_ - ffd
+    ts[S_XRQ] = vsq_ - ffq
+    return vrr, vri
+
+
+@njit(cache=True, _nrt=False)
+def _rsc_current_pi(tp, ts, ird_ref, irq_ref, ir_sd, ir_sq, ffd, ffq, vdc, dt):
+    """Rotor-current PI in the SFO frame (integrators ts[S_XRD], ts[S_XRQ]) plus the slip feed-forward (ffd, ffq),
+    |v_r| limited to P_VRMAX * vdc (vdc: DC voltage, pu) with anti-windup (integrators recomputed from the limited
+    output). ird_ref, irq_ref: references, ir_sd, ir_sq: rotor current (pu, SFO frame); dt: s.
+    Returns (vrr, vri): the rotor voltage (pu, nominal frame)."""
+    ed = ird_ref - ir_sd
+    eq = irq_ref - ir_sq
+    xd = ts[S_XRD] + tp[P_KIR] * ed * dt
+    xq = ts[S_XRQ] + tp[P_KIR] * eq * dt
+    vd = tp[P_KPR] * ed + xd + ffd
+    vq = tp[P_KPR] * eq + xq + ffq
+    vmax = tp[P_VRMAX] * vdc
+    vm = math.sqrt(vd * vd + vq * vq)
+    if vm > vmax:
+        sc = vmax / vm
+        vd *= sc
+        vq *= sc
+        xd = vd - tp[P_KPR] * ed - ffd
+        xq = vq - tp[P_KPR] * eq - ffq
+    ts[S_XRD] = xd
+    ts[S_XRQ] = xq
+    # sfo -> pll frame (multiply by -j) -> nominal frame (rotate by thp)
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]
+    vpr, vpi = vq, -vd
+    return vpr * cp_ - vpi * sp_, vpi * cp_ + vpr * sp_
+
+
+@njit(cache=True, _nrt=False)
+def _gsc_current_reference(tp, ts, vpd, vmag, vdc, p_rotor, dt):
+    """GSC current references (current into the GSC, pu, PLL frame): d from the DC-voltage PI (integral
+    ts[S_XDC], +-P_IGMAX) plus the rotor-power feed-forward p_rotor / v_d; q from the set point P_IGQREF plus FRT
+    support P_FRTK (0.9 - |v_s|) below 0.9 pu, with q priority within |i_g| <= P_IGMAX. vpd: v_s d-axis (pu, PLL
+    frame); vmag: |v_s| (pu); vdc: DC voltage (pu); p_rotor: power into the rotor (pu); dt: s.
+    Returns (jd_ref, jq_ref)."""
     edc = vdc - tp[P_VDCREF]
     ts[S_XDC] += tp[P_KIDC] * edc * dt
     if ts[S_XDC] > tp[P_IGMAX]:
@@ -324,13 +330,24 @@ def _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt):
         igd = idmax
     elif igd < -idmax:
         igd = -idmax
-    jd_ref, jq_ref = -igd, -igq
+    return -igd, -igq
+
+
+@njit(cache=True, _nrt=False)
+def _gsc_current_control(tp, ts, jgr, jgi, jd_ref, jq_ref, vpd, vpq, wp, vdc, dt):
+    """GSC current PI in the PLL frame (integrators ts[S_XGD], ts[S_XGQ], held while the EMF is limited) with the
+    filter decoupling: e_g = v - Rf j - j w Xf j - PI(j* - j), |e_g| <= P_EGMAX * vdc. jgr, jgi: current into the
+    GSC (pu, nominal frame); jd_ref, jq_ref: its references (pu, PLL); vpd, vpq: v_s (pu, PLL); wp: PLL frequency
+    (pu); vdc: DC voltage (pu); dt: s. Returns (egd, egq, p_gsc): the EMF (pu, PLL frame) and the AC power into
+    the GSC at that EMF (pu)."""
+    cp_, sp_ = ts[S_CTHP], ts[S_STHP]
+    jgpr = jgr * cp_ + jgi * sp_
+    jgpi = jgi * cp_ - jgr * sp_
     ed_ = jd_ref - jgpr
     eq_ = jq_ref - jgpi
     xgd = ts[S_XGD] + tp[P_KIG] * ed_ * dt
     xgq = ts[S_XGQ] + tp[P_KIG] * eq_ * dt
     xf, rf = tp[P_XF], tp[P_RF]
-    # e_g = v - R j - j w X j - PI(j* - j)
     egd = vpd - rf * jgpr + wp * xf * jgpi - (tp[P_KPG] * ed_ + xgd)
     egq = vpq - rf * jgpi - wp * xf * jgpr - (tp[P_KPG] * eq_ + xgq)
     emax = tp[P_EGMAX] * vdc
@@ -345,7 +362,7 @@ def _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt):
     return egd, egq, egd * jgpr + egq * jgpi
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt):
     """DC link tau Vdc dVdc/dt = P_rotor->dc - P_gsc - P_chopper (explicit Euler, Vdc >= 0.05 pu) with the
     chopper (hysteresis P_CHVON / -0.05 pu, P = P_CHK Vdc^2). vdc: DC voltage (pu); p_rotor: power into the
@@ -365,7 +382,7 @@ def _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt):
     ts[S_VDC] = vdc_new
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _pitch_servo(tp, ts, tin, dt):
     """Pitch servo: first order (P_TAUP, s) toward tin[I_PITCH] (deg) with +-P_RATEP (deg/s) rate and
     P_BMIN..P_BMAX (deg) angle limits, explicit Euler over dt (s). Returns the applied pitch ts[S_BETA] (deg)."""
@@ -384,7 +401,7 @@ def _pitch_servo(tp, ts, tin, dt):
     return beta
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _aero_torque(tp, wind, wt, beta):
     """Aerodynamic torque (pu of the machine base) at wind (m/s), turbine speed wt (pu, generator side) and pitch
     beta (deg): lambda = lambda_opt (wt/wt_rated)(v_rated/v), P_m = P_rated (Cp/Cp_max)(v/v_rated)^3 with Cp of
@@ -399,7 +416,7 @@ def _aero_torque(tp, wind, wt, beta):
     return pm / wtc
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _drive_train(tp, ts, tm, irr, iri, isr, isi, wt, wr, dt):
     """Two-mass drive train: generator torque T_e = -Lm Im(conj(i_r) i_s) (irr, iri, isr, isi: pu, nominal frame),
     shaft torque K theta + D (wt - wr) (theta ts[S_TW], el. rad), explicit Euler of 2H dw/dt for the turbine
@@ -418,7 +435,7 @@ def _drive_train(tp, ts, tm, irr, iri, isr, isi, wt, wr, dt):
         ts[S_WR] = wr_new
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _rotor_flux_step(tp, ts, vrr, vri, irr, iri, wr, dt):
     """Rotor flux psi_r (pu, nominal frame, w_frame = 1 pu) over one step by the exponential integrator, exact
     for the forcing f = v_r - Rr i_r held over the step: psi+ = e^{-jx} psi + wb f (1 - e^{-jx})/(j sigma),
@@ -444,15 +461,15 @@ def _rotor_flux_step(tp, ts, vrr, vri, irr, iri, wr, dt):
     return npsr, npsi
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _three_phase(er, ei, out):
-    """Phase values (a, b, c) of the space vector er + j ei: a = er, b/c = Re((er + j ei) a^-+1)."""
+    """Phase values of the space vector x = er + j ei into out: a = Re(x), b = Re(x a^2), c = Re(x a)."""
     out[0] = er
     out[1] = -0.5 * er + A_IM * ei
     out[2] = -0.5 * er - A_IM * ei
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _machine_emf(tp, ts, vrr, vri, npsr, npsi, c1, s1, e_m):
     """Machine EMF e'' = (Lm/Lr)(v_r - (Rr/Lr) psi_r + j w_r psi_r) (pu, nominal frame; vrr, vri: rotor voltage,
     npsr, npsi: the new rotor flux, w_r = the new ts[S_WR]), predicted for t + dt: rotated by w0 (t + dt)
@@ -467,7 +484,7 @@ def _machine_emf(tp, ts, vrr, vri, npsr, npsi, c1, s1, e_m):
     _three_phase((emr * c1 - emi * s1) * vbpk, (emi * c1 + emr * s1) * vbpk, e_m)
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _pll_angle_step(tp, ts, wp, dt):
     """Advance the PLL angle thp = theta_pll - w0 t (rad, ts[S_THPLL], wrapped to +-pi) by (wp - 1) wb dt
     (wp: PLL frequency, pu; dt: s) and keep its cos/sin in ts. Returns (cos, sin) of the new angle."""
@@ -482,7 +499,7 @@ def _pll_angle_step(tp, ts, wp, dt):
     return cn, sn
 
 
-@njit(cache=True, inline=INLINE)
+@njit(cache=True, _nrt=False)
 def _gsc_emf(tp, ts, egd, egq, cn, sn, c1, s1, e_g):
     """GSC EMF (egd, egq: pu, PLL frame) to phase voltages (V) at the PLL angle of t + dt, w0 (t + dt) + thp
     (c1, s1 = cos/sin w0 (t + dt); cn, sn = cos/sin thp), into e_g; the dq EMF is kept in ts."""
@@ -510,8 +527,16 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     irq_ref = _rsc_torque_reference(tp, ts, vsr, vsi, isr, isi, vmag, psis, wr, dt)
     ird_ref = _rsc_reactive_reference(tp, ts, tin, vmag, qe, psis, v_pcc, dt)
     ird_ref, irq_ref = _rotor_current_limit(tp, ird_ref, irq_ref)
-    vrr, vri, p_rotor = _rsc_current_control(tp, ts, ird_ref, irq_ref, irr, iri, wp, wr, psis, vdc, dt)
-    egd, egq, p_gsc = _gsc_control(tp, ts, jgr, jgi, vpd, vpq, vmag, wp, vdc, p_rotor, dt)
+    ir_sd, ir_sq, ffd, ffq = _rsc_feedforward(tp, ts, irr, iri, wp, wr, psis)
+    if ts[S_CB] > 0.5:
+        vrr, vri = _rsc_crowbar_voltage(tp, ts, irr, iri, ffd, ffq)
+    else:
+        vrr, vri = _rsc_current_pi(tp, ts, ird_ref, irq_ref, ir_sd, ir_sq, ffd, ffq, vdc, dt)
+    ts[S_VRD] = vrr
+    ts[S_VRQ] = vri
+    p_rotor = vrr * irr + vri * iri          # power into the rotor (drawn from the DC link)
+    jd_ref, jq_ref = _gsc_current_reference(tp, ts, vpd, vmag, vdc, p_rotor, dt)
+    egd, egq, p_gsc = _gsc_current_control(tp, ts, jgr, jgi, jd_ref, jq_ref, vpd, vpq, wp, vdc, dt)
     _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt)
     beta = _pitch_servo(tp, ts, tin, dt)
     wt = ts[S_WT]
