@@ -10,8 +10,9 @@ numba only.
 lambda: tip-speed ratio (dimensionless, clipped below at 1e-3), beta: pitch angle in degrees; c1..c6 =
 0.5176, 116, 0.4, 5, 21, 0.0068 (`CP_COEFFS`): the maximum is Cp = 0.480 at lambda = 8.1, beta = 0.
 
-Numba's on-disk cache does not track calls into other files: after changing `cp_coefficient`, clear the
-`__pycache__/*.nbi|*.nbc` files of hil/emt (or touch kernel.py), or the cached kernel keeps the old formula.
+Numba's on-disk cache does not follow calls into other files (each file's cache is stamped by that file's content
+only): after changing `cp_coefficient`, delete hil/emt/__pycache__/*.nbi and *.nbc, or the cached kernel keeps the
+old formula (touching kernel.py is not enough). tests/emt/test_aero.py fails on such a stale kernel.
 """
 from __future__ import annotations
 
