@@ -80,7 +80,7 @@ class ControllerNode(Responder):
         emt = node_ref(cfg, source, f"nodes.{name}", "emt", params["emt"], clock=True)
         if emt["kind"] != "emt":
             return      # another clock (hil regress's replay, a test plant): its turbines and period are its own
-        from nodes.emt import load_study_area
+        from hil.nodes.emt import load_study_area
 
         wtgs = [t["name"] for t in load_study_area(emt).get("turbines", [])]
         extra = [w for w in params["turbines"] if w not in wtgs]

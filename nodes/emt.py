@@ -26,7 +26,7 @@ from hil.runtime.config import ConfigError, Spec
 from hil.runtime.messages import phasor_rows as _rows
 from hil.runtime.messages import rows_phasor as _cplx
 from hil.runtime.node import ClockNode, Input, NodeError, Output
-from nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor, fdne_rows
+from hil.nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor, fdne_rows
 
 log = logging.getLogger("hil.emt")
 
@@ -170,7 +170,7 @@ class EmtNode(ClockNode):
         """The exchange period against the EMT step; the controller, TSA and FDNE nodes it names; the ports, kV and
         FDNE step against the external equivalent those nodes use (its reduction config, nothing built)."""
         from hil.runtime.config import node_ref
-        from nodes import equivalent_cache
+        from hil.nodes import equivalent_cache
 
         section = f"nodes.{name}"
         sa = load_study_area(params)

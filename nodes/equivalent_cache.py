@@ -44,9 +44,9 @@ def cache_path(params: dict) -> Path:
 
 
 def check(params: dict, source: str, section: str) -> dict:
-    """The file checks of a TSA/FDNE node; returns what its equivalent has at the boundary (hil.reduce.config.declared:
+    """The file checks of a TSA/FDNE node; returns what its equivalent has at the boundary (hil.reduce.equivalent.declared:
     the reduction config and the case's topology, nothing built)."""
-    from hil.reduce.config import declared
+    from hil.reduce.equivalent import declared
 
     if params["equivalent"]:
         if not Path(params["equivalent"]).exists():

@@ -20,7 +20,7 @@ import numpy as np
 
 from hil.runtime.config import ConfigError, Spec
 from hil.runtime.node import Output, Responder
-from nodes import equivalent_cache
+from hil.nodes import equivalent_cache
 
 log = logging.getLogger("hil.fdne")
 
@@ -60,7 +60,7 @@ class FdneNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
-        from hil.reduce.config import declared
+        from hil.reduce.equivalent import declared
 
         eq = equivalent_cache.check(params, source, section)
         for j, u in enumerate(params["updates"]):

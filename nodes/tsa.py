@@ -19,7 +19,7 @@ from hil.runtime.config import ConfigError, Spec
 from hil.runtime.messages import phasor_rows as rows
 from hil.runtime.messages import rows_phasor as cplx
 from hil.runtime.node import Output, Responder
-from nodes import equivalent_cache
+from hil.nodes import equivalent_cache
 
 log = logging.getLogger("hil.tsa")
 

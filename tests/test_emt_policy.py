@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hil.runtime import wire
-from nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor
+from hil.nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor
 
 T_X = 1e-3
 

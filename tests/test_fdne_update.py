@@ -42,9 +42,9 @@ def _boundary(vb, ib, k, y=None):
 
 @pytest.fixture(scope="module")
 def nodes():
-    from nodes.emt import EmtNode
-    from nodes.fdne import FdneNode
-    from nodes.tsa import TsaNode
+    from hil.nodes.emt import EmtNode
+    from hil.nodes.fdne import FdneNode
+    from hil.nodes.tsa import TsaNode
 
     cfg, ctx = _ctx()
     fdne = FdneNode("fdne", cfg["nodes"]["fdne"], ctx)
@@ -64,7 +64,7 @@ def test_the_emt_computes_the_tsa_admittance_bit_for_bit(nodes):
 
 
 def test_the_tsa_uses_the_admittance_of_the_boundary_message_and_refuses_a_bad_one():
-    from nodes.tsa import TsaNode
+    from hil.nodes.tsa import TsaNode
 
     cfg, ctx = _ctx()
     a, b = (TsaNode("tsa", cfg["nodes"]["tsa"], ctx) for _ in range(2))
@@ -116,7 +116,7 @@ RUN_S, SWITCH_S, SETTLED_S = 3.0, 1.0, 2.0
 def _scaled_equivalent(path):
     from hil.reduce.equivalent import Equivalent
     from hil.runtime import config
-    from nodes import equivalent_cache
+    from hil.nodes import equivalent_cache
 
     cfg = config.load(FIXED, [])
     d = equivalent_cache.load(cfg["nodes"]["fdne"], lambda m: None).to_dict()

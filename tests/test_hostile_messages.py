@@ -122,6 +122,12 @@ class Probe:
         self.put("emt", "control", "control", {"cmd": "stop", "reason": "hostile"}, kc, src="probe")
 
     def _loop(self):
+        # a put goes only where this session knows a subscriber: first wait until it knows the recorder's and the
+        # EMT's (zenoh's matching status), so that no round is sent to nobody
+        pub = self.bus.publisher("probe_matching", "control", "record")
+        t_end = time.monotonic() + 10.0
+        while not pub.matching() and time.monotonic() < t_end:
+            time.sleep(0.005)
         while not self.stop.wait(self.period_s):
             try:
                 self.round()
@@ -194,7 +200,9 @@ def test_hostile_messages_change_nothing_and_are_counted(tmp_path, run_id):
     for topic in PHYSICS:
         assert len(a[topic]) > 100, topic
         assert a[topic] == b[topic], f"{topic}: the hostile messages changed the physics"
-    assert _probe_messages(hostile) > 100                      # the recorder saw them (on the non-exchange keys)
+    # the recorder saw them (on the non-exchange keys: 25 of the 37 messages of a round); how many rounds fit in the
+    # run depends on the machine's speed (50 rounds, 929 recorded on a quiet one; 87 recorded seen under load)
+    assert _probe_messages(hostile) >= 2 * 25
 
     st = _final_stats(hostile)
     rej = {n: st[n]["rejected"] for n in ("emt", "tsa", "fdne", "controller")}
@@ -232,7 +240,7 @@ def _fdne_state(node):
 
 
 def test_fdne_refuses_blocks_the_emt_does_not_send_before_touching_its_state():
-    from nodes.fdne import FdneNode
+    from hil.nodes.fdne import FdneNode
 
     cfg, ctx = _kundur_ctx()
     node = FdneNode("fdne", cfg["nodes"]["fdne"], ctx)
@@ -256,7 +264,7 @@ def test_fdne_refuses_blocks_the_emt_does_not_send_before_touching_its_state():
 
 
 def test_fdne_projector_cache_is_bounded():
-    from nodes.fdne import FdneNode
+    from hil.nodes.fdne import FdneNode
 
     cfg, ctx = _kundur_ctx()
     node = FdneNode("fdne", cfg["nodes"]["fdne"], ctx)
@@ -266,7 +274,7 @@ def test_fdne_projector_cache_is_bounded():
 
 
 def test_tsa_refuses_a_bad_boundary_before_applying_events_or_integrating():
-    from nodes.tsa import TsaNode
+    from hil.nodes.tsa import TsaNode
 
     cfg, ctx = _kundur_ctx()
     node = TsaNode("tsa", cfg["nodes"]["tsa"], ctx)
@@ -283,8 +291,8 @@ def test_tsa_refuses_a_bad_boundary_before_applying_events_or_integrating():
 
 def test_emt_refuses_fdne_updates_that_do_not_fit_the_model_in_use():
     from hil.runtime.wire import RejectCounter, WireError
-    from nodes.emt_policy import FdneSwap
-    from nodes.fdne import FdneNode
+    from hil.nodes.emt_policy import FdneSwap
+    from hil.nodes.fdne import FdneNode
 
     cfg, ctx = _kundur_ctx()
     fdne = FdneNode("fdne", cfg["nodes"]["fdne"], ctx)

@@ -124,7 +124,7 @@ def emulate(t_end_s=2.0, norton="ok", dft_cycles=0.0):
     from hil.emt.study_area import StudyArea
     from hil.reduce.config import ReduceConfig
     from hil.reduce.tsa_equivalent import TsaEquivalent
-    from nodes import equivalent_cache
+    from hil.nodes import equivalent_cache
 
     eq = equivalent_cache.load({"equivalent": "", "reduce_config": "configs/reduce/kundur.toml",
                                 "cache_dir": "recordings/cache"}, lambda *_: None)

@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from hil.runtime import bus as busmod
+from hil.runtime import acl as aclmod
 from hil.runtime import config, security, wire
 from hil.runtime import messages  # noqa: F401  registers the runtime types
 from tests.runtime.conftest import hil, popen_hil
@@ -29,7 +30,7 @@ def _kundur(*overrides):
 # --- the generated ACL and the identities (no processes)
 def test_acl_allows_each_node_its_own_keys_and_what_its_kind_reads():
     cfg = _kundur()
-    acl = security.acl(cfg)
+    acl = aclmod.acl(cfg)
     assert acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     pol = {p["id"]: p for p in acl["policies"]}
@@ -51,7 +52,7 @@ def test_acl_allows_each_node_its_own_keys_and_what_its_kind_reads():
     assert allowed("emt", "ingress", "query") == {"hil/kundur/fdne/model", "hil/kundur/tsa/initial"}
     assert allowed("launcher", "ingress", "put") == set()
     # with a recorder: it reads every key but the exchange's (their copies come in the taps)
-    rec = security.acl(_kundur('run.record="/tmp/x.mcap"'))
+    rec = aclmod.acl(_kundur('run.record="/tmp/x.mcap"'))
     rr = {r["id"]: r for r in rec["rules"]}
     assert rr["recorder-receive"]["key_exprs"] == ["hil/kundur/**", "hil/kundur/emt/control"]
 
@@ -60,7 +61,7 @@ def test_hil_acl_prints_the_generated_list_and_hil_secrets_writes_private_files(
     r = hil("acl", KUNDUR, "--run-id", "r7")
     assert r.returncode == 0, r.stderr
     acl = json.loads(r.stdout)
-    assert acl == security.acl(config.load(KUNDUR, ['run.id="r7"']))
+    assert acl == aclmod.acl(config.load(KUNDUR, ['run.id="r7"']))
     r = hil("secrets", KUNDUR, str(tmp_path / "s"))
     assert r.returncode == 0, r.stderr
     d = tmp_path / "s"
@@ -277,7 +278,7 @@ def test_a_node_kind_that_does_not_declare_what_it_reads_is_refused_with_authent
     cfg = config.load("tests/runtime/fixture.toml", ["bus.auth=true"])
     name = next(n for n, t in cfg["nodes"].items() if t["kind"].endswith(":PlantNode"))
     node = PlantNode(name, cfg["nodes"][name], Context.from_config(cfg))
-    security.check_reads(node, cfg)                     # the fixture declares its input
+    aclmod.check_reads(node, cfg)                     # the fixture declares its input
 
     class Undeclared(PlantNode):
         @classmethod
@@ -287,4 +288,4 @@ def test_a_node_kind_that_does_not_declare_what_it_reads_is_refused_with_authent
     cfg["nodes"][name]["kind"] = f"{__name__}:Undeclared"
     globals()["Undeclared"] = Undeclared
     with pytest.raises(security.SecurityError, match=r"subscribes to hil/\w+/\w+/u, which its kind does not declare"):
-        security.check_reads(Undeclared(name, cfg["nodes"][name], Context.from_config(cfg)), cfg)
+        aclmod.check_reads(Undeclared(name, cfg["nodes"][name], Context.from_config(cfg)), cfg)

@@ -18,8 +18,9 @@ import numpy as np
 from scipy.optimize import brentq, fsolve, minimize_scalar
 
 from . import kernel as K
+from .aero import CP_COEFFS
 
-CP_C = (0.5176, 116.0, 0.4, 5.0, 21.0, 0.0068)
+CP_C = CP_COEFFS   # the power coefficient of eq. 3, written once (hil/emt/aero.py)
 
 DEFAULTS = {
     "n_units": 100,            # aggregated units (2 MW, 2.2 MVA each)

@@ -25,7 +25,6 @@ from .partition import Partition, ReductionError
 
 MACHINE_X = ("xd_pu", "xq_pu", "xd1_pu", "xq1_pu", "xd2_pu", "xq2_pu", "xl_pu", "ra_pu")
 MACHINE_T = ("td01_s", "tq01_s", "td02_s", "tq02_s", "sat_a", "sat_b", "sat_psi_t1_pu")
-ORDER = {"classical": 2, "gencls": 2, "two_axis": 4, "genrou4": 4, "genrou": 6, "sixth_order": 6}
 
 
 def _wmean(vals, w):

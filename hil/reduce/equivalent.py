@@ -321,7 +321,8 @@ def build_equivalent(cfg, progress=_noop, fit=True):
 
     from .aggregate import ExternalReduction
     from .coherency import slow_coherency
-    from .fdne import FitOptions, identify_auto
+    from .fdne import FitOptions
+    from .fit import identify_auto
     from .partition import PassiveExternal, partition
 
     progress(f"case {cfg.case}: power flow")
@@ -365,3 +366,45 @@ def build_equivalent(cfg, progress=_noop, fit=True):
                     {b: vmap[b] for b in part.study}, cfg.tsa_options, fdnes)
     return eq, {"case": case, "pf": pf, "partition": part, "coherency": coh, "reduction": red, "passive": pe,
                 "fits": fits}
+
+
+def declared(reduce_config: str = "", equivalent: str = "") -> dict:
+    """What the equivalent of a reduction config (or of an equivalent file) has at its boundary, without building it:
+    the TOML and the case's topology only (milliseconds), or the file's metadata. For config checks of the nodes.
+
+    Returns {"where": what it was read from, "case": name, "buses": the case's bus ids (None for a file),
+    "base_kv": {bus: kV}, "study": study-area buses, "boundary": boundary buses (FDNE port order), "retained": the
+    buses a TSA event may name (extra retained buses; for a file every retained non-boundary bus),
+    "fdne_dt_s": [dt of each FDNE]}. Raises ReductionError (a ValueError) naming the file, the key and a fix."""
+    import os
+
+    from .config import ReduceConfig, case_governors
+
+    if equivalent:
+        eq = Equivalent.load(equivalent)
+        nb = len(eq.boundary)
+        return {"where": f"equivalent = {equivalent!r}", "case": eq.meta["case"], "buses": None, "base_kv": {},
+                "study": list(eq.meta["study_area"]), "boundary": list(eq.boundary), "retained": eq.retained[nb:],
+                "fdne_dt_s": [f.dt_s for f in eq.fdnes]}
+    from hil.grid.case import BUILTIN, CaseError, load_case
+
+    from .partition import partition
+
+    cfg = ReduceConfig.load(reduce_config)
+    if cfg.case not in BUILTIN and not os.path.exists(cfg.case):
+        raise ReductionError(f"{reduce_config}: case = {cfg.raw['case']!r}: not a built-in case {BUILTIN} and no such "
+                             f"file (relative paths: to the folder of {reduce_config}, else to the working directory); "
+                             f"fix: set case to kundur, ieee39 or the path of a JSON case (format in docs/grid.md)")
+    try:
+        case = load_case(cfg.case, wind=cfg.wind)
+    except CaseError as e:
+        raise ReductionError(f"{reduce_config}: case = {cfg.raw['case']!r}: {e}") from None
+    case_governors(case, cfg)
+    try:
+        part = partition(case, cfg.study_buses, cfg.retained_buses, cfg.boundary_order)
+    except ReductionError as e:
+        raise ReductionError(f"{reduce_config}: {e}") from None
+    return {"where": f"reduce_config = {reduce_config!r}", "case": case.name, "buses": case.bus_ids(),
+            "base_kv": {b.id: float(b.base_kv) for b in case.buses}, "study": part.study,
+            "boundary": part.boundary, "retained": part.retained,
+            "fdne_dt_s": [float(cfg.fdne_options.get("dt_s", 50e-6))]}

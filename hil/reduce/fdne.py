@@ -733,13 +733,9 @@ def sweep_data(admittance, N, opts: FitOptions):
     return V, periodic_response(admittance, V, opts.dt_s)
 
 
-def identify(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=None, data=None) -> FdneFit:
-    """Identify the FDNE of `admittance(f_hz) -> (F, N, N)` (exact response) from a simulated sweep (module doc)."""
-    if opts.form == "sections":
-        from .vfit import identify_sections
-        return identify_sections(admittance, ports, opts, f0_hz, progress, data)
-    if opts.form != "direct":
-        raise ValueError(f"FDNE form={opts.form!r}; allowed 'direct', 'sections'")
+def identify_direct(admittance, ports, opts: FitOptions, f0_hz: float = 60.0, progress=None, data=None) -> FdneFit:
+    """The direct (common-denominator) form of the FDNE of `admittance(f_hz) -> (F, N, N)` (exact response) from a
+    simulated sweep by weighted RLS (module doc). hil.reduce.fit.identify chooses between this and vector fitting."""
     dt = opts.dt_s
     N = len(ports)
     n = int(opts.order)
@@ -827,30 +823,3 @@ def _fit_error(tried, opts: FitOptions) -> FdneFitError:
         f"{sorted({max(2, o - 4) for o in tried_orders})}); raise passivity_margin (now {opts.passivity_margin:g} "
         f"pu); widen band_hz (now {list(opts.band_hz)}) to cover the violation's frequency; lower r_max (now "
         f"{opts.r_max:g}) for an unstable fit; or use form = 'sections' (parallel form, vector fitting)")
-
-
-def identify_auto(admittance, ports, opts: FitOptions, orders, f0_hz: float = 60.0, progress=None) -> FdneFit:
-    """Try the orders in turn (one shared sweep); keep the first stable, passive fit meeting both targets, else the
-    stable, passive one with the lowest band error; none stable and passive: FdneFitError with every order's figures
-    and the fix (never an unstable or non-passive fit). `tried` lists the figures of every attempt."""
-    import dataclasses
-    data = sweep_data(admittance, len(ports), opts)
-    best, tried = None, []
-    for n in orders:
-        o = dataclasses.replace(opts, order=int(n))
-        ft = identify(admittance, ports, o, f0_hz, progress, data)
-        tried.append({"order": int(n), "err_60hz": ft.err_60hz, "err_band_rms": ft.err_band_rms,
-                      "stable": ft.stable, "passive": ft.passive, "max_pole_radius": ft.max_pole_radius,
-                      "min_re_eig_pu": ft.min_re_eig_pu, "min_re_eig_hz": ft.min_re_eig_hz})
-        if progress:
-            progress(f"FDNE: order {n}: 60 Hz error {ft.err_60hz:.2%}, band RMS {ft.err_band_rms:.2%}")
-        ok = ft.stable and ft.passive
-        if ok and (best is None or ft.err_band_rms < best.err_band_rms):
-            best = ft
-        if ok and ft.err_60hz <= opts.target_60hz and ft.err_band_rms <= opts.target_band_rms:
-            best = ft
-            break
-    if best is None:
-        raise _fit_error(tried, opts)
-    best.tried = tried
-    return best

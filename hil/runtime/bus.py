@@ -15,7 +15,9 @@ import time
 
 import zenoh
 
-from hil.runtime import security, wire
+from hil.runtime import impair, security, wire
+from hil.runtime.keys import (EXCHANGE_CHUNK, alive_key, is_exchange, key, keys_intersect, logical_key,  # noqa: F401
+                              sub_key, wire_key)
 
 ENV_CONNECT = "HIL_ZENOH_CONNECT"
 ENV_LOWLATENCY = "HIL_ZENOH_LOWLATENCY"   # "1": [bus] lowlatency for this process (docker, external nodes)
@@ -23,53 +25,14 @@ DEFAULT_ROUTER_PORT = 7447
 DEFAULT_LEASE_MS = 60000   # [bus] lease_ms: how long a stalled process keeps its links (docs/architecture.md)
 
 
-def key(run: str, node: str, signal: str) -> str:
-    """Key expression of one signal: hil/<run>/<node>/<signal>."""
-    return f"hil/{run}/{node}/{signal}"
-
-
-EXCHANGE_CHUNK = "@x"   # verbatim chunk of the exchange messages' keys: no wildcard (*, **) matches it
 TAP_MAX = 64            # exchange messages per tap batch (a killed node loses at most these from the recording)
 TAP_MAX_S = 0.05        # and at most this old [s]
 
 
-def is_exchange(mtype: str) -> bool:
-    """True for a message type sent every exchange between two loop nodes (wire.MessageType.exchange)."""
-    mt = wire.MESSAGE_TYPES.get(mtype)
-    return bool(mt is not None and mt.exchange)
-
-
-def wire_key(run: str, node: str, signal: str, mtype: str) -> str:
-    """The key a signal travels on: hil/<run>/<node>/<signal>, or hil/<run>/<node>/@x/<signal> for an exchange type
-    (its consumer subscribes to exactly that key; the recorder gets it from the publisher's tap)."""
-    return f"hil/{run}/{node}/{EXCHANGE_CHUNK}/{signal}" if is_exchange(mtype) else key(run, node, signal)
-
-
-def sub_key(run: str, rel: str, mtype: str | None) -> str:
-    """Subscription key of '<node>/<signal>' (wildcards allowed) for messages of type mtype."""
-    if mtype is not None and is_exchange(mtype):
-        node, signal = rel.split("/", 1)
-        return f"hil/{run}/{node}/{EXCHANGE_CHUNK}/{signal}"
-    return f"hil/{run}/{rel}"
-
-
-def logical_key(k: str) -> str:
-    """hil/<run>/<node>/@x/<signal> -> hil/<run>/<node>/<signal> (the name the recording and the stats use)."""
-    return k.replace(f"/{EXCHANGE_CHUNK}/", "/", 1)
-
-
-def keys_intersect(a: str, b: str) -> bool:
-    """True when some key matches both key expressions (zenoh's rules for * and **; @x chunks only verbatim)."""
-    return zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
-
-
-def alive_key(run: str, node: str = "*") -> str:
-    """Liveliness token key of a node (or the wildcard for all nodes of a run)."""
-    return f"hil/{run}/alive/{node}"
-
-
-def connect_endpoints(bus_cfg: dict) -> list[str]:
-    env = os.environ.get(ENV_CONNECT, "").strip()
+def connect_endpoints(bus_cfg: dict, use_env: bool = True) -> list[str]:
+    """[bus] connect, or HIL_ZENOH_CONNECT when set (use_env: not for the router, which connects only to other
+    routers)."""
+    env = os.environ.get(ENV_CONNECT, "").strip() if use_env else ""
     if env:
         return [e.strip() for e in env.split(",") if e.strip()]
     return list(bus_cfg.get("connect", []))
@@ -83,11 +46,12 @@ def lowlatency(bus_cfg: dict) -> bool:
     return bool(bus_cfg.get("lowlatency", False)) or os.environ.get(ENV_LOWLATENCY, "") == "1"
 
 
-def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None) -> zenoh.Config:
+def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None,
+                 use_env: bool = True) -> zenoh.Config:
     """Build a zenoh config: mode, endpoints, multicast scouting (off by default), lease and BLOCK wait."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode or bus_cfg.get("mode", "peer")))
-    eps = connect_endpoints(bus_cfg)
+    eps = connect_endpoints(bus_cfg, use_env)
     if eps:
         conf.insert_json5("connect/endpoints", json.dumps(eps))
     lst = listen if listen is not None else list(bus_cfg.get("listen", []))
@@ -296,8 +260,6 @@ class Bus:
             except Exception as e:  # a handler bug must not kill zenoh's thread silently
                 self.rejects.reject(wire.WireError("handler", f"handler raised {type(e).__name__}: {e}"), k)
 
-        from hil.runtime import impair
-
         rule = impair.matching(self.impair_rules, self.run, keyexpr)
         if rule is not None:  # robustness tests: the bus misbehaves on this link
             imp = impair.Impairment(rule, self.impaired, self._lock)
@@ -471,8 +433,6 @@ class Inbox(RawInbox):
     impairment's callback and a Python queue instead."""
 
     def __init__(self, bus: "Bus", keyexpr: str, expect_type: str | None, capacity: int):
-        from hil.runtime import impair
-
         self.expect_type = expect_type
         rule = impair.matching(bus.impair_rules, bus.run, keyexpr)
         self._q = None
@@ -521,18 +481,13 @@ def run_router(listen: list[str], bus_cfg: dict | None = None, stop: threading.E
     file it authenticates every session (usrpwd); with an ACL file (zenoh's access_control JSON5) it enforces it."""
     cfg = {k: v for k, v in (bus_cfg or {}).items() if k not in ("users_file", "acl_file")}
     cfg["connect"] = list(cfg.get("connect", []))   # other routers (another host's), never HIL_ZENOH_CONNECT
-    old = os.environ.pop(ENV_CONNECT, None)
-    try:
-        conf = zenoh_config(cfg, mode="router", listen=listen)
-        if users_file:
-            conf.insert_json5("transport/auth/usrpwd", json.dumps(
-                {"user": "router", "password": security.read_users(users_file).get("router", ""), "dictionary_file": users_file}))
-        if acl_file:
-            conf.insert_json5("access_control", open(acl_file).read())
-        session = zenoh.open(conf)
-    finally:
-        if old is not None:
-            os.environ[ENV_CONNECT] = old
+    conf = zenoh_config(cfg, mode="router", listen=listen, use_env=False)
+    if users_file:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": "router", "password": security.read_users(users_file).get("router", ""), "dictionary_file": users_file}))
+    if acl_file:
+        conf.insert_json5("access_control", open(acl_file).read())
+    session = zenoh.open(conf)
     stop = stop or threading.Event()
     try:
         while not stop.wait(0.5):

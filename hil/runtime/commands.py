@@ -47,7 +47,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_node(args) -> int:
-    from hil.runtime import node
+    from hil.runtime import node, process
     from hil.runtime.config import ConfigError
     from hil.runtime.security import SecurityError
 
@@ -57,7 +57,7 @@ def cmd_node(args) -> int:
 
         for w in security.warnings(cfg["bus"], [*bus.connect_endpoints(cfg["bus"]), *cfg["bus"]["listen"]]):
             print(f"hil node {args.name}: WARNING {w}", file=sys.stderr)
-        return node.run_node(args.name, cfg)
+        return process.run_node(args.name, cfg)
     except (ConfigError, node.NodeError, SecurityError) as e:
         print(f"hil node {args.name}: ERROR {e}", file=sys.stderr)
         return 2
@@ -240,7 +240,7 @@ def register(sub):
     p.add_argument("--run-id", help="run id of the live run (default: the config's)")
     p.add_argument("--save", metavar="FILE.rrd", help="write an .rrd file instead of opening a viewer")
     p.add_argument("--web", action="store_true", help="serve rerun's web viewer (port 9090) instead of a window")
-    p.set_defaults(func=lambda a: __import__("hil.runtime.viewer", fromlist=["x"]).cmd_view(a))
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("metrics", help="the paper's comparison figures per turbine and the timing figures of a run")
     p.add_argument("file", help="recording (MCAP)")
@@ -300,12 +300,12 @@ def _default_listen(args):
 
 def cmd_acl(args) -> int:
     """Print the access control list generated from a config (what `hil run` with bus.auth enforces)."""
-    from hil.runtime import security
+    from hil.runtime import acl
     from hil.runtime.config import ConfigError
 
     try:
         cfg = _load(args)
-        print(json.dumps(security.acl(cfg), indent=1))
+        print(json.dumps(acl.acl(cfg), indent=1))
     except ConfigError as e:
         print(f"hil acl: {e}", file=sys.stderr)
         return 2
@@ -315,7 +315,7 @@ def cmd_acl(args) -> int:
 def cmd_secrets(args) -> int:
     """Write one identity per node of a config, for a router and nodes you start yourself (docker compose, two
     hosts): DIR/users.txt (the router's dictionary), DIR/<name>.cred (each node's own line), DIR/acl.json5."""
-    from hil.runtime import security
+    from hil.runtime import acl, security
     from hil.runtime.config import ConfigError
 
     try:
@@ -324,7 +324,7 @@ def cmd_secrets(args) -> int:
         print(f"hil secrets: {e}", file=sys.stderr)
         return 2
     names = security.identities(cfg)
-    folder = security.write_secrets(args.dir, security.new_passwords(names), security.acl(cfg))
+    folder = security.write_secrets(args.dir, security.new_passwords(names), acl.acl(cfg))
     print(f"hil secrets: {folder}: users.txt (for `hil router --users`), acl.json5 (`--acl`), and "
           f"{', '.join(n + '.cred' for n in names)}: give each node only its own, as {security.ENV_CREDENTIALS}=FILE")
     return 0
@@ -367,3 +367,29 @@ def register_bench(sub):
 
     from hil.runtime import period_study      # hil bench periods (issue 15, item 3)
     period_study.register_bench(sub)
+
+
+def cmd_view(args) -> int:
+    """hil view: a recording to .rrd, or a live view of a run (a viewer node of the run)."""
+    from hil.runtime import mcapio
+    from hil.runtime.viewer import convert
+
+    if args.file:
+        out = args.save or str(args.file).rsplit(".", 1)[0] + ".rrd"
+        try:
+            samples = convert(args.file, out)
+        except mcapio.RecordingError as e:
+            print(f"hil view: {e}", file=sys.stderr)
+            return 2
+        print(f"wrote {out}: {len(samples)} series, {sum(samples.values())} samples (open it with `rerun {out}`)")
+        return 0
+    if not args.config:
+        print("hil view: give a recording (hil view FILE.mcap) or --live --config CONFIG", file=sys.stderr)
+        return 2
+    from hil.runtime import config, process
+
+    sink = "save" if args.save else ("web" if args.web else "spawn")
+    req = "true" if sink == "save" else "false"       # an .rrd file holds the whole run: the clock waits for it
+    over = [f'nodes.viewer={{kind="viewer", required={req}, sink="{sink}", path="{args.save or ""}"}}']
+    cfg = config.load(args.config, over + (["run.id=" + repr(args.run_id)] if args.run_id else []))
+    return process.run_node("viewer", cfg)

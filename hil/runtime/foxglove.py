@@ -94,7 +94,7 @@ def export(src: str | Path, dst: str | Path) -> dict:
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    import nodes.controller  # noqa: F401  (registers controller_telemetry, as the recorder's process does)
+    import hil.nodes.controller  # noqa: F401  (registers controller_telemetry, as the recorder's process does)
     from hil.runtime import mcapio
 
     src, dst = Path(src), Path(dst)

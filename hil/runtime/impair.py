@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from hil.runtime.config import ConfigError
+from hil.runtime.keys import logical_key
+from hil.validate import ValidationError as ConfigError
 
 KEYS = {"link", "delay_ms", "jitter_ms", "drop", "dup", "reorder", "seed"}
 
@@ -96,7 +97,6 @@ class Impairment:
 
 def matching(rules: list, run: str, keyexpr: str) -> dict | None:
     """The first rule whose link matches a subscription's key expression hil/<run>/<link>."""
-    from hil.runtime.bus import logical_key
 
     rel = logical_key(keyexpr).split(f"hil/{run}/", 1)[-1]
     for r in rules or []:

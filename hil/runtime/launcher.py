@@ -251,7 +251,7 @@ class Launcher:
     def _prebuild_equivalents(self) -> None:
         """Build (or find in the cache) the external equivalents the nodes will load, before starting them: a first
         build takes from seconds to minutes, longer than the nodes' start timeout (run.start_timeout_s)."""
-        from nodes import equivalent_cache
+        from hil.nodes import equivalent_cache
         for name, spec in self.cfg["nodes"].items():
             if "reduce_config" not in spec or spec.get("equivalent"):
                 continue
@@ -284,7 +284,9 @@ class Launcher:
                                "DIR/acl.json5`, and run with --set bus.users_file=\"DIR/users.txt\"")
         else:
             passwords = security.new_passwords(names)
-        acl = None if bus["acl_file"] else security.acl(self.cfg)
+        from hil.runtime.acl import acl as make_acl
+
+        acl = None if bus["acl_file"] else make_acl(self.cfg)
         self.secrets = security.write_secrets(self.log_dir / "secrets", {n: passwords[n] for n in names}, acl)
         if bus["acl_file"]:
             import shutil

@@ -12,18 +12,16 @@ from __future__ import annotations
 
 import array
 import logging
-import os
 import signal
-import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from hil.runtime import bus as busmod
-from hil.runtime import clock, messages, security  # noqa: F401  (messages registers the runtime types)
-from hil.runtime.config import ConfigError, Spec
+from hil.runtime import clock, messages  # noqa: F401  (messages registers the runtime types)
+from hil.validate import Field as Spec
 
 log = logging.getLogger("hil.node")
 
@@ -46,6 +44,7 @@ class Context:
     clock: str           # the clock node's name
     cfg: dict            # the whole resolved config
     say: object = None   # say(text): what the node's start-up is doing now (Runtime.phase); None outside a node process
+    reads: dict | None = None   # the clock's process: {node: its kind's reads()} (ClockNode._wait_matched)
 
     @property
     def n_steps(self) -> int:
@@ -436,18 +435,12 @@ class ClockNode(NodeBase):
                 self._waiter.wake()
 
     def _consumed_outputs(self) -> dict[str, list[str]]:
-        """{signal: [the required nodes that read it]} of this clock's outputs, from every node kind's reads()."""
-        from hil.runtime import registry
-
+        """{signal: [the required nodes that read it]} of this clock's outputs, from every node kind's reads() (given
+        by the node's process in ctx.reads)."""
         ctx, out = self.ctx, {}
         keys = {sig: pub.key for sig, pub in self._pubs.items()}
         for n in sorted(self._others):
-            table = ctx.nodes[n]
-            try:
-                reads = registry.resolve(table["kind"]).reads(n, table, ctx.cfg)
-            except Exception:   # a kind this process cannot import (another language's node): nothing to wait for
-                continue
-            for rel, mtype in reads.items():
+            for rel, mtype in (ctx.reads or {}).get(n, {}).items():
                 want = busmod.sub_key(ctx.run_id, rel, mtype)
                 for sig, ke in keys.items():
                     if busmod.keys_intersect(want, ke):
@@ -855,82 +848,3 @@ def stop_on_signals(stop: threading.Event) -> None:
     signal.signal(signal.SIGINT, lambda signum, frame: signalled.append(signum))
     signal.signal(signal.SIGTERM, lambda signum, frame: signalled.append(signum))
     threading.Thread(target=_watch, name="signals", daemon=True).start()
-
-
-def run_node(name: str, cfg: dict) -> int:
-    """Run one node of a resolved config in this process until the run is over or a signal arrives."""
-    from hil.runtime import registry
-
-    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
-    try:   # zenoh's own warnings (a link closed, a lease expired) into the node's log; RUST_LOG overrides the level
-        import zenoh
-
-        zenoh.init_log_from_env_or("warn")
-    except Exception:
-        pass
-    if name not in cfg["nodes"]:  # a kind names its node when exactly one node has that kind (docker services)
-        of_kind = [n for n, p in cfg["nodes"].items() if p["kind"] == name]
-        if len(of_kind) != 1:
-            raise ConfigError(f"{cfg['source']}: no node named {name!r} and {len(of_kind)} nodes of that kind "
-                              f"(nodes: {', '.join(cfg['nodes'])}); fix: give a node name")
-        name = of_kind[0]
-    ctx = Context.from_config(cfg)
-    params = cfg["nodes"][name]
-    if params.get("nice", 0) > 0:   # a node outside the exchange loop yields the CPU to it
-        try:
-            os.nice(params["nice"])
-        except OSError:
-            pass
-    cls = registry.resolve(params["kind"])
-    # the bus first, then the node: building it can take long (loading its equivalent, compiling numba kernels on a
-    # fresh machine), and the clock waits for a node whose stats say it is still starting (ClockNode._wait_for_start)
-    rt = Runtime(name, ctx, cls.BUS_MODE)
-    node = None
-    period = cfg["run"]["stats_period_s"]
-    done = threading.Event()
-
-    def _stats_loop():
-        while not done.wait(period):
-            try:
-                rt.publish_stats()
-            except Exception:  # the session may be closing
-                return
-
-    th = threading.Thread(target=_stats_loop, name="stats", daemon=True)
-    recorders = {n for n, p in cfg["nodes"].items() if p["kind"] == "recorder" and n != name}
-    confirm_s = max((cfg["nodes"][r]["complete_wait_s"] for r in recorders), default=0.0)
-    try:
-        rt.follow_recorders(recorders)
-        if recorders:   # nothing is published before the recorder listens: a complete recording counts from message 1
-            missing = rt.bus.wait_alive(recorders, cfg["run"]["start_timeout_s"])
-            if missing:
-                log.warning("recorder %s not alive after %s s; going on (its file will miss this node's first "
-                            "messages)", ", ".join(sorted(missing)), cfg["run"]["start_timeout_s"])
-            time.sleep(0.05)   # its subscription reaches this session's routing before the first message
-        th.start()
-        node = cls(name, params, replace(ctx, say=rt.phase))     # configure
-        if security.auth_on(cfg["bus"]):
-            security.check_reads(node, cfg)   # with the ACL, a key the kind does not declare would bring nothing
-        node.stats = rt.stats
-        rt.node = node
-        stop_on_signals(rt.stop)
-        node.run(rt)                                   # ready -> run
-    finally:
-        done.set()
-        if th.is_alive():
-            th.join(timeout=1.0)
-        rt.stats.state = "stop"
-        try:
-            rt.bus.tap_flush()   # the last exchange copies, before the final stats count them
-            rt.publish_stats(final=True)
-            unconfirmed = rt.wait_recorded(recorders, confirm_s)
-            if unconfirmed:
-                log.warning("recorder %s did not confirm this node's final stats; closing anyway",
-                            ", ".join(sorted(unconfirmed)))
-        except Exception:
-            pass
-        if node is not None:
-            node.close()
-        time.sleep(0.05)
-        rt.bus.close()
-    return 0

@@ -39,7 +39,7 @@ def period_settings(config_path: str, tx: float, base: list[str] | tuple = ()) -
     config checks refuse it)."""
     from hil.control import build_controller
     from hil.runtime import config as cfgmod
-    from nodes.controller import ControllerNode
+    from hil.nodes.controller import ControllerNode
 
     cfg = cfgmod.load(config_path, list(base))
     t0 = cfg["run"]["exchange_period_s"]

@@ -25,7 +25,7 @@ import msgpack
 from mcap.writer import CompressionType, Writer
 
 from hil.runtime import clock, integrity, mcapio, wire
-from hil.runtime.config import Spec
+from hil.validate import Field as Spec
 from hil.runtime.node import NodeBase
 
 log = logging.getLogger("hil.recorder")

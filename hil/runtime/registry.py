@@ -1,43 +1,29 @@
 """The one registry of node kinds. A config's `kind` is a name from NODE_KINDS or 'package.module:Class'.
 
 Every kind has an example config under configs/examples/<kind>.toml (checked by tests/runtime/test_registry.py).
-The node adapters are the repository's nodes/ folder, imported as `nodes`; an installed package has them in
-hil/nodes (no top-level `nodes` package in site-packages): _NodesFinder makes `import nodes` find them there.
+The node adapters are the package hil.nodes (the repository's nodes/ folder, installed there by pyproject.toml).
+A kind of yours is imported like any module, or else from the working directory (as `python -m` would find it),
+without changing sys.path.
 """
 from __future__ import annotations
 
 import importlib
-import importlib.machinery
+import importlib.util
 import os
 import sys
 from pathlib import Path
 
-
-class _NodesFinder:
-    """`import nodes` is the adapters of this hil: hil/nodes (installed) or nodes/ beside hil/ (a checkout)."""
-
-    @staticmethod
-    def find_spec(name, path=None, target=None):
-        if name != "nodes":
-            return None
-        hil_dir = Path(__file__).resolve().parent.parent
-        for folder in (hil_dir, hil_dir.parent):
-            if (folder / "nodes" / "__init__.py").is_file() and (folder == hil_dir or (folder / "pyproject.toml").is_file()):
-                return importlib.machinery.PathFinder.find_spec("nodes", [str(folder)])
-        return None
-
-
-if _NodesFinder not in sys.meta_path:
-    sys.meta_path.insert(0, _NodesFinder)
+from hil.runtime.node import NodeBase
+from hil.validate import ValidationError as ConfigError
 
 # kind -> "module:Class" (imported lazily, so listing kinds imports no physics)
 NODE_KINDS: dict[str, str] = {
-    "emt": "nodes.emt:EmtNode",
-    "tsa": "nodes.tsa:TsaNode",
-    "fdne": "nodes.fdne:FdneNode",
+    "emt": "hil.nodes.emt:EmtNode",
+    "tsa": "hil.nodes.tsa:TsaNode",
+    "fdne": "hil.nodes.fdne:FdneNode",
     "recorder": "hil.runtime.recorder:RecorderNode",
-    "controller": "nodes.controller:ControllerNode",
-    "external": "nodes.external:ExternalNode",
+    "controller": "hil.nodes.controller:ControllerNode",
+    "external": "hil.nodes.external:ExternalNode",
     "replay": "hil.runtime.replay:ReplayClockNode",
     "viewer": "hil.runtime.viewer:ViewerNode",
 }
@@ -53,18 +39,13 @@ def kinds() -> list[str]:
 
 def resolve(kind: str, source: str = "kind"):
     """Return the node class for a kind name or a 'module:Class' path, with a clear error otherwise."""
-    from hil.runtime.config import ConfigError
-    from hil.runtime.node import NodeBase
-
     target = NODE_KINDS.get(kind, kind)
     if ":" not in target:
         raise ConfigError(f"{source} = {kind!r} is not a known node kind (known: {', '.join(kinds())}); "
                           "for your own node give 'package.module:ClassName'")
     mod_name, cls_name = target.split(":", 1)
-    if kind not in NODE_KINDS and os.getcwd() not in sys.path:
-        sys.path.insert(0, os.getcwd())  # your own node modules import from the working directory, as with python -m
     try:
-        mod = importlib.import_module(mod_name)
+        mod = _import(mod_name, own=kind not in NODE_KINDS)
     except ImportError as e:
         raise ConfigError(f"{source} = {kind!r}: cannot import module {mod_name!r} ({e}); fix: check the name or "
                           "PYTHONPATH") from None
@@ -72,3 +53,28 @@ def resolve(kind: str, source: str = "kind"):
     if not (isinstance(cls, type) and issubclass(cls, NodeBase)):
         raise ConfigError(f"{source} = {kind!r}: {cls_name!r} in {mod_name} is not a hil.runtime.node.NodeBase subclass")
     return cls
+
+
+def _import(mod_name: str, own: bool):
+    """import mod_name; a kind of yours that is not importable is looked for in the working directory as well (its
+    top-level package or module there, loaded by its path: sys.path stays as it is)."""
+    try:
+        return importlib.import_module(mod_name)
+    except ModuleNotFoundError as e:
+        top = mod_name.split(".")[0]
+        if not own or e.name != top:
+            raise
+        here = Path(os.getcwd())
+        path = here / top / "__init__.py" if (here / top / "__init__.py").is_file() else here / f"{top}.py"
+        if not path.is_file():
+            raise
+        spec = importlib.util.spec_from_file_location(
+            top, path, submodule_search_locations=[str(path.parent)] if path.name == "__init__.py" else None)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[top] = module
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[top]
+            raise
+        return importlib.import_module(mod_name)

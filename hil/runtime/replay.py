@@ -14,7 +14,8 @@ import numpy as np
 
 from hil.runtime import bus as busmod
 from hil.runtime import integrity, mcapio
-from hil.runtime.config import ConfigError, Spec
+from hil.validate import Field as Spec
+from hil.validate import ValidationError as ConfigError
 from hil.runtime.node import ClockNode, Input, Output
 
 

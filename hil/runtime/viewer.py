@@ -25,7 +25,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from hil.runtime import mcapio, wire
-from hil.runtime.config import Spec
+from hil.validate import Field as Spec
 from hil.runtime.node import NodeBase
 
 TIMELINE = "sim_time"
@@ -224,27 +224,3 @@ def rrd_entity_counts(path) -> dict[str, int]:
         n = ch.num_rows() if callable(ch.num_rows) else ch.num_rows
         out[str(ent)] = out.get(str(ent), 0) + n
     return out
-
-
-def cmd_view(args) -> int:
-    import sys
-
-    if args.file:
-        out = args.save or str(args.file).rsplit(".", 1)[0] + ".rrd"
-        try:
-            samples = convert(args.file, out)
-        except mcapio.RecordingError as e:
-            print(f"hil view: {e}", file=sys.stderr)
-            return 2
-        print(f"wrote {out}: {len(samples)} series, {sum(samples.values())} samples (open it with `rerun {out}`)")
-        return 0
-    if not args.config:
-        print("hil view: give a recording (hil view FILE.mcap) or --live --config CONFIG", file=sys.stderr)
-        return 2
-    from hil.runtime import config, node
-
-    sink = "save" if args.save else ("web" if args.web else "spawn")
-    req = "true" if sink == "save" else "false"       # an .rrd file holds the whole run: the clock waits for it
-    over = [f'nodes.viewer={{kind="viewer", required={req}, sink="{sink}", path="{args.save or ""}"}}']
-    cfg = config.load(args.config, over + (["run.id=" + repr(args.run_id)] if args.run_id else []))
-    return node.run_node("viewer", cfg)

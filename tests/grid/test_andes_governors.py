@@ -24,12 +24,15 @@ from hil.grid import kernels as K
 from hil.grid.case import load_case
 from hil.grid.tsa import TransientSimulator
 
+from tests.conftest import require_oracle
+
 from . import andes_governors as A
 
 STEP = [{"t_s": 1.0, "type": "fault", "bus": 7, "r_pu": 0.5, "x_pu": 0.0}]
 
 
 def _compare(gv: dict):
+    require_oracle("andes")    # a missing ANDES fails the test naming the fix (tests/conftest.py)
     ref = A.run(gv, bus=7, g_step_pu=2.0, t_step_s=1.0, t_end_s=30.0, h_s=0.005)
     sim = TransientSimulator.from_case(A.our_case(gv), dt_s=0.005, load_model="z")
     tr = sim.simulate(30.0, STEP)

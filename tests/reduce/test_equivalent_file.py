@@ -86,8 +86,9 @@ def test_loader_file_errors(tmp_path):
 
 @pytest.mark.parametrize("raw,match", [
     ({"case": "kundur", "study_area": {"buses": [12]}, "extra": 1}, "unknown key"),
-    ({"case": "kundur", "study_area": {"buses": [12], "bus": 1}}, "study_area.bus: unknown key"),
-    ({"study_area": {"buses": [12]}}, "case: missing"),
+    ({"case": "kundur", "study_area": {"buses": [12], "bus": 1}},
+     r"study_area\.bus = 1 is an unknown key.*fix: remove study_area\.bus"),
+    ({"study_area": {"buses": [12]}}, r"cfg\.toml: case is missing.*fix: add case"),
     ({"case": "kundur", "study_area": {"buses": []}}, "non-empty list"),
     ({"case": "kundur", "study_area": {"buses": [12]}, "coherency": {"n_groups": 0}}, "n_groups"),
     ({"case": "kundur", "study_area": {"buses": [12]}, "fdne": {"forgetting": 1.5}}, "forgetting"),

@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from hil.reduce.fdne import (FdneState, FitOptions, fdne_history_current, fdne_response, fdne_step, fit_errors, identify,
-                             min_passivity_eig, enforce_passivity)
+from hil.reduce.fdne import (FdneState, FitOptions, enforce_passivity, fdne_history_current, fdne_response, fdne_step,
+                             fit_errors, min_passivity_eig)
+from hil.reduce.fit import identify
 
 DT = 50e-6
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hil.reduce import fdne as F
+from hil.reduce import fit
 
 
 def _admittance(f_hz):
@@ -23,7 +24,7 @@ OPTS = F.FitOptions(dt_s=50e-6, sweep_s=0.5, f_lo_hz=5.0, f_hi_hz=2000.0)
 def _bad(kind):
     """identify() stand-in returning a real fit made unstable (a pole moved outside the unit circle) or not passive
     (a negative conductance added: min eig Re Y < 0 everywhere)."""
-    real = F.identify
+    real = fit.identify
 
     def fake(admittance, ports, opts, f0_hz=60.0, progress=None, data=None):
         ft = real(admittance, ports, opts, f0_hz, progress, data)
@@ -38,16 +39,16 @@ def _bad(kind):
 
 
 def test_a_good_fit_is_kept_with_its_figures():
-    ft = F.identify_auto(_admittance, [1], OPTS, [6, 8])
+    ft = fit.identify_auto(_admittance, [1], OPTS, [6, 8])
     assert ft.stable and ft.passive and ft.min_re_eig_pu >= -1e-9
     assert ft.tried and {"max_pole_radius", "min_re_eig_pu", "min_re_eig_hz"} <= set(ft.tried[0])
 
 
 @pytest.mark.parametrize("kind", ["unstable", "not_passive"])
 def test_no_stable_passive_order_is_an_error_with_the_figures_and_the_fix(monkeypatch, kind):
-    monkeypatch.setattr(F, "identify", _bad(kind))
+    monkeypatch.setattr(fit, "identify", _bad(kind))
     with pytest.raises(F.FdneFitError) as e:
-        F.identify_auto(_admittance, [1], OPTS, [6, 8])
+        fit.identify_auto(_admittance, [1], OPTS, [6, 8])
     text = str(e.value)
     assert "orders [6, 8]" in text and "order 6:" in text and "order 8:" in text
     if kind == "unstable":
@@ -64,12 +65,12 @@ def test_the_build_stops_and_caches_nothing(monkeypatch, tmp_path):
     from hil.reduce.config import ReduceConfig
     from hil.reduce.equivalent import build_equivalent
 
-    monkeypatch.setattr(F, "identify", _bad("not_passive"))
+    monkeypatch.setattr(fit, "identify", _bad("not_passive"))
     cfg = ReduceConfig.load("configs/reduce/kundur.toml")
     with pytest.raises(F.FdneFitError, match="no stable, passive fit among orders"):
         build_equivalent(cfg)
 
-    from nodes import equivalent_cache
+    from hil.nodes import equivalent_cache
     params = {"equivalent": "", "reduce_config": "configs/reduce/kundur.toml", "cache_dir": str(tmp_path)}
     with pytest.raises(F.FdneFitError):
         equivalent_cache.load(params, lambda m: None)

@@ -9,7 +9,8 @@ from hil.grid import kernels as K
 from hil.grid.case import Generator
 from hil.grid.tsa import TransientSimulator
 from hil.reduce.aggregate import aggregate_governor
-from hil.reduce.config import ReduceConfig, declared
+from hil.reduce.config import ReduceConfig
+from hil.reduce.equivalent import declared
 from hil.reduce.equivalent import build_equivalent
 from hil.reduce.partition import ReductionError
 from hil.reduce.tsa_equivalent import reduced_simulator

@@ -80,7 +80,8 @@ def test_ieee39_direct_form_is_the_documented_shortfall(ieee39_built):
     stays above 10 % band RMS for this two-port (measured 16.5 % in session 1). Kept as a measured comparison: if
     it ever fits, the parallel form is no longer needed here."""
     import dataclasses
-    from hil.reduce.fdne import FitOptions, identify
+    from hil.reduce.fdne import FitOptions
+    from hil.reduce.fit import identify
     cfg, eq, ex = ieee39_built
     o = {k: v for k, v in cfg.fdne_options.items() if k not in ("form", "vf_iters", "weight_hz", "vf_stride")}
     opts = dataclasses.replace(FitOptions(**o), order=48, form="direct", prefilter_hz=2.0, match_f0=False)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 
 from hil.runtime.config import Spec
-from nodes.fdne import FdneNode
-from nodes.tsa import TsaNode
+from hil.nodes.fdne import FdneNode
+from hil.nodes.tsa import TsaNode
 from tests.runtime.fixture import PiNode
 
 

@@ -120,7 +120,7 @@ def test_hil_node_says_what_hil_controller_changes(tmp_path):
 
 
 def test_equivalent_cache_key_covers_the_case_file(tmp_path):
-    from nodes import equivalent_cache
+    from hil.nodes import equivalent_cache
 
     case = json.loads((REPO / "hil" / "grid" / "cases" / "kundur.json").read_text())
     (tmp_path / "case.json").write_text(json.dumps(case))
@@ -170,13 +170,14 @@ def test_installed_package_has_nodes_and_configs_under_hil_and_no_top_level_node
     assert (installed / "hil" / "configs" / "reduce" / "kundur.toml").is_file()
     top = next(installed.glob("hil_cosim-*.dist-info")) / "top_level.txt"
     assert not top.exists() or top.read_text().split() == ["hil"]
-    code = ("from hil.runtime import config, registry; import nodes; c = config.load('kundur'); "
-            "print(nodes.__file__); print(registry.resolve('emt').__module__); print(c['nodes']['tsa']['reduce_config'])")
+    code = ("from hil.runtime import config, registry; import hil.nodes; c = config.load('kundur'); "
+            "print(hil.nodes.__file__); print(registry.resolve('emt').__module__); "
+            "print(c['nodes']['tsa']['reduce_config'])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
                        env=_env(PYTHONPATH=str(installed)), timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     nodes_file, module, reduce_config = r.stdout.split()
-    assert nodes_file == str(installed / "hil" / "nodes" / "__init__.py") and module == "nodes.emt"
+    assert nodes_file == str(installed / "hil" / "nodes" / "__init__.py") and module == "hil.nodes.emt"
     assert reduce_config == str(installed / "hil" / "configs" / "reduce" / "kundur.toml")
 
 

@@ -9,7 +9,7 @@ import jsonschema
 import numpy as np
 from mcap.reader import make_reader
 
-import nodes.controller  # noqa: F401  (registers controller_telemetry, as the recorder's process does)
+import hil.nodes.controller  # noqa: F401  (registers controller_telemetry, as the recorder's process does)
 from hil.runtime import mcapio, wire
 from hil.runtime.recorder import McapRecorder
 

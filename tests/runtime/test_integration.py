@@ -167,4 +167,5 @@ def test_bad_config_fails_before_any_process_starts(tmp_path):
     assert r.returncode == 2 and "[run] duration_s" in r.stderr
     assert time.monotonic() - t0 < 30
     r = hil("run", FIXTURE, "--set", "nodes.pi.kq=1")
-    assert r.returncode == 2 and "unknown key [nodes.pi] kq" in r.stderr
+    assert r.returncode == 2
+    assert "[nodes.pi] kq = 1 is an unknown key" in r.stderr and "fix: remove nodes.pi.kq" in r.stderr

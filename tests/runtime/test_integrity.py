@@ -6,7 +6,7 @@ import shutil
 
 import msgpack
 
-import nodes.controller  # noqa: F401  (registers controller_telemetry, as in the recorder process)
+import hil.nodes.controller  # noqa: F401  (registers controller_telemetry, as in the recorder process)
 from hil import metrics
 from hil.runtime import integrity, mcapio, wire
 from hil.runtime.recorder import McapRecorder
