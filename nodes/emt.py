@@ -264,6 +264,8 @@ class EmtNode(ClockNode):
         self._rt = None
         self.fdne_swap: FdneSwap | None = None       # set at start (boundary_model = "fdne")
         self.norton: NortonSupply | None = None
+        self.port_order: list[str] = []              # boundary names in the TSA's port order (set at start)
+        self._events: list[tuple] = []               # (t_s, code, fault) of the configured faults, due in order
         self._vi_v, self._vi_i, self._vi_base = [], [], None   # v/i samples not yet sent to the FDNE node
 
     # --- bus wiring
