@@ -16,8 +16,14 @@ IMPAIR = ('bus.impair=[{link = "controller/pitch/*", delay_ms = 20, jitter_ms = 
 
 
 def test_bad_impairment_config_fails_naming_the_key():
-    with pytest.raises(ConfigError, match=r"impair\[0\]: drop = 2"):
+    """In the common shape of hil/validate.py: file, [bus], the rule's key, the value, what is allowed, the fix."""
+    with pytest.raises(ConfigError, match=r"\[bus\] impair\[0\]\.drop = 2\.0 is out of range \(allowed: float in "
+                                          r"\[0\.0, 1\.0\].*fix: set bus\.impair\[0\]\.drop to a number"):
         config.load(SCEN, ['bus.impair=[{link = "a/b", drop = 2}]'])
+    with pytest.raises(ConfigError, match=r"impair\[0\]\.delay = 1 is an unknown key.*Did you mean 'delay_ms'"):
+        config.load(SCEN, ['bus.impair=[{link = "a/b", delay = 1}]'])
+    with pytest.raises(ConfigError, match=r"impair\[0\]\.link is missing.*fix: add bus\.impair\[0\]\.link"):
+        config.load(SCEN, ['bus.impair=[{drop = 0.1}]'])
 
 
 def test_str_respects_limits_with_delay_and_drop(tmp_path, run_id):

@@ -16,29 +16,27 @@ import time
 import numpy as np
 
 from hil.runtime.keys import logical_key
-from hil.validate import ValidationError as ConfigError
+from hil.validate import Field, ValidationError, check_items
 
-KEYS = {"link", "delay_ms", "jitter_ms", "drop", "dup", "reorder", "seed"}
+FIELDS = {   # one [bus] impair rule (hil/validate.py: the common checks and error shape)
+    "link": Field(str, required=True, doc="the received link it acts on: '<node>/<signal>', a glob",
+                  eg="controller/pitch/*"),
+    "delay_ms": Field(float, 0.0, "added delay [ms]", lo=0.0, hi=10000.0),
+    "jitter_ms": Field(float, 0.0, "uniform jitter on the delay [ms]", lo=0.0, hi=10000.0),
+    "drop": Field(float, 0.0, "probability that a sample is dropped", lo=0.0, hi=1.0),
+    "dup": Field(float, 0.0, "probability that a sample is delivered twice", lo=0.0, hi=1.0),
+    "reorder": Field(float, 0.0, "probability that a sample is held back behind the next one", lo=0.0, hi=1.0),
+    "seed": Field(int, 0, "seed of the rule's random draws"),
+}
+KEYS = set(FIELDS)
 
 
 def check(rules, source: str = "<config>") -> None:
-    if not isinstance(rules, list):
-        raise ConfigError(f"{source}: [bus] impair must be a list of tables")
-    for i, r in enumerate(rules):
-        w = f"{source}: [bus] impair[{i}]"
-        if not isinstance(r, dict) or not isinstance(r.get("link"), str):
-            raise ConfigError(f"{w}: needs link = '<node>/<signal>' (glob), e.g. 'controller/pitch/*'")
-        bad = set(r) - KEYS
-        if bad:
-            raise ConfigError(f"{w}: unknown keys {sorted(bad)}; allowed {sorted(KEYS)}")
-        for k in ("delay_ms", "jitter_ms"):
-            v = r.get(k, 0.0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 10000:
-                raise ConfigError(f"{w}: {k} = {v!r}: a number of milliseconds in [0, 10000]")
-        for k in ("drop", "dup", "reorder"):
-            v = r.get(k, 0.0)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
-                raise ConfigError(f"{w}: {k} = {v!r}: a probability in [0, 1]")
+    """The [bus] impair rules of a config: a list of tables of FIELDS; ValidationError in the common shape."""
+    try:
+        check_items(rules, FIELDS, "impair", fill=False)
+    except ValidationError as e:
+        raise e.within(source, "bus") from None
 
 
 class Impairment:
