@@ -20,7 +20,6 @@ from scipy.optimize import brentq, fsolve, minimize_scalar
 from . import kernel as K
 from .aero import CP_COEFFS
 
-CP_C = CP_COEFFS   # the power coefficient of eq. 3, written once (hil/emt/aero.py)
 
 DEFAULTS = {
     "n_units": 100,            # aggregated units (2 MW, 2.2 MVA each)
@@ -52,7 +51,7 @@ DEFAULTS = {
 
 def cp(lam: float, beta_deg: float) -> float:
     """Power coefficient, paper eq. 3."""
-    return float(K.cp_coefficient(lam, beta_deg, *CP_C))
+    return float(K.cp_coefficient(lam, beta_deg, *CP_COEFFS))
 
 
 def cp_optimum(beta_deg: float = 0.0) -> tuple[float, float]:
@@ -130,7 +129,7 @@ class DfigTurbine:
         p[K.P_CBION], p[K.P_CBR], p[K.P_CBTMIN], p[K.P_CBVREL] = (c["crowbar_i_on_pu"], c["crowbar_r_pu"],
                                                                   c["crowbar_min_s"], c["crowbar_v_release_pu"])
         p[K.P_CHVON], p[K.P_CHK] = c["chopper_v_on_pu"], c["chopper_k_pu"]
-        p[K.P_C1:K.P_C6 + 1] = CP_C
+        p[K.P_C1:K.P_C6 + 1] = CP_COEFFS   # eq. 3's coefficients, written once (hil/emt/aero.py)
         p[K.P_VPINV] = 0.0
         p[K.P_IGQREF], p[K.P_FRTK] = c["gsc_iq_ref_pu"], c["gsc_frt_k"]
         p[K.P_KIT], p[K.P_RS] = c["torque_ki"], self.rs

@@ -25,7 +25,6 @@ from .network import Network
 from .solver import Port, Simulator
 
 # The declarations of the study-area tables (docs/emt.md), checked by check_config (hil/validate.py's mechanism).
-_NUM = Field(float)
 STUDY_AREA = {
     "name": Field(str, None, "study-area name"),
     "dt_s": Field(float, 50e-6, "EMT time step [s]", lo=1e-8, hi=1e-3),
@@ -141,10 +140,7 @@ DFIG = {**{k: Field(object, v, "hil.emt.dfig.DEFAULTS (docs/emt.md)") for k, v i
         "pitch_deg": Field(object, None, "accepted, not used (the turbine's pitch_deg is)")}
 ELEMENTS = {"boundaries": BOUNDARY, "turbines": TURBINE, "loads": LOAD, "faults": FAULT, "lines": LINE,
             "transformers": TRANSFORMER, "sources": SOURCE}
-TOP_KEYS = set(STUDY_AREA)
 INPUT_KEYS = {"i_norton_pu", "e_thevenin_pu", "pitch_cmd_deg", "wind_mps", "q_ref_mvar", "v_ref_pu"}
-XFMR_KEYS, BOUNDARY_KEYS, TURBINE_KEYS = set(TRANSFORMER), set(BOUNDARY), set(TURBINE)
-FAULT_KEYS, LOAD_KEYS, SOURCE_KEYS, LINE_KEYS = set(FAULT), set(LOAD), set(SOURCE), set(LINE)
 
 EXAMPLE_CONFIG = {
     "name": "single-turbine",

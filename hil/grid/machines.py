@@ -51,7 +51,6 @@ class Machine(Device):
     derived = ("mscale", "tm0_pu", "efd0_pu")
     provides = ("mech_power",)
     rotor_states = ("delta_rad", "omega_pu")
-    flux_states: tuple = ()       # the machine states solved for in the initialisation (beside delta and efd)
 
     @classmethod
     def setup(cls, d: dict, row, x, o: int, act: list, op, K):
@@ -64,7 +63,7 @@ class Machine(Device):
     @classmethod
     def active(cls, row, K) -> list:
         """State slots integrated for this machine (its parameters decide: no q-axis circuit without tq01_s)."""
-        return [K.STATE_NAMES.index(s) for s in cls.rotor_states + cls.flux_states]
+        return [K.STATE_NAMES.index(s) for s in cls.rotor_states]
 
     @classmethod
     def init(cls, row, x, o: int, act: list, op, K):

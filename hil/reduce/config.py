@@ -133,8 +133,6 @@ SECTION_FIELDS = {
                            allowed_text="'case', 'off' or the name of a governor_types entry of the case"),
     },
 }
-TOP = set(TOP_FIELDS)
-SECTIONS = {s: set(fields) for s, fields in SECTION_FIELDS.items()}
 ReduceConfigError = error_class(ReductionError)
 
 

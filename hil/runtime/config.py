@@ -13,10 +13,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from hil.runtime import registry  # noqa: F401  (first: `import nodes` then finds the adapters, installed or not)
 from hil.validate import MISSING, Field, ValidationError, not_a_table, unknown_key
 from hil.validate import check_table as _check_table
-from hil.validate import check_value as _check_value
 from hil.validate import toml_value  # noqa: F401  (hil.sweep writes overrides with it)
 
 
@@ -89,20 +87,6 @@ NODE_COMMON = {
     "nice": Spec(int, 0, "lower this node's CPU priority by this much (os.nice): for nodes outside the exchange loop "
                  "on a small machine", lo=0, hi=19),
 }
-
-
-def fix_for(section: str, key: str, spec: Field, hint: str = "") -> str:
-    """The fix of a bad value, e.g. 'fix: set run.duration_s to an allowed value or remove it (default 10.0)'."""
-    return "fix: " + spec.fix(hint).replace("{key}", f"{section}.{key}")
-
-
-def check_value(source: str, section: str, key: str, value: Any, spec: Field, hint: str = "") -> Any:
-    """Check one value against its Field; return it coerced (int -> float where a float is expected). Errors in the
-    common shape: '<file>: [section] key = value <problem> (allowed: ...); fix: ...'."""
-    try:
-        return _check_value(spec, value, key, hint)
-    except ValidationError as e:
-        raise e.within(source, section) from None
 
 
 def check_nested(source: str, section: str, kind: str, params: dict) -> None:

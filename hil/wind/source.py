@@ -84,7 +84,6 @@ EVENTS = {
                    "duration_s": Field(float, None, "gust duration [s]", lo=0.0, lo_open=True, required=True),
                    "amplitude_mps": Field(float, None, "gust amplitude [m/s]", required=True)},
 }
-EVENT_KEYS = {typ: set(fields) for typ, fields in EVENTS.items()}
 
 
 def check_config(cfg: dict, where: str = "wind", mean_mps: float | None = None) -> dict:
