@@ -84,17 +84,20 @@ class ValidationError(ValueError):
     def __str__(self) -> str:
         return self.message or self._render()
 
-    def within(self, source: str | None = None, section: str | None = None, prefix: str = "") -> "ValidationError":
+    def within(self, source: str | None = None, section: str | None = None, prefix: str = "",
+               cls: type | None = None) -> "ValidationError":
         """The same error located in an enclosing table: `source` and `section` replace the error's when given,
-        `prefix` (e.g. 'study_area.') goes in front of its key (after its section, if it had one)."""
+        `prefix` (e.g. 'study_area.') goes in front of its key (after its section, if it had one). `cls`: the class
+        of the error returned (a subclass of ValidationError, e.g. error_class(CaseError)); default the error's own."""
+        cls = type(self) if cls is None else cls
         if not self.structured:
-            return self
+            return self if isinstance(self, cls) else cls(self.message)
         key = ".".join(p for p in (self.section, self.key) if p).replace(".[", "[") if section is not None \
             else self.key
-        e = type(self)(source=self.source if source is None else source,
-                       section=self.section if section is None else section,
-                       key=prefix + key if key else prefix.rstrip("."), value=self.value,
-                       problem=self.problem, allowed=self.allowed, doc=self.doc, fix=self.fix)
+        e = cls(source=self.source if source is None else source,
+                section=self.section if section is None else section,
+                key=prefix + key if key else prefix.rstrip("."), value=self.value,
+                problem=self.problem, allowed=self.allowed, doc=self.doc, fix=self.fix)
         return e
 
 

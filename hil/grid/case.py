@@ -140,8 +140,7 @@ def _check_keys(d: dict, kind: str, path: str, key: str):
                 e.fix += " (format in docs/grid.md)"
                 raise e
     except ValidationError as e:
-        raise error_class(CaseError)(source=path, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed,
-                                     fix=e.fix) from None
+        raise e.within(path, cls=error_class(CaseError)) from None
 
 
 def _check_all(raw: dict, path: str):

@@ -146,8 +146,7 @@ def check_raw(raw: dict, path: str = "<dict>") -> None:
         for sec, fields in SECTION_FIELDS.items():
             check_table(raw.get(sec, {}), fields, f"{sec}.", fill=False)
     except ValidationError as e:
-        raise ReduceConfigError(source=path, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed,
-                                doc=e.doc, fix=e.fix) from None
+        raise e.within(path, cls=ReduceConfigError) from None
 
 
 class ReduceConfig:
