@@ -8,11 +8,13 @@ All quantities carry their unit in the key (`_pu`, `_mw`, `_mvar`, `_s`, `_deg`,
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 from dataclasses import dataclass, field
 
-from .governors import KEYS as GOVERNOR_KEYS
+from hil.validate import Field, ValidationError, check_table, error_class, missing, not_a_table
+
 from .governors import governor_class
 
 CASE_DIR = os.path.join(os.path.dirname(__file__), "cases")
@@ -105,6 +107,8 @@ class Case:
         return copy.deepcopy(self)
 
 
+# The keys of the case format's own tables (docs/grid.md). Every key is declared; the few with a rule of their own
+# (required, choices) have a Field in FIELDS, the others are any value (load_case reads them).
 ALLOWED = {
     "top": {"name", "title", "source", "base_mva", "f_hz", "buses", "branches", "loads", "generators", "wind_farms",
             "line_types", "machine_types", "exciter_types", "pss_types", "governor_types", "matpower", "extra_buses",
@@ -112,34 +116,53 @@ ALLOWED = {
     "bus": {"id", "type", "vm_pu", "va_deg", "base_kv", "gs_mw", "bs_mvar", "name", "wind", "note"},
     "branch": {"from", "to", "r_pu", "x_pu", "b_pu", "base_mva", "ratio", "shift_deg", "in_service", "kind", "wind",
                "line_type", "length_km", "circuit", "note"},
+    "line_type": {"r_pu_per_km", "x_pu_per_km", "b_pu_per_km", "note"},
     "load": {"bus", "p_mw", "q_mvar", "zip_p", "zip_q", "note"},
     "wind_farm": {"bus", "p_mw", "q_mvar", "zip", "note"},
     "generator": {"name", "bus", "p_mw", "q_mvar", "vset_pu", "qmax_mvar", "qmin_mvar", "machine", "exciter", "governor",
                   "pss", "pss_in_service", "in_service", "h_s", "d_pu", "matpower_row", "note"},
-    "machine": {"model", "mbase_mva", "h_s", "d_pu", "ra_pu", "xd_pu", "xq_pu", "xl_pu", "xd1_pu", "xq1_pu", "xd2_pu",
-                "xq2_pu", "td01_s", "tq01_s", "td02_s", "tq02_s", "sat_a", "sat_b", "sat_psi_t1_pu", "note"},
-    "exciter": {"model", "ka", "ta_s", "tb_s", "tc_s", "tr_s", "efd_max_pu", "efd_min_pu", "vr_max_pu", "vr_min_pu", "ke",
-                "te_s", "kf", "tf_s", "se_a", "se_b", "in_service", "note"},
-    "pss": {"k", "tw_s", "t1_s", "t2_s", "t3_s", "t4_s", "vs_max_pu", "vs_min_pu", "in_service", "note"},
-    "governor": set(GOVERNOR_KEYS),
+}
+# The device tables (a generator's machine / exciter / pss / governor, the *_types entries) take the keys their
+# device classes declare (hil/grid/devices.py: each class's Param keys and `common` keys; registry.py): device_keys.
+DEVICE_KINDS = ("machine", "exciter", "pss", "governor")
+_LENGTH = Field(float, None, "length of a line given by line_type [km]", lo=0.0, required=True, eg=100.0)
+FIELDS = {
+    "top": {"base_mva": Field(float, None, "system MVA base", lo=0.0, lo_open=True, required=True, eg=100.0)},
+    "bus": {"id": Field(int, None, "bus number", required=True, eg=1),
+            "type": Field(str, "pq", "bus type of the power flow", choices=("pq", "pv", "slack"))},
+    "line_type": {k: Field(float, None, f"{what} per km on the system base [pu/km]", lo=0.0, required=True, eg=eg)
+                  for k, what, eg in (("r_pu_per_km", "series resistance", 1e-4),
+                                      ("x_pu_per_km", "series reactance", 1e-3),
+                                      ("b_pu_per_km", "total line charging", 1.75e-3))},
 }
 
 
-def _check_keys(d: dict, kind: str, path: str, key: str):
-    """The keys of one table of a case file against ALLOWED[kind] (hil/validate.py's mechanism: a CaseError that is
-    a ValidationError, '<file>: <key>.<name> = <value> is an unknown key (allowed: ...); fix: ...')."""
-    from hil.validate import ValidationError, error_class, not_a_table, unknown_key
+@functools.cache
+def device_keys(kind: str) -> frozenset:
+    """The keys a device table of `kind` (DEVICE_KINDS) accepts: the union over its classes of their parameters and
+    common keys (a key of another model of the kind is accepted here; the class's own check may refuse it)."""
+    from .registry import classes      # here, not at import: the machine models import scipy (0.7 s)
 
+    return frozenset().union(*(c.keys() for c in classes(kind)))
+
+
+def _fields(kind: str) -> dict:
+    keys = device_keys(kind) if kind in DEVICE_KINDS else ALLOWED[kind]
+    return {k: Field(object) for k in sorted(keys)} | FIELDS.get(kind, {})
+
+
+def _check_keys(d: dict, kind: str, path: str, key: str):
+    """One table of a case file against its declaration (_fields: ALLOWED or device_keys, FIELDS) by hil/validate.py's
+    check_table: a CaseError that is a ValidationError, '<file>: <key>.<name> = <value> is an unknown key (allowed:
+    ...); fix: ... (format in docs/grid.md)'."""
+    fields = _fields(kind)
     try:
         if not isinstance(d, dict):
-            raise not_a_table(key, d, dict.fromkeys(ALLOWED[kind]), fix="write it as a JSON object (format in "
-                              "docs/grid.md)")
-        for k, v in d.items():
-            if k not in ALLOWED[kind]:
-                e = unknown_key(k, v, ALLOWED[kind], f"{key}." if key else "")
-                e.fix += " (format in docs/grid.md)"
-                raise e
+            raise not_a_table(key, d, fields, fix="write it as a JSON object (format in docs/grid.md)")
+        check_table(d, fields, f"{key}." if key else "", fill=False)
     except ValidationError as e:
+        if e.problem == "is an unknown key":
+            e.fix += " (format in docs/grid.md)"
         raise e.within(path, cls=error_class(CaseError)) from None
 
 
@@ -150,11 +173,13 @@ def _check_all(raw: dict, path: str):
         for i, d in enumerate(raw.get(lst, [])):
             _check_keys(d, kind, path, f"{lst}[{i}]")
             if kind == "generator":
-                for sub in ("machine", "exciter", "pss", "governor"):
+                for sub in DEVICE_KINDS:
                     if isinstance(d.get(sub), dict):
                         _check_keys(d[sub], sub, path, f"{lst}[{i}].{sub}")
-    for table, kind in (("machine_types", "machine"), ("exciter_types", "exciter"), ("pss_types", "pss"),
-                        ("governor_types", "governor")):
+            if kind == "branch" and "line_type" in d and "length_km" not in d:
+                raise missing(f"{lst}[{i}].length_km", _LENGTH).within(path, cls=error_class(CaseError))
+    for table, kind in (("line_types", "line_type"), ("machine_types", "machine"), ("exciter_types", "exciter"),
+                        ("pss_types", "pss"), ("governor_types", "governor")):
         for name, d in raw.get(table, {}).items():
             _check_keys(d, kind, path, f"{table}.{name}")
 
@@ -192,9 +217,6 @@ def load_case(name_or_path: str, wind: bool = True) -> Case:
     if not isinstance(raw, dict):
         raise CaseError(f"{path}: top level must be a JSON object")
     _check_all(raw, path)
-    for key in ("base_mva",):
-        if key not in raw:
-            raise CaseError(f"{path}: missing key {key!r} (system MVA base, e.g. 100.0)")
     base = float(raw["base_mva"])
     f_hz = float(raw.get("f_hz", 60.0))
     buses, branches, loads, gens = [], [], [], []
@@ -222,13 +244,8 @@ def load_case(name_or_path: str, wind: bool = True) -> Case:
                                   governor=_ref(g, raw, "governor", "governor_types", path),
                                   pss=_ref(g, raw, "pss", "pss_types", path),
                                   pss_in_service=bool(g.get("pss_in_service", True)), in_service=bool(r[7])))
-    for i, b in enumerate(raw.get("buses", []) + raw.get("extra_buses", [])):
-        p = f"{path}: buses[{i}]"
-        if "id" not in b:
-            raise CaseError(f"{p}: missing 'id' (integer bus number)")
+    for b in raw.get("buses", []) + raw.get("extra_buses", []):
         t = b.get("type", "pq")
-        if t not in ("pq", "pv", "slack"):
-            raise CaseError(f"{p}: type {t!r} not one of pq, pv, slack")
         buses.append(Bus(id=int(b["id"]), type=t, vm_pu=b.get("vm_pu", 1.0), va_deg=b.get("va_deg", 0.0),
                          base_kv=b.get("base_kv", 230.0), gs_mw=b.get("gs_mw", 0.0), bs_mvar=b.get("bs_mvar", 0.0),
                          name=b.get("name", ""), wind=bool(b.get("wind", False))))

@@ -32,7 +32,8 @@ def test_wind_option_adds_pcc_bus_and_transformer():
 def test_bad_case_file_names_key(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text(json.dumps({"base_mva": 100, "buses": [{"id": 1, "type": "swing"}]}))
-    with pytest.raises(CaseError, match="type 'swing' not one of"):
+    with pytest.raises(CaseError, match=r"bad.json: buses\[0\]\.type = 'swing' is not allowed \(allowed: one of 'pq', "
+                                         r"'pv', 'slack'"):
         load_case(str(p))
     p.write_text(json.dumps({"base_mva": 100, "buses": [{"id": 1, "type": "slack", "vm": 1.0}]}))
     with pytest.raises(CaseError, match=r"bad.json: buses\[0\]\.vm = 1.0 is an unknown key \(allowed: keys .*vm_pu.*\); "

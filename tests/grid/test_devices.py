@@ -33,11 +33,27 @@ def _case_dicts(kind):
 
 
 @pytest.mark.parametrize("kind", R.KINDS)
-def test_parameter_tables_cover_exactly_the_case_keys(kind):
-    """The keys hil.grid.case accepts for a kind are the union of its classes' parameters and common keys: a key in
-    the case format that no class reads, or a parameter the case format rejects, fails here."""
-    keys = set().union(*(c.keys() for c in R.classes(kind)))
-    assert keys == C.ALLOWED[kind], (sorted(keys - C.ALLOWED[kind]), sorted(C.ALLOWED[kind] - keys))
+def test_a_case_file_takes_every_declared_parameter_and_refuses_others(kind, tmp_path):
+    """hil.grid.case's key check of a device table follows the classes' declarations: a Kundur case file with one
+    more parameter of each class of the kind in its first *_types entry loads, one with a misspelt key is refused
+    (a hand-written key list that misses a parameter, or accepts anything, fails here)."""
+    import json
+
+    raw = json.loads(open(os.path.join(C.CASE_DIR, "kundur.json")).read())
+    name = next(iter(raw[TABLES[kind]]))
+    for cls in R.classes(kind):
+        for p in cls.params:
+            r = json.loads(json.dumps(raw))
+            r[TABLES[kind]][name].setdefault(p.key, 0.5 if p.default is None or isinstance(p.default, str)
+                                             else p.default)
+            path = tmp_path / "k.json"
+            path.write_text(json.dumps(r))
+            C.load_case(str(path))
+    r = json.loads(json.dumps(raw))
+    r[TABLES[kind]][name]["t9_s"] = 1.0
+    path.write_text(json.dumps(r))
+    with pytest.raises(C.CaseError, match=rf"{TABLES[kind]}\.{name}\.t9_s = 1.0 is an unknown key"):
+        C.load_case(str(path))
 
 
 @pytest.mark.parametrize("kind", R.KINDS)
