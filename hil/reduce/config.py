@@ -32,16 +32,9 @@ from __future__ import annotations
 import os
 import tomllib
 
-from typing import Callable
-
 from hil.validate import Field, ValidationError, check_table, error_class, not_a_table
 
 from .partition import ReductionError
-
-def _int_list(v) -> str | None:
-    if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
-        return "is not a list of integer bus ids"
-    return None
 
 
 def _orders(v) -> str | None:
@@ -51,26 +44,17 @@ def _orders(v) -> str | None:
     return None
 
 
-def _non_negative(v) -> str | None:
-    return None if isinstance(v, (int, float)) and not isinstance(v, bool) and not v < 0 else "is not allowed"
-
-
 def _band(v) -> str | None:
     ok = isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                      for x in v) and 0 < v[0] < v[1]
     return None if ok else "is not allowed"
 
 
-def _range(lo_open: float, hi: float, what: str) -> Callable:
-    def test(v) -> str | None:
-        if _non_negative(v) or not lo_open < v <= hi:
-            return f"is not allowed ({what})"
-        return None
-    return test
+def _nonneg(doc: str) -> Field:
+    return Field(float, None, doc, lo=0.0)
 
 
-def _nonneg(doc: str, default=None) -> Field:
-    return Field(float, default, doc, test=_non_negative, allowed_text="a number >= 0")
+_BUS_IDS = "list of integer bus ids"
 
 
 # The declarations of the reduction config's tables (module doc, docs/reduction.md); values are kept as written.
@@ -88,13 +72,12 @@ TOP_FIELDS = {
 SECTION_FIELDS = {
     "study_area": {
         "buses": Field(list, None, "study-area bus ids, e.g. [12]; boundary buses follow from the topology",
-                       required=True, test=lambda v: _int_list(v) or (None if v else "is empty"),
-                       allowed_text="a non-empty list of integer bus ids"),
-        "boundary_order": Field(list, None, "FDNE port order (boundary bus ids)", test=_int_list,
-                                allowed_text="a list of integer bus ids"),
+                       item=int, required=True, allowed_text="a non-empty " + _BUS_IDS),
+        "boundary_order": Field(list, None, "FDNE port order (boundary bus ids)", item=int,
+                                allowed_text="a " + _BUS_IDS),
     },
-    "retained": {"buses": Field(list, [], "external buses kept (faults, monitoring)", test=_int_list,
-                                allowed_text="a list of integer bus ids")},
+    "retained": {"buses": Field(list, [], "external buses kept (faults, monitoring)", item=int,
+                                allowed_text="a " + _BUS_IDS)},
     "coherency": {
         "n_groups": Field(int, "auto", "number of coherent groups, or \"auto\" (eigen-gap)", lo=1, choices=("auto",)),
         "max_groups": Field(int, None, "upper bound of \"auto\"", lo=1),
@@ -104,10 +87,9 @@ SECTION_FIELDS = {
                        test=_orders, allowed_text="an integer in [1, 200] or a non-empty list of them"),
         "form": Field(str, "direct", "direct: eq. 7, one denominator; sections: parallel form (hil.reduce.vfit)",
                       choices=("direct", "sections")),
-        "dt_s": Field(float, 50e-6, "EMT time step [s]", test=_range(0.0, 1e-3, "the EMT step, 0 < dt_s <= 1e-3 s"),
-                      allowed_text="a number in (0, 0.001]"),
-        "forgetting": Field(float, 1.0, "RLS forgetting factor gamma (eqs. 29-30), 1 = no forgetting",
-                            test=_range(0.0, 1.0, "0 < gamma <= 1"), allowed_text="a number in (0, 1]"),
+        "dt_s": Field(float, 50e-6, "EMT time step [s]", lo=0.0, lo_open=True, hi=1e-3),
+        "forgetting": Field(float, 1.0, "RLS forgetting factor gamma (eqs. 29-30), 1 = no forgetting", lo=0.0,
+                            lo_open=True, hi=1.0),
         "band_hz": Field(list, [5.0, 2000.0], "error band [low, high] [Hz]", test=_band,
                          allowed_text="[low, high] with 0 < low < high"),
         "vf_iters": Field(int, None, "sections only: pole-relocation passes", lo=1, hi=100),
@@ -145,6 +127,10 @@ def check_raw(raw: dict, path: str = "<dict>") -> None:
         check_table(raw, TOP_FIELDS, fill=False)
         for sec, fields in SECTION_FIELDS.items():
             check_table(raw.get(sec, {}), fields, f"{sec}.", fill=False)
+        if not raw["study_area"]["buses"]:
+            f = SECTION_FIELDS["study_area"]["buses"]
+            raise ValidationError(key="study_area.buses", value=[], problem="is empty", allowed=f.allowed(), doc=f.doc,
+                                  fix=f.fix())
     except ValidationError as e:
         raise e.within(path, cls=ReduceConfigError) from None
 
@@ -162,9 +148,9 @@ class ReduceConfig:
         self.name = str(raw.get("name", os.path.splitext(os.path.basename(path))[0]))
         self.wind = bool(raw.get("wind", True))
         sa = raw.get("study_area", {})
-        self.study_buses = self._ints(sa["buses"], "study_area.buses")
-        self.boundary_order = self._ints(sa["boundary_order"], "study_area.boundary_order") if "boundary_order" in sa else None
-        self.retained_buses = self._ints(raw.get("retained", {}).get("buses", []), "retained.buses")
+        self.study_buses = [int(x) for x in sa["buses"]]            # lists of ints (check_raw)
+        self.boundary_order = [int(x) for x in sa["boundary_order"]] if "boundary_order" in sa else None
+        self.retained_buses = [int(x) for x in raw.get("retained", {}).get("buses", [])]
         co = raw.get("coherency", {})
         ng = co.get("n_groups", "auto")
         self.n_groups = None if ng == "auto" else ng
@@ -183,11 +169,6 @@ class ReduceConfig:
                             "pss": ts.get("pss", "case")}
         if gov != "case":
             self.tsa_options["governors"] = gov
-
-    def _ints(self, v, key):
-        if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
-            raise ReductionError(f"{self.path}: {key}: {v!r}: need a list of integer bus ids")
-        return [int(x) for x in v]
 
     @classmethod
     def load(cls, path: str) -> "ReduceConfig":
