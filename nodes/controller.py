@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 
 from hil.control import CONTROLLERS, build_controller
-from hil.runtime.config import ConfigError, Spec
+from hil.runtime.config import ConfigError, Spec, placed
 from hil.runtime.node import Output, Responder
 from hil.runtime.wire import Field, MessageType, register
 
@@ -50,6 +50,9 @@ class ControllerNode(Responder):
                                                "pi does not see STR-only keys)"),
     }
 
+    HINTS = {"controller": "for a controller of your own (another process): [nodes.controller] kind = 'external' "
+                           "(what `--controller external` sets)"}
+
     @staticmethod
     def algorithm_params(params) -> dict:
         extra = params["params_by_controller"].get(params["controller"], {})
@@ -59,16 +62,41 @@ class ControllerNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
-        if not params["turbines"]:
-            raise ConfigError(f"{source}: [{section}] turbines is empty; fix: name at least one, e.g. ['wt1']")
-        unknown = sorted(set(params["params_by_controller"]) - set(CONTROLLERS))
-        if unknown:
-            raise ConfigError(f"{source}: [{section}] params_by_controller: unknown controller(s) {unknown}; "
-                              f"allowed {sorted(CONTROLLERS)}; fix: use the algorithm names")
+        """The algorithm's tables, checked here once: params and params_by_controller.<the selected algorithm> with
+        the algorithm's PARAMS (hil.control; integers must be integers here), each as written, then the controller
+        built once from them merged (unknown keys, the merged values, cross-checks); errors placed in [section]."""
+        from dataclasses import replace
+
+        from hil.validate import check_table, not_a_table, unknown_key
+
+        name = params["controller"]
+        algo = CONTROLLERS[name]          # PARAMS checked it: one of CONTROLLERS
+        by = params["params_by_controller"]
+        for c, t in by.items():
+            if c not in CONTROLLERS:
+                raise unknown_key(c, t, CONTROLLERS, "params_by_controller.", what="controller").within(source,
+                                                                                                        section)
+            if c == name and not isinstance(t, dict):      # (another algorithm's table is its own, when selected)
+                raise not_a_table(f"params_by_controller.{c}", t, algo.PARAMS).within(source, section)
+        extra = by.get(name) or {}
+        strict = {k: replace(f, whole=False) if f.type is int else f for k, f in algo.PARAMS.items()}
+        for prefix, table in (("params.", params["params"]), (f"params_by_controller.{name}.", extra)):
+            with placed(source, section, prefix):      # each table's values as written (integers are integers)
+                check_table(table, strict, fill=False, unknown=False)
         try:
-            build_controller(params["controller"], cls.algorithm_params(params))
-        except ValueError as e:
-            raise ConfigError(f"{source}: [{section}] params: {e}") from None
+            build_controller(name, {**params["params"], **extra})   # unknown keys, the values as merged, cross-checks
+        except ConfigError as e:
+            k = e.key.split("[")[0].split(".")[0]
+            raise e.within(source, section, f"params_by_controller.{name}." if k in extra else "params.") from None
+        except ValueError as e:                 # a rule of the algorithm's own, in a shape of its own
+            raise ConfigError(source=source, section=section, key="params", value={**params["params"], **extra},
+                              problem=f"is refused by the {name!r} controller ({e})",
+                              allowed=f"the parameters of the {name!r} controller (docs/control.md)",
+                              fix="correct the parameter it names") from None
+        if not params["turbines"]:
+            raise ConfigError(source=source, section=section, key="turbines", value=[], problem="is empty",
+                              allowed="a non-empty list of turbine names (the study area's)",
+                              fix="name at least one, e.g. {key} = [\"wt1\"]")
 
     @classmethod
     def check_run(cls, name, params, cfg, source):
@@ -94,7 +122,8 @@ class ControllerNode(Responder):
                               f"of every turbine from it; fix: turbines = {wtgs}")
         if params["controller"] == "none":
             return
-        ts = build_controller(params["controller"], cls.algorithm_params(params)).ts_s
+        algo = CONTROLLERS[params["controller"]]      # its sample time as check_params accepted it (not built again)
+        ts = float(cls.algorithm_params(params).get("ts_s", algo.PARAMS["ts_s"].default))
         steps, tx = emt["controller_period_steps"], cfg["run"]["exchange_period_s"]
         if abs(ts - steps * tx) > 1e-9 * steps * tx:
             n = round(ts / tx)

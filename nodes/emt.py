@@ -22,11 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from hil.runtime.bus import QueryError
-from hil.runtime.config import ConfigError, Spec
+from hil.runtime.config import ConfigError, Spec, placed
 from hil.runtime.messages import phasor_rows as _rows
 from hil.runtime.messages import rows_phasor as _cplx
 from hil.runtime.node import ClockNode, Input, NodeError, Output
 from hil.nodes.emt_policy import FdneSwap, NortonSupply, PitchSupervisor, fdne_rows
+from hil.validate import MISSING, check_items, check_table, unknown_key
 
 log = logging.getLogger("hil.emt")
 
@@ -45,6 +46,13 @@ def trim_pitch_deg(turbine: dict, f0_hz: float) -> float:
     if f(0.0) <= 0:
         return 0.0
     return float(brentq(f, 0.0, 40.0, xtol=1e-9))
+
+
+def _in_study_area_file(e: ConfigError, path: str, source: str, section: str) -> ConfigError:
+    """An error of a study_area_file's content, placed in that file (it has no sections), its fix naming where the
+    file comes from."""
+    return ConfigError(source=path, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed, doc=e.doc,
+                       fix=f"{e.fix} (the study_area_file of [{section}] in {source})") if e.structured else e
 
 
 def load_study_area(params: dict) -> dict:
@@ -101,69 +109,90 @@ class EmtNode(ClockNode):
 
     @classmethod
     def check_params(cls, params, source, section):
-        from hil.emt.study_area import check_config
-
-        try:
-            sa = load_study_area(params)
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"{source}: [{section}] study_area_file: {e}") from None
-        where = (f"{source}: [{section}] study_area_file = {params['study_area_file']!r}: " if params["study_area_file"]
-                 else f"{source}: [{section}] study_area.")
-        if not isinstance(sa, dict):
-            raise ConfigError(f"{where[:-1]} must be a table (hil.emt.StudyArea config); fix: see docs/emt.md")
-        try:
-            check_config(sa)      # keys, names, references, buses: what StudyArea would refuse at start
-        except ValueError as e:
-            raise ConfigError(f"{where}{e}") from None
-        if not sa.get("turbines") and not sa.get("sources"):
-            raise ConfigError(f"{source}: [{section}] study_area has no turbines and no sources; fix: add a turbine "
-                              "(or a fixed injection in sources), see docs/emt.md")
-        bnames = [b["name"] for b in sa["boundaries"]]
-        wtgs = [t["name"] for t in sa.get("turbines", [])]
-        if params["boundary_model"] == "fdne" and sorted(params["ports"]) != sorted(bnames):
-            raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: name every boundary {bnames} with "
-                              "its external bus id; fix: e.g. ports = {B10 = 10}")
-        bad = [b for b, v in params["ports"].items() if not isinstance(v, int) or isinstance(v, bool)]
-        if bad:
-            raise ConfigError(f"{source}: [{section}] ports = {params['ports']}: {bad[0]} = "
-                              f"{params['ports'][bad[0]]!r} is not a bus id (an integer); fix: e.g. "
-                              "ports = {B10 = 10}")
-        open_b = [b["name"] for b in sa["boundaries"] if b.get("equivalent", "thevenin") == "fdne"]
-        if params["boundary_model"] == "thevenin" and open_b:
-            raise ConfigError(f"{source}: [{section}] boundary_model = 'thevenin', but the study-area boundaries "
-                              f"{open_b} have equivalent = 'fdne', which no FDNE node feeds in this model (the "
-                              "boundary would be open); fix: give them equivalent = 'thevenin' and thevenin = "
-                              "{e_pu, e_deg, r_pu, x_pu}, or set boundary_model = 'fdne'")
-        if params["controller_delay_steps"] > params["controller_period_steps"]:
-            raise ConfigError(f"{source}: [{section}] controller_delay_steps = {params['controller_delay_steps']} "
-                              f"must not exceed controller_period_steps = {params['controller_period_steps']}")
-        faults = {f["name"] for f in sa.get("faults", [])}
-        for i, ev in enumerate(params["events"]):
-            w = f"{source}: [{section}] events[{i}] = {ev}"
-            extra = sorted(set(ev) - {"fault", "t_s", "duration_s"})
-            if extra:
-                raise ConfigError(f"{w}: unknown key {extra[0]!r}; fix: use fault, t_s and (optional) duration_s")
-            if ev.get("fault") not in faults or "t_s" not in ev:
-                raise ConfigError(f"{w}: needs t_s and fault = one of {sorted(faults)}; fix: name a fault of "
-                                  "study_area.faults, or add one there")
-            for key, lo, strict in (("t_s", 0.0, False), ("duration_s", 0.0, True)):
-                v = ev.get(key, 1.0)
-                if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                        and (v > lo if strict else v >= lo)):
-                    raise ConfigError(f"{w}: {key} = {v!r} must be a number {'>' if strict else '>='} 0 [s]; fix: "
-                                      f"e.g. {key} = {20.0 if key == 't_s' else 0.1}")
-        unknown = sorted(set(params["wind"]) - set(wtgs) - {"default"})
-        if unknown:
-            raise ConfigError(f"{source}: [{section}] wind.{unknown[0]}: not a turbine of the study area (turbines: "
-                              f"{wtgs}), so it would apply to nothing; fix: name the table after a turbine, or "
-                              "'default' for every turbine")
+        """Every table of an EMT node, each checked once, here: the study area (inline, or the study_area_file:
+        hil.emt.study_area.check_config), the wind tables (hil.wind: the values, then the CSV), ports, events and the
+        rules between keys. Errors in the common shape (hil/validate.py), placed in [section] (a study_area_file's in
+        that file)."""
+        from hil.emt.study_area import check_config as check_study_area
         from hil.wind import WindSource
 
-        for w, wc in params["wind"].items():
+        def bad(key, value, problem, allowed, fix):
+            return ConfigError(source=source, section=section, key=key, value=value, problem=problem,
+                               allowed=allowed, fix=fix)
+
+        sa_file = params["study_area_file"]
+        if sa_file:
             try:
-                WindSource.from_config(wc, where=f"{section}.wind.{w}")
-            except ValueError as e:
-                raise ConfigError(f"{source}: {e}") from None
+                sa = load_study_area(params)
+            except (OSError, ValueError) as e:
+                raise bad("study_area_file", sa_file, f"is not a readable study-area file ({e})",
+                          "a JSON or TOML file with the hil.emt.StudyArea config (docs/emt.md)",
+                          "set {key} to the path of such a file (relative to the config file), or give the study "
+                          f"area inline in [{section}.study_area]") from None
+        else:
+            sa = params["study_area"]
+        try:
+            check_study_area(sa)      # keys, names, references, buses: what StudyArea would refuse at start
+        except ConfigError as e:
+            if not sa_file:
+                raise e.within(source, section, "study_area.") from None
+            raise _in_study_area_file(e, sa_file, source, section) from None
+        for w, wc in params["wind"].items():      # the values (hil.wind.check_config), then the CSV, once
+            try:
+                WindSource.from_config(wc, where="")
+            except ConfigError as e:
+                raise e.within(source, section, f"wind.{w}.") from None
+            except (OSError, ValueError) as e:    # the CSV (hil.wind.csv_source): its file and line
+                raise bad(f"wind.{w}.csv", wc.get("csv"), f"is not a usable wind record ({e})",
+                          "a CSV file with the columns time_s,wind_mps and at least two rows (docs/wind.md)",
+                          "repair the file, or set {key} to another one (relative to the config file)") from None
+        where = "study_area_file" if sa_file else "study_area"
+        if not sa.get("turbines") and not sa.get("sources"):
+            raise bad(where, sa_file or MISSING, "has no turbines and no sources",
+                      "a study area with at least one turbine or one fixed injection (sources)",
+                      "add a turbine to the study area's turbines (or a fixed injection in its sources), see "
+                      "docs/emt.md")
+        bnames = [b["name"] for b in sa["boundaries"]]
+        wtgs = [t["name"] for t in sa.get("turbines", [])]
+        fdne = params["boundary_model"] == "fdne"
+        port = Spec(int, None, "the external bus id of the equivalent's boundary bus that this study-area boundary is",
+                    required=fdne, allowed_text="an integer (a bus id of the case)", eg=10)
+        with placed(source, section):   # fdne: every boundary, and only those; thevenin (not used): bus ids
+            check_table(params["ports"], {b: port for b in [*bnames, *([] if fdne else params["ports"])]}, "ports.",
+                        fill=False)
+        open_b = [b["name"] for b in sa["boundaries"] if b.get("equivalent", "thevenin") == "fdne"]
+        if not fdne and open_b:
+            raise bad("boundary_model", "thevenin", f"is not allowed with the study-area boundaries {open_b} of "
+                      "equivalent = 'fdne': no FDNE node feeds them in this model (the boundary would be open)",
+                      "'fdne'; or 'thevenin' when every boundary has equivalent = 'thevenin'",
+                      "give them equivalent = 'thevenin' and thevenin = {e_pu, e_deg, r_pu, x_pu}, or set {key} = "
+                      "'fdne'")
+        period = params["controller_period_steps"]
+        if params["controller_delay_steps"] > period:
+            raise bad("controller_delay_steps", params["controller_delay_steps"],
+                      f"must not exceed controller_period_steps ({period})", f"int in [1, {period}]",
+                      f"set {{key}} to at most {period}, or raise controller_period_steps")
+        faults = sorted(f["name"] for f in sa.get("faults", []))
+        event = {
+            "fault": Spec(str, None, "the study-area fault it applies", required=True, eg=faults[0] if faults else None,
+                          test=lambda v: None if isinstance(v, str) and v in faults else
+                          "names no fault of the study area" if isinstance(v, str) else
+                          f"has type {type(v).__name__}, expected str",
+                          allowed_text=("one of " + ", ".join(map(repr, faults)) + " (the names of study_area.faults)"
+                                        if faults else "none: study_area.faults is empty")),
+            "t_s": Spec(float, None, "when it is applied [s]", lo=0.0, required=True, eg=20.0),
+            "duration_s": Spec(float, None, "how long it lasts, then it is cleared (none: not cleared) [s]", lo=0.0,
+                               lo_open=True, eg=0.1),
+        }
+        hint = {"fault": "name a fault of study_area.faults, or add one there"}
+        with placed(source, section):
+            check_items(params["events"], event, "events", fill=False, hints=hint)
+        for w, wc in params["wind"].items():
+            if w not in wtgs and w != "default":
+                did = unknown_key(w, wc, [*wtgs, "default"]).fix.partition("spelling")[2]    # ". Did you mean ..?"
+                raise bad(f"wind.{w}", wc, "is not a turbine of the study area (the table would apply to nothing)",
+                          "turbines " + ", ".join(wtgs) + ", or 'default' (every turbine)",
+                          "name the table after a turbine, or 'default' for every turbine, or remove it" + did)
 
     @classmethod
     def check_run(cls, name, params, cfg, source):

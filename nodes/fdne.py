@@ -18,11 +18,20 @@ import time
 import numba
 import numpy as np
 
-from hil.runtime.config import ConfigError, Spec
+from hil.runtime.config import ConfigError, Spec, placed
 from hil.runtime.node import Output, Responder
 from hil.nodes import equivalent_cache
+from hil.validate import check_items
 
 log = logging.getLogger("hil.fdne")
+
+# One topology change of [nodes.fdne] updates = [{...}]
+UPDATE = {
+    "t_s": Spec(float, None, "when the FDNE switches to the update's [s]", lo=0.0, required=True, eg=20.0),
+    "equivalent": Spec(str, None, "an equivalent file (`hil reduce CONFIG --out FILE`) with the post-change FDNE, the "
+                       "same ports", required=True, allowed_text="an equivalent file with the initial one's ports",
+                       eg="line7-8-out.equivalent.json"),
+}
 
 
 @numba.njit(cache=True)
@@ -60,25 +69,28 @@ class FdneNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
+        """The equivalent's files (equivalent_cache.check), then every update (UPDATE): its keys and values, and an
+        equivalent file whose FDNE has the initial one's ports; errors in the common shape in [section]."""
         from hil.reduce.equivalent import declared
 
         eq = equivalent_cache.check(params, source, section)
+        with placed(source, section):
+            check_items(params["updates"], UPDATE, "updates", fill=False)
         for j, u in enumerate(params["updates"]):
-            w = f"{source}: [{section}] updates[{j}]"
-            if set(u) != {"t_s", "equivalent"}:
-                raise ConfigError(f"{w} = {u}: needs exactly t_s and equivalent; fix: e.g. "
-                                  "{ t_s = 20.0, equivalent = 'line7-8-out.equivalent.json' }")
-            t = u["t_s"]
-            if not (isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t) and t >= 0):
-                raise ConfigError(f"{w}.t_s = {t!r}: must be a number >= 0 [s]; fix: e.g. t_s = 20.0")
+            def bad(problem, fix):
+                return ConfigError(source=source, section=section, key=f"updates[{j}].equivalent",
+                                   value=u["equivalent"], problem=problem, allowed=UPDATE["equivalent"].allowed(),
+                                   fix=fix)
+
             try:
-                ports = declared(equivalent=str(u["equivalent"]))["boundary"]
+                ports = declared(equivalent=u["equivalent"])["boundary"]
             except (OSError, ValueError) as e:
-                raise ConfigError(f"{w}.equivalent = {u['equivalent']!r}: {e}; fix: give an equivalent file written by "
-                                  "`hil reduce CONFIG --out FILE`") from None
+                raise bad(f"is not a readable equivalent file ({e})", "set {key} to an equivalent file written by "
+                          "`hil reduce CONFIG --out FILE` (relative to the config file)") from None
             if sorted(ports) != sorted(eq["boundary"]):
-                raise ConfigError(f"{w}.equivalent = {u['equivalent']!r}: its FDNE has the boundary buses {ports}, the "
-                                  f"initial one ({eq['where']}) {eq['boundary']}; fix: an update must keep the ports")
+                raise bad(f"has an FDNE with the boundary buses {ports}, the initial one ({eq['where']}) "
+                          f"{eq['boundary']}", "an update must keep the ports: reduce the post-change network with "
+                          "the same boundary buses")
 
     @classmethod
     def check_run(cls, name, params, cfg, source):

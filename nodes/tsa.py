@@ -15,13 +15,32 @@ import time
 
 import numpy as np
 
-from hil.runtime.config import ConfigError, Spec
+from hil.runtime.config import ConfigError, Spec, placed
 from hil.runtime.messages import phasor_rows as rows
 from hil.runtime.messages import rows_phasor as cplx
 from hil.runtime.node import Output, Responder
 from hil.nodes import equivalent_cache
+from hil.validate import check_table
 
 log = logging.getLogger("hil.tsa")
+
+# The TSA's external events ([nodes.tsa] events = [{...}]): the type, then the keys of each type, and `bus` (every
+# type's: required but for clear_fault, one of the equivalent's retained buses; TsaNode.check_params)
+EVENT_TYPE = Spec(str, None, "what happens at t_s", required=True, choices=("fault", "clear_fault", "load_step"))
+_T_S = Spec(float, None, "when [s]", lo=0.0, required=True, eg=13.0)
+EVENTS = {
+    "fault": {"type": EVENT_TYPE, "t_s": _T_S,
+              "r_pu": Spec(float, 0.0, "fault resistance [pu]", lo=0.0), "x_pu": Spec(float, 0.0, "fault reactance "
+                                                                                         "[pu]", lo=0.0),
+              "duration_s": Spec(float, None, "cleared after this long (none: a clear_fault event clears it) [s]",
+                                 lo=0.0, lo_open=True, eg=0.1)},
+    "clear_fault": {"type": EVENT_TYPE, "t_s": _T_S},
+    "load_step": {"type": EVENT_TYPE, "t_s": _T_S,
+                  "dp_mw": Spec(float, 0.0, "active-power step [MW]"), "dq_mvar": Spec(float, 0.0, "reactive-power "
+                                                                                         "step [Mvar]"),
+                  "model": Spec(str, "z", "load model of the step: 'z' constant impedance, 'i' constant current",
+                                choices=("z", "i"))},
+}
 
 
 
@@ -41,51 +60,38 @@ class TsaNode(Responder):
 
     @classmethod
     def check_params(cls, params, source, section):
-        import math
+        """The equivalent's files (equivalent_cache.check), then every event: its keys and values by its type
+        (EVENT_TYPE, EVENTS), and a bus that the equivalent retains; errors in the common shape in [section]."""
+        from dataclasses import replace
 
-        keys_of = {"fault": {"type", "t_s", "bus", "r_pu", "x_pu", "duration_s"}, "clear_fault": {"type", "t_s", "bus"},
-                   "load_step": {"type", "t_s", "bus", "dp_mw", "dq_mvar", "model"}}
         eq = equivalent_cache.check(params, source, section)
+        retained = eq["retained"]
+        bus = Spec(int, None, "a retained bus of the external equivalent (its id in the case)", required=True,
+                   whole=True, allowed_text=f"retained buses {retained}", eg=retained[0] if retained else None)
         for i, ev in enumerate(params["events"]):
-            w = f"{source}: [{section}] events[{i}]"
-            if ev.get("type") not in keys_of or "t_s" not in ev:
-                raise ConfigError(f"{w} = {ev}: needs t_s and type 'fault', 'clear_fault' or 'load_step'; fix: e.g. "
-                                  "{ t_s = 13.0, type = 'fault', bus = 8, duration_s = 0.1 }")
-            extra = sorted(set(ev) - keys_of[ev["type"]])
-            if extra:
-                raise ConfigError(f"{w}.{extra[0]}: unknown key for a {ev['type']} event; fix: use "
-                                  f"{sorted(keys_of[ev['type']])}")
-            for key, strict in (("t_s", False), ("r_pu", False), ("x_pu", False), ("duration_s", True),
-                                ("dp_mw", None), ("dq_mvar", None)):
-                if key not in ev:
-                    continue
-                v = ev[key]
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                if not ok or (strict is True and v <= 0) or (strict is False and v < 0):
-                    need = {True: "a number > 0", False: "a number >= 0", None: "a finite number"}[strict]
-                    raise ConfigError(f"{w}.{key} = {v!r}: must be {need}; fix: e.g. {key} = "
-                                      f"{ {'t_s': 13.0, 'duration_s': 0.1}.get(key, 0.0)}")
-            if ev.get("model", "z") not in ("z", "i"):
-                raise ConfigError(f"{w}.model = {ev['model']!r}: not allowed (allowed: 'z' constant impedance, 'i' "
-                                  "constant current); fix: use one of them")
+            at = f"events[{i}]."
+            with placed(source, section):
+                typ = check_table(ev, {"type": EVENT_TYPE}, at, fill=False, unknown=False)["type"]
+                check_table(ev, {**EVENTS[typ], "bus": bus if typ != "clear_fault" else replace(bus, required=False)},
+                            at, fill=False)
             if "bus" not in ev:
-                if ev["type"] != "clear_fault":
-                    raise ConfigError(f"{w} = {ev}: needs bus (a retained bus of the equivalent, {eq['retained']}); "
-                                      "fix: add bus = ...")
                 continue
             b = ev["bus"]
+
+            def bad(problem, fix):
+                return ConfigError(source=source, section=section, key=f"{at}bus", value=b, problem=problem,
+                                   allowed=f"retained buses {retained}", fix=fix)
+
             if eq["buses"] is not None and b not in eq["buses"]:
-                raise ConfigError(f"{w}.bus = {b!r}: not a bus of case {eq['case']!r} (buses: {eq['buses']}); fix: "
-                                  f"use a retained bus {eq['retained']}")
+                raise bad(f"is not a bus of case {eq['case']!r} (buses: {eq['buses']})",
+                          "set {key} to a retained bus")
             if b in eq["boundary"] or b in eq["study"]:
-                raise ConfigError(f"{w}.bus = {b!r}: a {'boundary' if b in eq['boundary'] else 'study-area'} bus, "
-                                  "whose voltage the EMT node computes; fix: apply it in the study area ([nodes.emt] "
-                                  "events on a study_area fault), or fault a retained external bus "
-                                  f"{eq['retained']}")
-            if b not in eq["retained"]:
-                raise ConfigError(f"{w}.bus = {b!r}: not retained in the equivalent ({eq['where']}: retained buses "
-                                  f"{eq['retained']}), Kron reduction eliminates it; fix: fault a retained bus, or add "
-                                  f"{b} to [retained] buses of the reduction config")
+                raise bad(f"is a {'boundary' if b in eq['boundary'] else 'study-area'} bus, whose voltage the EMT "
+                          "node computes", "apply it in the study area ([nodes.emt] events on a study_area fault), or "
+                          "set {key} to a retained external bus")
+            if b not in retained:
+                raise bad(f"is not retained in the equivalent ({eq['where']}): Kron reduction eliminates it",
+                          f"set {{key}} to a retained bus, or add {b} to [retained] buses of the reduction config")
 
     @classmethod
     def check_run(cls, name, params, cfg, source):

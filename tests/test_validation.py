@@ -4,7 +4,7 @@ refuses an unknown key, and every refusal has the one error shape
     <file>: [<section>] <key> = <value> <problem> (allowed: <allowed>); fix: <fix>
 
 The tables are found by walking the files (not listed here), so a table added to a shipped config is covered; the
-few that another module checks with its own message are listed in NOT_YET, and are still refused."""
+few that another module checks with its own message would be listed in NOT_YET (none is), and still refused."""
 import copy
 import json
 import re
@@ -29,9 +29,10 @@ SHAPE = re.compile(r"^(?P<source>.+?): (?:\[(?P<section>[^\]]+)\] )?(?P<key>[^\s
 # that is not one (a node, a wind table) or as an unknown name (an algorithm)
 NAME_TABLES = {(): "is an unknown section", ("nodes",): "is not a table", ("nodes", "*", "wind"): "is not a table",
                ("nodes", "*", "params_by_controller"): "is an unknown controller"}
-# tables the node adapters check with messages of their own (nodes/, not yet on the mechanism): still refused.
-# Not covered either: configs/sweeps (hil/sweep.py's own checks); [meta] is free-form by design.
-NOT_YET = [("nodes", "*", "events", "*"), ("nodes", "*", "updates", "*"), ("nodes", "*", "ports")]
+# tables checked with messages of their own (not on the mechanism): still refused. None left: the node adapters'
+# events, updates and ports are declared (nodes/), the sweep files too (tests/test_sweep.py); [meta] is free-form by
+# design.
+NOT_YET: list[tuple] = []
 
 
 def _match(path: tuple, pattern: tuple) -> bool:

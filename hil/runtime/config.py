@@ -10,6 +10,7 @@ import json
 import os
 import sys
 import tomllib
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -89,74 +90,24 @@ NODE_COMMON = {
 }
 
 
-def check_nested(source: str, section: str, kind: str, params: dict) -> None:
-    """Check the nested tables of a built-in kind's node with the declarations of the package they configure, before
-    the kind's own checks, errors placed in [section]: an EMT node's study_area (every element table,
-    hil.emt.study_area.check_config) and wind.<wtg> (hil.wind.source.check_config); a controller node's params and
-    params_by_controller.<its algorithm> (the algorithm's PARAMS, hil.control; integers must be integers here)."""
-    if kind == "emt":
-        from hil.emt.study_area import check_config as check_study_area
-        from hil.wind.source import check_config as check_wind
-
-        if not params.get("study_area_file"):
-            try:
-                check_study_area(params.get("study_area", {}))
-            except ValidationError as e:
-                raise e.within(source, section, "study_area.") from None
-        for w, wc in params.get("wind", {}).items():
-            try:
-                check_wind(wc, where="")
-            except ValidationError as e:
-                raise e.within(source, section, f"wind.{w}.") from None
-    elif kind == "controller":
-        _check_controller_params(source, section, params)
-
-
-def _check_controller_params(source: str, section: str, params: dict) -> None:
-    from dataclasses import replace
-
-    from hil.control import CONTROLLERS, build_controller
-
-    name = params.get("controller", "")
-    cls = CONTROLLERS.get(name)
-    if cls is None:
-        return
-    by = params.get("params_by_controller", {})
-    for c, t in by.items():
-        if c not in CONTROLLERS:
-            raise unknown_key(c, t, CONTROLLERS, "params_by_controller.", what="controller").within(source, section)
-        if c == name and not isinstance(t, dict):      # (another algorithm's table is its own, when selected)
-            raise not_a_table(f"params_by_controller.{c}", t, cls.PARAMS).within(source, section)
-    extra = by.get(name) or {}
-    merged = {**params.get("params", {}), **extra}
-
-    def place(e: ValidationError) -> ValidationError:
-        k = e.key.split("[")[0].split(".")[0]
-        return e.within(source, section, f"params_by_controller.{name}." if k in extra else "params.")
-
-    strict = {k: replace(f, whole=False) if f.type is int else f for k, f in cls.PARAMS.items()}
-    for prefix, table in (("params.", params.get("params", {})), (f"params_by_controller.{name}.", extra)):
-        try:        # each table's values as written (a config's integers are integers)
-            _check_table(table, strict, fill=False, unknown=False)
-        except ValidationError as e:
-            raise e.within(source, section, prefix) from None
+@contextmanager
+def placed(source: str, section: str, prefix: str = ""):
+    """Errors of the checks inside placed in the file and [section], keys behind `prefix` (ValidationError.within):
+    a node kind's check_params checks a nested table or list with hil.validate's check_table / check_items, keys
+    relative to it, inside `with placed(source, section):`."""
     try:
-        build_controller(name, merged)          # unknown keys, the values as merged, cross-checks
+        yield
     except ValidationError as e:
-        raise place(e) from None
+        raise e.within(source, section, prefix) from None
 
 
-# Hints added to the fix of a value of a built-in kind: (kind, key) -> text
-HINTS = {("controller", "controller"): "for a controller of your own (another process): [nodes.controller] kind = "
-                                       "'external' (what `--controller external` sets)"}
-
-
-def check_table(source: str, section: str, table: Any, specs: dict[str, Field], kind: str = "") -> dict:
-    """Validate a table: unknown keys fail (with a suggestion), missing keys take defaults or fail if required."""
+def check_table(source: str, section: str, table: Any, specs: dict[str, Field], hints: dict | None = None) -> dict:
+    """Validate a table: unknown keys fail (with a suggestion), missing keys take defaults or fail if required;
+    `hints`: key -> text added to the fix of a bad value (a node kind's HINTS)."""
     if not isinstance(table, dict):
         raise not_a_table(section, table, specs, fix=f"write it as a [{section}] table").within(source)
     try:
-        return _check_table(table, specs, hints={k: h for (kd, k), h in HINTS.items() if kd == kind})
+        return _check_table(table, specs, hints=hints)
     except ValidationError as e:
         raise e.within(source, section) from None
 
@@ -351,8 +302,9 @@ def _name_ok(name: Any) -> bool:
 
 
 def check_node(source: str, name: str, table: Any) -> tuple[dict, type]:
-    """One [nodes.<name>] table: its name, its kind, its keys (NODE_COMMON and the kind's PARAMS), its nested tables
-    (check_nested) and the kind's own checks (check_params). Returns (resolved table, node class)."""
+    """One [nodes.<name>] table: its name, its kind, its keys (NODE_COMMON and the kind's PARAMS), then the kind's own
+    checks (check_params: its nested tables and the rules between keys, each table once). Returns (resolved table,
+    node class)."""
     from hil.runtime import registry  # late: the registry imports node modules
 
     section = f"nodes.{name}"
@@ -371,8 +323,7 @@ def check_node(source: str, name: str, table: Any) -> tuple[dict, type]:
                               problem=f"has type {type(table['kind']).__name__}, expected str", allowed=kinds,
                               fix="set {key} to the name of a kind, e.g. {key} = \"emt\"")
     cls = registry.resolve(table["kind"], source=f"{source}: [{section}] kind")
-    params = check_table(source, section, table, {**NODE_COMMON, **cls.PARAMS}, kind=table["kind"])
-    check_nested(source, section, table["kind"], params)
+    params = check_table(source, section, table, {**NODE_COMMON, **cls.PARAMS}, getattr(cls, "HINTS", None))
     cls.check_params(params, source, section)
     return params, cls
 
