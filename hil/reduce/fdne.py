@@ -35,8 +35,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .partition import ReductionError
-
 
 # ---------------------------------------------------------------------------------------------- kernel (EMT side)
 @njit(cache=True)
@@ -797,29 +795,3 @@ def finish_fit(a, b, admittance, ports, opts: FitOptions, f0_hz, raw_rms, poles_
                    err_band_rms=rms, band_hz=tuple(opts.band_hz), stable=rad < 1.0, passive=mn >= -1e-9,
                    max_pole_radius=rad, min_re_eig_pu=mn, passivity_added_pu=added, poles_moved=poles_moved,
                    raw_err_band_rms=float(raw_rms), min_re_eig_hz=f_mn)
-
-
-class FdneFitError(ReductionError):
-    """No order of the automatic build gave a stable, passive FDNE: the message has every order's figures and the
-    settings of the reduction config to change."""
-
-
-def _fit_error(tried, opts: FitOptions) -> FdneFitError:
-    lines = []
-    for t in tried:
-        why = []
-        if not t["stable"]:
-            why.append(f"unstable: max pole radius {t['max_pole_radius']:.6f} >= 1")
-        if not t["passive"]:
-            why.append(f"not passive: min eig Re Y = {t['min_re_eig_pu']:.3g} pu at {t['min_re_eig_hz']:.1f} Hz "
-                       "(< 0 after the passivity enforcement)")
-        lines.append(f"  order {t['order']}: {'; '.join(why)} (60 Hz error {t['err_60hz']:.2%}, band RMS "
-                     f"{t['err_band_rms']:.2%})")
-    tried_orders = [t["order"] for t in tried]
-    return FdneFitError(
-        f"FDNE: no stable, passive fit among orders {tried_orders}; an FDNE that is unstable or not passive makes "
-        "the EMT run unstable, so the build stops here instead of using one:\n" + "\n".join(lines) + "\n"
-        "fix, in the [fdne] table of the reduction config: try other orders (order = [...], e.g. lower ones, "
-        f"{sorted({max(2, o - 4) for o in tried_orders})}); raise passivity_margin (now {opts.passivity_margin:g} "
-        f"pu); widen band_hz (now {list(opts.band_hz)}) to cover the violation's frequency; lower r_max (now "
-        f"{opts.r_max:g}) for an unstable fit; or use form = 'sections' (parallel form, vector fitting)")

@@ -47,7 +47,7 @@ def test_a_good_fit_is_kept_with_its_figures():
 @pytest.mark.parametrize("kind", ["unstable", "not_passive"])
 def test_no_stable_passive_order_is_an_error_with_the_figures_and_the_fix(monkeypatch, kind):
     monkeypatch.setattr(fit, "identify", _bad(kind))
-    with pytest.raises(F.FdneFitError) as e:
+    with pytest.raises(fit.FdneFitError) as e:
         fit.identify_auto(_admittance, [1], OPTS, [6, 8])
     text = str(e.value)
     assert "orders [6, 8]" in text and "order 6:" in text and "order 8:" in text
@@ -67,11 +67,11 @@ def test_the_build_stops_and_caches_nothing(monkeypatch, tmp_path):
 
     monkeypatch.setattr(fit, "identify", _bad("not_passive"))
     cfg = ReduceConfig.load("configs/reduce/kundur.toml")
-    with pytest.raises(F.FdneFitError, match="no stable, passive fit among orders"):
+    with pytest.raises(fit.FdneFitError, match="no stable, passive fit among orders"):
         build_equivalent(cfg)
 
     from hil.nodes import equivalent_cache
     params = {"equivalent": "", "reduce_config": "configs/reduce/kundur.toml", "cache_dir": str(tmp_path)}
-    with pytest.raises(F.FdneFitError):
+    with pytest.raises(fit.FdneFitError):
         equivalent_cache.load(params, lambda m: None)
     assert not list(tmp_path.glob("*.equivalent.json"))
