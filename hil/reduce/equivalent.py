@@ -133,16 +133,16 @@ class Fdne:
 def fdne_admittance_f0(fdnes, boundary, f_hz: float) -> np.ndarray:
     """Y_fdne(f0) (N x N complex pu, rows and columns in `boundary` order) of FDNEs (objects with ports, a, b, dt_s),
     summed where they share ports. The one function both the TSA (its Norton currents I_N = i_b - Y_fdne(f0) V_b) and
-    the EMT (the admittance it sends after an FDNE update) use, so the two agree bit for bit: every model is taken
-    in the section layout (as_sections: the direct form and its one-section copy on the wire give the same arrays)."""
-    from .fdne import as_sections, fdne_response
+    the EMT (the admittance it sends after an FDNE update) use, so the two agree bit for bit: fdne_response takes every
+    model in the section layout (as_sections: the direct form and its one-section copy on the wire give the same
+    arrays)."""
+    from .fdne import fdne_response
 
     pos = {int(b): i for i, b in enumerate(boundary)}
     Y = np.zeros((len(pos), len(pos)), dtype=complex)
     for fd in fdnes:
-        a, b = as_sections(fd.a, fd.b)
         ix = [pos[int(p)] for p in fd.ports]
-        Y[np.ix_(ix, ix)] += fdne_response(a, b, [float(f_hz)], float(fd.dt_s))[0]
+        Y[np.ix_(ix, ix)] += fdne_response(fd.a, fd.b, [float(f_hz)], float(fd.dt_s))[0]
     return Y
 
 
