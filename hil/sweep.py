@@ -23,6 +23,10 @@ Sweep file (paths relative to its folder; `{}` in a `set` string is replaced by 
     name = "fault_bus"
     values = [7, 8]
     set = ['nodes.tsa.events=[{t_s=13.0,type="fault",bus={},r_pu=0.0,x_pu=0.0,duration_s=0.1}]']
+
+Its keys are declared (SWEEP, AXIS, the `hil metrics` figures of [limits]) and checked by hil/validate.py: a mistake is
+refused in the common shape, in the sweep file's name (`s.toml: [limits] omega_max = 1.25 is an unknown key (allowed:
+keys ...); fix: ... Did you mean 'omega_r_max_pu'?`).
 """
 from __future__ import annotations
 
@@ -39,21 +43,82 @@ import time
 import tomllib
 from pathlib import Path
 
+from hil.validate import MISSING, Field, ValidationError, check_items, check_table, check_value, toml_value
+
 CONTROLLERS = ("str", "pi", "none")
 # Per-turbine `hil metrics` figures in the table; all are "larger is worse", so a run's value is the max over turbines
 COLUMNS = ("omega_r_max_pu", "s_above_1_25_pu", "pitch_rate_max_deg_s", "p_e_max_mw_outside_fault", "s_above_rated",
            "speed_error_rms_pu", "pitch_travel_deg", "shaft_del_pu")
 LIMIT_RTOL = 1e-6   # a figure at its limit passes (the pitch servo's 10 deg/s rate limit is met up to float rounding)
-SWEEP_KEYS = {"base", "duration_s", "controllers", "seeds", "combine", "set", "limits", "axes"}
 
 
-class SweepError(ValueError):
-    """A mistake in a sweep file or an output folder; the message names the fix."""
+class SweepError(ValidationError):
+    """A mistake in a sweep file (the common shape of hil/validate.py, in the sweep file's name) or an output folder;
+    the message names the fix."""
+
+
+_AXIS_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def _override(v) -> str | None:
+    return None if isinstance(v, str) and "=" in v else "is not a 'key=value' override"
+
+
+def _axis_set(v) -> str | None:
+    items = [v] if isinstance(v, str) else v
+    if not isinstance(items, list) or not items or any(not isinstance(x, str) or "{}" not in x for x in items):
+        return "is not a 'key={}' override (or a non-empty list of them)"
+    return None
+
+
+# The sweep file's keys (module doc); [limits] takes the `hil metrics` per-turbine figures (LIMIT), [[axes]] AXIS
+SWEEP = {
+    "base": Field(str, None, "the scenario config every run starts from, relative to the sweep file", required=True,
+                  eg="../kundur_two_area.toml"),
+    "duration_s": Field(float, None, "simulated seconds of every run", lo=0.0, lo_open=True, required=True, eg=30.0),
+    "controllers": Field(list, list(CONTROLLERS), "the controllers every variant runs with",
+                         allowed_text="a non-empty list of " + ", ".join(map(repr, CONTROLLERS))),
+    "seeds": Field(list, None, "one variant each (with the axes)", required=True, eg=[1, 2],
+                   allowed_text="a non-empty list of run seeds (integers >= 0)"),
+    "combine": Field(str, "product", "product: every combination of seeds and axes; zip: the i-th value of each",
+                     choices=("product", "zip")),
+    "set": Field(list, [], "overrides for every run", allowed_text="a list of 'key=value' overrides, as --set takes "
+                 "them"),
+    "limits": Field(dict, {}, "the largest allowed value of `hil metrics` per-turbine figures"),
+    "axes": Field(list, [], "the axes of the matrix: [[axes]] name, values, set"),
+}
+SWEEP_KEYS = set(SWEEP)
+CONTROLLER = Field(str, None, "a built-in controller", choices=CONTROLLERS)
+SEED = Field(int, None, "a run seed", lo=0, hi=2**63 - 1, allowed_text="an integer >= 0", eg=1)
+OVERRIDE = Field(str, None, "an override for every run", test=_override, allowed_text="'key=value', as --set takes it",
+                 eg="run.sched_fifo=false")
+LIMIT = Field(float, None, "the largest allowed value of this `hil metrics` per-turbine figure (every turbine)",
+              allowed_text="a number (in the figure's unit)", eg=1.25)
+AXIS = {
+    "name": Field(str, None, "the axis' name in run names and tables", required=True,
+                  test=lambda v: None if isinstance(v, str) and _AXIS_NAME.fullmatch(v) else "is not an identifier",
+                  allowed_text="a short identifier (a letter, then letters, digits and _)", eg="fault_bus"),
+    "values": Field(list, None, "the axis' values, one variant each", required=True, eg=[7, 8]),
+    "set": Field(object, None, "the overrides of a value: '{}' stands for it (written as TOML)", required=True,
+                 test=_axis_set, allowed_text="a 'key={}' override, or a non-empty list of them",
+                 eg="nodes.emt.wind.wt1.mean_mps={}"),
+}
+
+
+def _placed(e: ValidationError, source: str, section: str = "") -> SweepError:
+    """An error of hil.validate (keys relative to the sweep file or its section) as a SweepError of the file."""
+    if not e.structured:
+        return SweepError(str(e))
+    return SweepError(source=source, section=section, key=e.key, value=e.value, problem=e.problem, allowed=e.allowed,
+                      doc=e.doc, fix=e.fix)
 
 
 # ---------------------------------------------------------------------------------------------------------------- plan
 def load(path: str | Path) -> dict:
-    """Read and check a sweep file; return it with `base` absolute and every default filled in."""
+    """Read and check a sweep file; return it with `base` absolute and every default filled in. A mistake is a
+    SweepError in the common shape: `<file>: [limits] omega_max = 1.25 is an unknown key (allowed: ...); fix: ...`."""
+    from hil.report import TABLE_FIELDS
+
     p = Path(path)
     try:
         raw = tomllib.loads(p.read_text())
@@ -61,60 +126,50 @@ def load(path: str | Path) -> dict:
         raise SweepError(f"{p}: no such sweep file; fix: give a path like configs/sweeps/kundur.toml") from None
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{p}: syntax error: {e}") from None
-    unknown = set(raw) - SWEEP_KEYS
-    if unknown:
-        raise SweepError(f"{p}: unknown key(s) {', '.join(sorted(unknown))}; allowed: {', '.join(sorted(SWEEP_KEYS))}")
-    if not isinstance(raw.get("base"), str):
-        raise SweepError(f'{p}: base (the scenario config) is required; fix: base = "../kundur_two_area.toml" '
-                         "(relative to the sweep file)")
-    base = (p.resolve().parent / raw["base"]).resolve()
+    src = str(p)
+    try:
+        top = check_table(raw, SWEEP)
+        for i, c in enumerate(top["controllers"]):
+            check_value(CONTROLLER, c, f"controllers[{i}]")
+        for i, x in enumerate(top["seeds"]):
+            check_value(SEED, x, f"seeds[{i}]")
+        for i, x in enumerate(top["set"]):
+            check_value(OVERRIDE, x, f"set[{i}]")
+        check_items(top["axes"], AXIS, "axes", fill=False)
+        for i, a in enumerate(top["axes"]):
+            if not a["values"]:
+                raise ValidationError(key=f"axes[{i}].values", value=[], problem="is empty",
+                                      allowed="a non-empty list of values", fix="give the axis values, e.g. {key} = "
+                                      "[7, 8]")
+    except ValidationError as e:
+        raise _placed(e, src) from None
+    for key in ("controllers", "seeds"):
+        if not top[key]:
+            raise SweepError(source=src, key=key, value=[], problem="is empty", allowed=SWEEP[key].allowed(),
+                             fix=f"give at least one, e.g. {{key}} = {toml_value(SWEEP[key].example())}")
+    try:
+        check_table(top["limits"], {k: LIMIT for k in TABLE_FIELDS}, fill=False)
+    except ValidationError as e:
+        raise _placed(e, src, "limits") from None
+    base = (p.resolve().parent / top["base"]).resolve()
     if not base.is_file():
-        raise SweepError(f"{p}: base = {raw['base']!r}: no such file ({base}); fix: a path relative to the sweep file")
-    dur = raw.get("duration_s")
-    if not isinstance(dur, (int, float)) or isinstance(dur, bool) or dur <= 0:
-        raise SweepError(f"{p}: duration_s = {dur!r}; fix: the simulated seconds of every run, e.g. duration_s = 30.0")
-    ctrls = raw.get("controllers", list(CONTROLLERS))
-    if not isinstance(ctrls, list) or not ctrls or any(c not in CONTROLLERS for c in ctrls):
-        raise SweepError(f"{p}: controllers = {ctrls!r}; fix: a list of {', '.join(CONTROLLERS)}")
-    seeds = raw.get("seeds", [])
-    if not isinstance(seeds, list) or not seeds or any(not isinstance(s, int) or isinstance(s, bool) or s < 0
-                                                       for s in seeds):
-        raise SweepError(f"{p}: seeds = {seeds!r}; fix: a list of run seeds (integers >= 0), e.g. seeds = [1, 2]")
-    combine = raw.get("combine", "product")
-    if combine not in ("product", "zip"):
-        raise SweepError(f"{p}: combine = {combine!r}; fix: 'product' (every combination) or 'zip' (the i-th value "
-                         "of every axis together)")
-    sets = raw.get("set", [])
-    if not isinstance(sets, list) or any(not isinstance(s, str) or "=" not in s for s in sets):
-        raise SweepError(f"{p}: set = {sets!r}; fix: a list of 'key=value' overrides for every run")
-    limits = raw.get("limits", {})
-    from hil.report import TABLE_FIELDS
-
-    for k, v in limits.items():
-        if k not in TABLE_FIELDS or not isinstance(v, (int, float)) or isinstance(v, bool):
-            raise SweepError(f"{p}: [limits] {k} = {v!r}; fix: the largest allowed value (a number) of one of the "
-                             f"`hil metrics` per-turbine figures {', '.join(TABLE_FIELDS)}")
+        raise SweepError(source=src, key="base", value=top["base"], problem=f"names no file ({base})",
+                         allowed="a scenario config file, relative to the sweep file's folder",
+                         fix="set {key} to a path relative to the sweep file, e.g. {key} = \"../kundur_two_area.toml\"")
     axes = raw.get("axes", [])
-    for i, a in enumerate(axes):
-        where = f"{p}: [[axes]] #{i + 1}"
-        if not isinstance(a, dict) or set(a) - {"name", "values", "set"}:
-            raise SweepError(f"{where}: keys are name, values and set; fix: remove the others")
-        if not isinstance(a.get("name"), str) or not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", a["name"]):
-            raise SweepError(f"{where}: name = {a.get('name')!r}; fix: a short identifier, e.g. name = \"fault_bus\"")
-        if not isinstance(a.get("values"), list) or not a["values"]:
-            raise SweepError(f"{where} ({a['name']}): values must be a non-empty list; fix: e.g. values = [7, 8]")
-        a["set"] = [a["set"]] if isinstance(a.get("set"), str) else a.get("set")
-        if not isinstance(a["set"], list) or not a["set"] or any(not isinstance(s, str) or "{}" not in s
-                                                                 for s in a["set"]):
-            raise SweepError(f"{where} ({a['name']}): set must be a 'key={{}}' override (or a list of them); fix: "
-                             f"put {{}} where the value goes, e.g. set = \"nodes.emt.wind.wt1.mean_mps={{}}\"")
+    for a in axes:
+        a["set"] = [a["set"]] if isinstance(a["set"], str) else a["set"]
+    seeds, combine = top["seeds"], top["combine"]
     if combine == "zip":
         lengths = {len(seeds)} | {len(a["values"]) for a in axes}
         if len(lengths) != 1:
-            raise SweepError(f"{p}: combine = 'zip' needs seeds and every axis' values of one length (found "
-                             f"{sorted(lengths)}); fix: equal lengths, or combine = 'product'")
-    return {"file": str(p), "base": str(base), "duration_s": float(dur), "controllers": ctrls, "seeds": seeds,
-            "combine": combine, "set": sets, "limits": dict(limits), "axes": axes}
+            raise SweepError(source=src, key="combine", value=combine, problem=f"must come with seeds and every axis' "
+                             f"values of one length (found {sorted(lengths)})", allowed="'zip' with equal lengths, or "
+                             "'product'", fix="give seeds and every axis the same number of values, or set {key} = "
+                             "\"product\"")
+    return {"file": src, "base": str(base), "duration_s": float(top["duration_s"]), "controllers": top["controllers"],
+            "seeds": seeds, "combine": combine, "set": top["set"], "limits": dict(raw.get("limits", {})),
+            "axes": axes}
 
 
 def _toml(v) -> str:
@@ -140,8 +195,14 @@ def variants(sweep: dict) -> list[dict]:
         sets = [s.replace("{}", _toml(vals[a["name"]])) for a in sweep["axes"] for s in a["set"]]
         name = "_".join(f"{n}{_label(v)}" for n, v in zip(names, combo))
         out.append({"name": name, "seed": seed, "values": vals, "set": sets})
-    if len({v["name"] for v in out}) != len(out):
-        raise SweepError(f"{sweep['file']}: two variants have the same values; fix: remove repeated axis values")
+    seen = set()
+    for v in out:
+        if v["name"] in seen:
+            raise SweepError(source=sweep["file"], key="axes" if sweep["axes"] else "seeds", value=MISSING,
+                             problem=f"has two variants of the same values (run name {v['name']!r})",
+                             allowed="seeds and axis values that differ once written in a run name",
+                             fix="remove the repeated seeds or axis values")
+        seen.add(v["name"])
     return out
 
 

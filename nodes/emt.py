@@ -91,7 +91,8 @@ class EmtNode(ClockNode):
                                         lo=1, hi=100000),
         "wind": Spec(dict, {}, "wind per turbine name (hil.wind config: mean_mps, turbulence, events, csv); key "
                      "'default' for all; turbulence seeds default to the run seed"),
-        "events": Spec(list, [], "study-area faults: {fault = <study-area fault name>, t_s, duration_s}", item=dict),
+        "events": Spec(list, [], "study-area faults: {fault = <study-area fault name>, t_s, duration_s} (each table "
+                       "checked by check_params)"),
         "safety_controller": Spec(str, "pi", "local pitch controller used while the controller node is lost",
                                   choices=("pi", "none")),
         "safety_timeout_s": Spec(float, 0.1, "no fresh pitch command for this long [s of simulated time] (or the "

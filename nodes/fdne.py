@@ -63,8 +63,8 @@ class FdneNode(Responder):
         "emt": Spec(str, "emt", "node publishing the boundary v/i blocks"),
         "reply_every": Spec(int, 10, "status replies (and coefficient updates) every this many exchanges; every block "
                             "is monitored", lo=1, hi=100000),
-        "updates": Spec(list, [], "topology changes: {t_s, equivalent} (an equivalent file with the post-change FDNE)",
-                        item=dict),
+        "updates": Spec(list, [], "topology changes: {t_s, equivalent} (an equivalent file with the post-change FDNE; "
+                        "each table: UPDATE)"),
     }
 
     @classmethod

@@ -52,7 +52,7 @@ class TsaNode(Responder):
         "emt": Spec(str, "emt", "node publishing the boundary phasors"),
         "dt_s": Spec(float, 0.001, "TSA integration step [s] (<= the exchange period)", lo=1e-4, hi=0.02),
         "events": Spec(list, [], "external events: {t_s, type = 'fault' | 'clear_fault' | 'load_step', bus, r_pu, "
-                       "x_pu, duration_s}; a fault with duration_s is cleared after it", item=dict),
+                       "x_pu, duration_s}; a fault with duration_s is cleared after it (each table: EVENTS)"),
         "publish_every": Spec(int, 10, "machine/bus states every this many exchanges", lo=1, hi=100000),
         "interface": Spec(str, "current", "how the EMT boundary enters the TSA: 'current' (i_b injected, V_b solved "
                           "by the TSA) or 'voltage' (V_b imposed); docs/cosim.md", choices=("current", "voltage")),

@@ -71,14 +71,84 @@ def test_product_and_zip(tmp_path):
     ("seeds = [1]", 'seeds = [1, 2]\ncombine = "zip"', "zip"),
     ('controllers = ["str", "pi"]', 'controllers = ["lqr"]', "controllers"),
     ("omega_r_max_pu = 1.25", "omega_max = 1.25", "[limits] omega_max"),
-    ('set = "nodes.emt.wind_mps={}"', 'set = "nodes.emt.wind_mps=3"', "set must be"),
-    (f'base = "{FIXTURE}"', 'base = "nowhere.toml"', "no such file"),
+    ('set = "nodes.emt.wind_mps={}"', 'set = "nodes.emt.wind_mps=3"', "axes[0].set = 'nodes.emt.wind_mps=3'"),
+    (f'base = "{FIXTURE}"', 'base = "nowhere.toml"', "names no file"),
 ])
 def test_sweep_file_errors_name_the_fix(tmp_path, old, new, words):
     assert old in TINY
     with pytest.raises(sweep.SweepError) as e:
         sweep.load(_write(tmp_path, TINY.replace(old, new)))
     assert words in str(e.value) and "fix" in str(e.value)
+
+
+@pytest.mark.parametrize("old, new, key, problem, fix", [
+    ("duration_s = 1.0", "duraton_s = 1.0", "duraton_s", "is an unknown key", "Did you mean 'duration_s'?"),
+    ("duration_s = 1.0", "duration_s = -1.0", "duration_s", "is out of range", "to a number > 0.0"),
+    ("duration_s = 1.0", 'duration_s = "1"', "duration_s", "has type str, expected float", "to a number"),
+    ("duration_s = 1.0", "", "duration_s", "is missing", "add duration_s = 30.0"),
+    ("omega_r_max_pu = 1.25", "omega_max = 1.25", "limits.omega_max", "is an unknown key",
+     "Did you mean 'omega_r_max_pu'?"),
+    ("omega_r_max_pu = 1.25", "omega_r_max_pu = true", "limits.omega_r_max_pu", "has type bool, expected float",
+     "a number"),
+    ('controllers = ["str", "pi"]', 'controllers = ["str", "lqr"]', "controllers[1]", "is not allowed", '"pi"'),
+    ('controllers = ["str", "pi"]', "controllers = []", "controllers", "is empty", "give at least one"),
+    ("seeds = [1]", "seeds = [1, -2]", "seeds[1]", "is out of range", "an integer >= 0"),
+    ("seeds = [1]", "seeds = [1.5]", "seeds[0]", "has type float, expected int", "an integer >= 0"),
+    ("seeds = [1]", 'seeds = [1]\ncombine = "all"', "combine", "is not allowed", '"product", "zip"'),
+    ("seeds = [1]", 'seeds = [1]\nset = ["x"]', "set[0]", "is not a 'key=value' override", "set set[0] to"),
+    ('name = "wind"', 'name = "1 wind"', "axes[0].name", "is not an identifier", "a short identifier"),
+    ('name = "wind"', 'nam = "wind"', "axes[0].nam", "is an unknown key", "Did you mean 'name'?"),
+    ('values = [13.0, 15.0, "fast"]', "values = []", "axes[0].values", "is empty", "axes[0].values = [7, 8]"),
+    ('set = "nodes.emt.wind_mps={}"', "set = 3", "axes[0].set", "is not a 'key={}' override (or a non-empty list "
+     "of them)", "e.g. axes[0].set ="),
+    (f'base = "{FIXTURE}"', 'base = "nowhere.toml"', "base", "names no file", "relative to the sweep file"),
+])
+def test_a_bad_sweep_file_is_refused_in_the_common_shape(tmp_path, old, new, key, problem, fix):
+    """Each mistake in a sweep file: the common shape of hil/validate.py (tests/test_validation.py), with the sweep
+    file's name, the key, the bad value, what is allowed and the fix."""
+    from tests.test_validation import assert_shape
+
+    assert old in TINY
+    f = _write(tmp_path, TINY.replace(old, new))
+    with pytest.raises(sweep.SweepError) as ei:
+        sweep.load(f)
+    m = assert_shape(ei.value, str(f), key)
+    assert m["problem"].startswith(problem) and fix in m["fix"], str(ei.value)
+    assert (m["section"] == "limits") == key.startswith("limits."), str(ei.value)
+
+
+def test_zip_lengths_and_repeated_variants_in_the_common_shape(tmp_path):
+    from tests.test_validation import assert_shape
+
+    with pytest.raises(sweep.SweepError) as ei:
+        sweep.load(_write(tmp_path, TINY.replace("seeds = [1]", 'seeds = [1, 2]\ncombine = "zip"')))
+    assert_shape(ei.value, str(tmp_path / "s.toml"), "combine", "must come with seeds and every axis' values of one "
+                 "length (found [2, 3])")
+    f = _write(tmp_path, TINY.replace('values = [13.0, 15.0, "fast"]', "values = [13.0, 13]"), "r.toml")
+    with pytest.raises(sweep.SweepError) as ei:
+        sweep.variants(sweep.load(f))
+    assert_shape(ei.value, str(f), "axes", "has two variants of the same values (run name 'seed1_wind13')")
+
+
+def test_the_shipped_sweeps_refuse_an_unknown_key_in_every_table(tmp_path):
+    """Every table of the shipped sweep files (the top, [limits], each [[axes]]) refuses an unknown key."""
+    import tomllib
+
+    from tests.test_validation import _dotted, _tables, _with_unknown, assert_shape
+
+    for path in SHIPPED:
+        raw = tomllib.loads(Path(path).read_text())
+        for table in _tables(raw):
+            bad = _with_unknown(raw, table)
+            bad["base"] = str((Path(path).parent / raw["base"]).resolve())
+            f = tmp_path / Path(path).name
+            f.write_text("".join(f"{k} = {sweep._toml(v)}\n" for k, v in bad.items() if not isinstance(v, dict)
+                                 or k != "limits")
+                         + "[limits]\n" + "".join(f"{k} = {sweep._toml(v)}\n" for k, v in bad["limits"].items()))
+            with pytest.raises(sweep.SweepError) as ei:
+                sweep.load(f)
+            path_key = _dotted(table + ("zz_not_a_key",))
+            assert_shape(ei.value, str(f), path_key, "is an unknown key")
 
 
 def test_last_error_line():

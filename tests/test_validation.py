@@ -278,3 +278,130 @@ def test_an_error_placed_in_its_file_keeps_its_fields():
     assert str(f) == ("c.toml: [nodes.emt] study_area.faults[0].bus = 'X' is not a bus of the study area (allowed: "
                       "buses B1); fix: set nodes.emt.study_area.faults[0].bus to one of them")
     assert f.path == "nodes.emt.study_area.faults[0].bus" and type(f) is ValidationError
+
+
+# --- the node adapters' own checks (nodes/), each table validated once, by its kind: the common shape too
+def _emt(r):
+    return r["nodes"]["emt"]
+
+
+MOVED = [   # (id, change of the resolved kundur config, dotted key, problem)
+    ("emt-event-fault", lambda r: _emt(r).update(events=[{"fault": "F_X", "t_s": 1.0}]), "nodes.emt.events[0].fault",
+     "names no fault of the study area"),
+    ("emt-event-t_s-missing", lambda r: _emt(r).update(events=[{"fault": "F_PCC"}]), "nodes.emt.events[0].t_s",
+     "is missing"),
+    ("emt-event-t_s-negative", lambda r: _emt(r).update(events=[{"fault": "F_PCC", "t_s": -1.0}]),
+     "nodes.emt.events[0].t_s", "is out of range"),
+    ("emt-event-duration", lambda r: _emt(r).update(events=[{"fault": "F_PCC", "t_s": 1.0, "duration_s": 0.0}]),
+     "nodes.emt.events[0].duration_s", "is out of range"),
+    ("emt-event-unknown", lambda r: _emt(r).update(events=[{"fault": "F_PCC", "t_s": 1.0, "durationn_s": 0.1}]),
+     "nodes.emt.events[0].durationn_s", "is an unknown key"),
+    ("emt-event-not-a-table", lambda r: _emt(r).update(events=[3]), "nodes.emt.events[0]", "is not a table"),
+    ("tsa-event-not-a-table", lambda r: r["nodes"]["tsa"].update(events=["fault"]), "nodes.tsa.events[0]",
+     "is not a table"),
+    ("fdne-update-not-a-table", lambda r: r["nodes"]["fdne"].update(updates=[20.0]), "nodes.fdne.updates[0]",
+     "is not a table"),
+    ("emt-ports-unknown", lambda r: _emt(r).update(ports={"B10": 10, "B11": 11}), "nodes.emt.ports.B11",
+     "is an unknown key"),
+    ("emt-ports-missing", lambda r: _emt(r).update(ports={}), "nodes.emt.ports.B10", "is missing"),
+    ("emt-ports-type", lambda r: _emt(r).update(ports={"B10": "10"}), "nodes.emt.ports.B10",
+     "has type str, expected int"),
+    ("emt-delay", lambda r: _emt(r).update(controller_delay_steps=11), "nodes.emt.controller_delay_steps",
+     "must not exceed controller_period_steps (10)"),
+    ("emt-thevenin-open", lambda r: _emt(r).update(boundary_model="thevenin"), "nodes.emt.boundary_model", None),
+    ("emt-wind-turbine", lambda r: _emt(r)["wind"].update(wt01={"mean_mps": 12.0}), "nodes.emt.wind.wt01",
+     "is not a turbine of the study area (the table would apply to nothing)"),
+    ("emt-no-turbine", lambda r: _emt(r)["study_area"].update(turbines=[], faults=[], sources=[]),
+     "nodes.emt.study_area", "has no turbines and no sources"),
+    ("emt-wind-csv", lambda r: _emt(r)["wind"].update(wt1={"csv": "/nonexistent/wind.csv"}), "nodes.emt.wind.wt1.csv",
+     None),
+    ("emt-study-area-file", lambda r: _emt(r).update(study_area_file="/nonexistent/sa.toml"),
+     "nodes.emt.study_area_file", None),
+    ("tsa-type-missing", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "bus": 8}]),
+     "nodes.tsa.events[0].type", "is missing"),
+    ("tsa-type", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "trip", "bus": 8}]),
+     "nodes.tsa.events[0].type", "is not allowed"),
+    ("tsa-bus-missing", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "fault"}]),
+     "nodes.tsa.events[0].bus", "is missing"),
+    ("tsa-bus-case", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "fault", "bus": 77}]),
+     "nodes.tsa.events[0].bus", None),
+    ("tsa-bus-boundary", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "fault", "bus": 10}]),
+     "nodes.tsa.events[0].bus", "is a boundary bus, whose voltage the EMT node computes"),
+    ("tsa-bus-retained", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "fault", "bus": 5}]),
+     "nodes.tsa.events[0].bus", None),
+    ("tsa-model", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "load_step", "bus": 8,
+                                                              "model": "p"}]), "nodes.tsa.events[0].model",
+     "is not allowed"),
+    ("tsa-key-of-another-type", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "clear_fault",
+                                                                            "r_pu": 0.0}]),
+     "nodes.tsa.events[0].r_pu", "is an unknown key"),
+    ("tsa-x_pu", lambda r: r["nodes"]["tsa"].update(events=[{"t_s": 1.0, "type": "fault", "bus": 8, "x_pu": -0.1}]),
+     "nodes.tsa.events[0].x_pu", "is out of range"),
+    ("fdne-update-missing", lambda r: r["nodes"]["fdne"].update(updates=[{"t_s": 20.0}]),
+     "nodes.fdne.updates[0].equivalent", "is missing"),
+    ("fdne-update-t_s", lambda r: r["nodes"]["fdne"].update(updates=[{"t_s": -1.0, "equivalent": "x.json"}]),
+     "nodes.fdne.updates[0].t_s", "is out of range"),
+    ("fdne-update-unknown", lambda r: r["nodes"]["fdne"].update(updates=[{"t_s": 1.0, "equivalent": "x.json",
+                                                                           "at": 1}]),
+     "nodes.fdne.updates[0].at", "is an unknown key"),
+    ("fdne-update-file", lambda r: r["nodes"]["fdne"].update(updates=[{"t_s": 1.0, "equivalent": "/nonexistent.json"}]),
+     "nodes.fdne.updates[0].equivalent", None),
+    ("controller-turbines", lambda r: r["nodes"]["controller"].update(turbines=[]), "nodes.controller.turbines",
+     "is empty"),
+    ("controller-by-unknown", lambda r: r["nodes"]["controller"]["params_by_controller"].update(lqr={}),
+     "nodes.controller.params_by_controller.lqr", "is an unknown controller"),
+    ("controller-by-placed", lambda r: r["nodes"]["controller"]["params_by_controller"]["str"].update(alpha=1.5),
+     "nodes.controller.params_by_controller.str.alpha", "is out of range"),
+    ("controller-by-not-a-table", lambda r: r["nodes"]["controller"]["params_by_controller"].update(str=3),
+     "nodes.controller.params_by_controller.str", "is not a table"),
+]
+
+
+@pytest.mark.parametrize("change, path, problem", [m[1:] for m in MOVED], ids=[m[0] for m in MOVED])
+def test_the_node_kinds_own_checks_refuse_in_the_common_shape(change, path, problem):
+    k = str(CONFIGS / "kundur_two_area.toml")
+    raw = _resolved(Path(k))
+    change(raw)
+    with pytest.raises(ConfigError) as ei:
+        config.validate(raw, k)
+    m = assert_shape(ei.value, k, path, problem)
+    assert m["section"] == ".".join(path.split(".")[:2]), str(ei.value)
+
+
+def test_a_study_area_files_mistake_is_refused_in_that_file(tmp_path):
+    """A study_area_file's content is checked once, by the EMT node: the error names that file and its key (the file
+    has no sections), and its fix says which config and node read it."""
+    k = str(CONFIGS / "kundur_two_area.toml")
+    raw = _resolved(Path(k))
+    sa = copy.deepcopy(raw["nodes"]["emt"].pop("study_area"))
+    sa["faults"][0]["bus"] = "NOPE"
+    f = tmp_path / "sa.json"
+    f.write_text(json.dumps(sa))
+    raw["nodes"]["emt"]["study_area_file"] = str(f)
+    with pytest.raises(ConfigError) as ei:
+        config.validate(raw, k)
+    m = assert_shape(ei.value, str(f), "faults[0].bus", "is not a bus of the study area")
+    assert m["section"] is None and "[nodes.emt]" in m["fix"] and k in m["fix"], str(ei.value)
+    f.write_text("[1, 2]")
+    with pytest.raises(ConfigError) as ei:
+        config.validate(raw, k)
+    assert_shape(ei.value, str(f), "study_area", "is not a table")
+
+
+def test_the_controller_kinds_hint_is_its_own():
+    """The fix of a bad algorithm name points to the external kind (ControllerNode.HINTS, not hil.runtime.config)."""
+    k = str(CONFIGS / "kundur_two_area.toml")
+    raw = _resolved(Path(k))
+    raw["nodes"]["controller"]["controller"] = "fuzzy"
+    with pytest.raises(ConfigError) as ei:
+        config.validate(raw, k)
+    m = assert_shape(ei.value, k, "nodes.controller.controller", "is not allowed")
+    assert "kind = 'external'" in m["fix"]
+
+
+def test_the_runtime_config_knows_no_kind():
+    """Each table is validated once, by its kind: hil/runtime/config.py has no kind-specific branch."""
+    text = (ROOT / "hil" / "runtime" / "config.py").read_text()
+    assert not hasattr(config, "check_nested") and not hasattr(config, "_check_controller_params")
+    for kind in ('"emt"', '"controller"', "'emt'", "'controller'"):
+        assert f"== {kind}" not in text and f"kind={kind}" not in text, kind
