@@ -511,11 +511,11 @@ def _gsc_emf(tp, ts, egd, egq, cn, sn, c1, s1, e_g):
 
 
 @njit(cache=True)
-def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0, c1, s1, w0, dt, v_pcc,
-                  e_m, e_g):
+def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c0, s0, c1, s1, dt, v_pcc, e_m, e_g):
     """One DFIG step. v*: terminal voltages (V); is*: stator current into the machine (A); jg*: current into
-    the GSC (A); c0, s0 = cos/sin(w0 t), c1, s1 = cos/sin(w0 (t + dt)); v_pcc: |V_pcc| (pu, DFT). Writes the
-    machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt. The subsystems in the order they act (docs/emt.md)."""
+    the GSC (A); c0, s0 = cos/sin(w0 t), c1, s1 = cos/sin(w0 (t + dt)) of the nominal angle (w0 = 2 pi f0); v_pcc:
+    |V_pcc| (pu, DFT). Writes the machine EMF (e_m, V) and GSC EMF (e_g, V) for t + dt. The subsystems in the order
+    they act (docs/emt.md)."""
     vsr, vsi, isr, isi, jgr, jgi, irr, iri, vmag = _measure(tp, ts, va, vb, vc, isa, isb, isc, jga, jgb, jgc,
                                                             c0, s0)
     vpd, vpq, wp = _pll(tp, ts, vsr, vsi, vmag, dt)
@@ -546,7 +546,6 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
     _machine_emf(tp, ts, vrr, vri, npsr, npsi, c1, s1, e_m)
     cn, sn = _pll_angle_step(tp, ts, wp, dt)
     _gsc_emf(tp, ts, egd, egq, cn, sn, c1, s1, e_g)
-    return 0.0
 
 
 @njit(cache=True)
@@ -759,7 +758,7 @@ def advance(n_steps, k0, cda_first, ramp_k, ramp_n, out_v, out_i, out_t, dt, w0,
             vp = abs(dft_ph[2 * P + mi]) * tb_p[tt, P_VPINV] if mi >= 0 else 1.0
             _turbine_step(tb_p[tt], tb_s[tt], tb_in[tt], tb_acc[tt], x[nd[0]], x[nd[1]], x[nd[2]],
                           g_j[gm, 0], g_j[gm, 1], g_j[gm, 2], g_j[gg, 0], g_j[gg, 1], g_j[gg, 2],
-                          cw, sw, cw * cd - sw * sd, sw * cd + cw * sd, w0, dt, vp, e_m, e_g)
+                          cw, sw, cw * cd - sw * sd, sw * cd + cw * sd, dt, vp, e_m, e_g)
             for p in range(3):
                 g_e[gm, p] = e_m[p]
                 g_e[gg, p] = e_g[p]
