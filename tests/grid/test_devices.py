@@ -1,7 +1,7 @@
 """Device classes of the TSA engine (hil/grid/devices.py, machines.py, exciters.py, pss.py, governors.py,
-registry.py): every class's parameter table is complete against the case data (hil.grid.case's key sets and the
-built-in cases' dicts), names real kernel columns and slots, packs only what it declares, and is documented in
-docs/grid.md."""
+registry.py): every class's parameters are taken by the case loader and cover the built-in cases' dicts, the
+registry holds the documented model names, defaults and machine orders, every class names real kernel columns and
+slots, packs only what it declares, and is documented in docs/grid.md."""
 import os
 
 import numpy as np
@@ -69,20 +69,34 @@ def test_every_case_dict_is_read_by_its_class(kind):
             cls.values(d, where, {"base_mva": 100.0})
 
 
-def test_registry_names_codes_and_kernel_constants():
-    """Model names (with aliases) map to one class each; default models exist; the model types are distinct per
-    kind and equal the kernels' float constants."""
+# The case-data model names of each kind (docs/grid.md; the aliases are the PSS/E / ANDES names of the same model)
+# and the number of machine states of each machine model, hand-counted from its equations (Sauer and Pai: the
+# classical model delta, omega; the two-axis model adds E'q, E'd; the sub-transient model psi1d, psi2q).
+NAMES = {"machine": {"classical": "Classical", "gencls": "Classical", "two_axis": "TwoAxis", "genrou4": "TwoAxis",
+                     "genrou": "Genrou", "sixth_order": "Genrou"},
+         "exciter": {"st1a": "St1a", "dc1a": "Dc1a"}, "pss": {"lead_lag": "LeadLagPss"},
+         "governor": {"tgov1": "Tgov1", "ieeeg1": "Ieeeg1"}}
+DEFAULT_MODELS = {"machine": "genrou", "exciter": "st1a", "pss": "lead_lag", "governor": "tgov1"}
+MACHINE_ORDER = {"classical": 2, "two_axis": 4, "genrou": 6}
+
+
+def test_registry_names_codes_and_kernel_constants(monkeypatch):
+    """The registry maps the documented model names (and aliases) to their classes and the documented default
+    models; the model types are distinct and non-zero per kind (0 is 'none' in the kernels); a machine's type is its
+    number of states, as counted by hand; and kernels.py refuses to import with a model type that differs from
+    devices.py's enums (so the two cannot drift apart unnoticed)."""
     for kind in R.KINDS:
-        assert R.DEFAULTS[kind] in R.REGISTRY[kind]
+        assert {n: c.__name__ for n, c in R.REGISTRY[kind].items()} == NAMES[kind], kind
+        assert R.DEFAULTS[kind] == DEFAULT_MODELS[kind], kind
         codes = [int(c.code) for c in R.classes(kind)]
         assert len(set(codes)) == len(codes) and 0 not in codes, (kind, codes)
-        for name, cls in R.REGISTRY[kind].items():
-            assert cls.kind == kind and name in cls.names()
-    assert (K.GEN_CLASSICAL, K.GEN_TWO_AXIS, K.GEN_GENROU) == tuple(map(float, MachineModel))
-    assert (K.EXC_NONE, K.EXC_ST1A, K.EXC_DC1A) == tuple(map(float, ExciterModel))
-    assert (K.PSS_NONE, K.PSS_LEAD_LAG) == tuple(map(float, PssModel))
-    assert (K.GOV_NONE, K.GOV_TGOV1, K.GOV_IEEEG1) == tuple(map(float, GovernorModel))
-    assert set(R.REGISTRY["machine"]) == {"classical", "gencls", "two_axis", "genrou4", "genrou", "sixth_order"}
+    for model, order in MACHINE_ORDER.items():
+        cls = R.REGISTRY["machine"][model]
+        assert int(cls.code) == order, model
+        assert len(set(cls.states) - set(cls.constant_states)) == order, (model, cls.states)   # integrated ones
+    monkeypatch.setattr(K, "GEN_GENROU", 5.0)
+    with pytest.raises(ImportError, match=r"model types \(2.0, 4.0, 5.0\) differ from devices.MachineModel"):
+        K._check_model_types()
     with pytest.raises(ValueError, match=r"machine G: exciter model 'st2a' not one of \['dc1a', 'st1a'\]"):
         R.device_class("exciter", {"model": "st2a"}, "machine G")
 
