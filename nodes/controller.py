@@ -104,8 +104,8 @@ class ControllerNode(Responder):
         time ts_s = the period of the measurements (controller_period_steps x run.exchange_period_s)."""
         from hil.runtime.config import node_ref
 
-        section = f"{source}: [nodes.{name}]"
-        emt = node_ref(cfg, source, f"nodes.{name}", "emt", params["emt"], clock=True)
+        section = f"nodes.{name}"
+        emt = node_ref(cfg, source, section, "emt", params["emt"], clock=True)
         if emt["kind"] != "emt":
             return      # another clock (hil regress's replay, a test plant): its turbines and period are its own
         from hil.nodes.emt import load_study_area
@@ -113,26 +113,33 @@ class ControllerNode(Responder):
         wtgs = [t["name"] for t in load_study_area(emt).get("turbines", [])]
         extra = [w for w in params["turbines"] if w not in wtgs]
         if extra:
-            raise ConfigError(f"{section} turbines = {params['turbines']}: {extra[0]!r} is not a turbine of the study "
-                              f"area of [nodes.{params['emt']}] (turbines: {wtgs}); fix: turbines = {wtgs}")
+            raise ConfigError(source=source, section=section, key="turbines", value=params["turbines"],
+                              problem=f"names {extra[0]!r}, not a turbine of the study area of [nodes.{params['emt']}]",
+                              allowed=f"turbines {wtgs}", fix=f"set {{key}} = {wtgs}")
         missing = [w for w in wtgs if w not in params["turbines"]]
         if missing and emt["controller"] == name:
-            raise ConfigError(f"{section} turbines = {params['turbines']}: turbine {missing[0]!r} of "
-                              f"[nodes.{params['emt']}] has no controller, and the EMT node waits for a pitch command "
-                              f"of every turbine from it; fix: turbines = {wtgs}")
+            raise ConfigError(source=source, section=section, key="turbines", value=params["turbines"],
+                              problem=f"has no {missing[0]!r}, a turbine of [nodes.{params['emt']}], whose EMT node "
+                                      "waits for a pitch command of every turbine from this controller",
+                              allowed=f"turbines {wtgs}", fix=f"set {{key}} = {wtgs}")
         if params["controller"] == "none":
             return
         algo = CONTROLLERS[params["controller"]]      # its sample time as check_params accepted it (not built again)
-        ts = float(cls.algorithm_params(params).get("ts_s", algo.PARAMS["ts_s"].default))
+        merged = cls.algorithm_params(params)
+        ts = float(merged.get("ts_s", algo.PARAMS["ts_s"].default))
         steps, tx = emt["controller_period_steps"], cfg["run"]["exchange_period_s"]
         if abs(ts - steps * tx) > 1e-9 * steps * tx:
             n = round(ts / tx)
             ok = n >= 1 and abs(n * tx - ts) <= 1e-9 * ts
             alt = f" or nodes.{params['emt']}.controller_period_steps = {n}" if ok else ""
-            raise ConfigError(f"{section} params ts_s = {ts!r}: the algorithm's sample time differs from the period "
-                              f"of its measurements, [nodes.{params['emt']}] controller_period_steps x "
-                              f"run.exchange_period_s = {steps} x {tx!r} = {steps * tx:.6g} s (its discrete "
-                              f"dynamics would be wrong); fix: set nodes.{name}.params.ts_s = {steps * tx:.6g}{alt}")
+            by = params["params_by_controller"].get(params["controller"]) or {}
+            key = f"params_by_controller.{params['controller']}.ts_s" if "ts_s" in by else "params.ts_s"
+            raise ConfigError(source=source, section=section, key=key, value=ts,
+                              problem=f"is not the period of its measurements, [nodes.{params['emt']}] "
+                                      f"controller_period_steps x run.exchange_period_s = {steps} x {tx!r} = "
+                                      f"{steps * tx:.6g} s (the algorithm's discrete dynamics would be wrong)",
+                              allowed=f"{steps * tx:.6g} (the period of the measurements) [s]",
+                              fix=f"set {{key}} = {steps * tx:.6g}{alt}")
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)

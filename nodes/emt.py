@@ -204,15 +204,24 @@ class EmtNode(ClockNode):
 
         section = f"nodes.{name}"
         sa = load_study_area(params)
-        sa_key = f"study_area_file {params['study_area_file']!r}: " if params["study_area_file"] else "study_area."
+        sa_file = params["study_area_file"]
+        sa_key = f"study_area_file {sa_file!r}: " if sa_file else "study_area."
+
+        def sa_error(key, value, problem, allowed, fix):      # a key of the study area: inline, or in its file
+            e = ConfigError(key=key, value=value, problem=problem, allowed=allowed, fix=fix)
+            return _in_study_area_file(e, sa_file, source, section) if sa_file else e.within(source, section,
+                                                                                             "study_area.")
+
         tx, dt = cfg["run"]["exchange_period_s"], float(sa.get("dt_s", 50e-6))
         n = round(tx / dt)
         if n < 1 or abs(n * dt - tx) > 1e-9 * tx:
             ks = (max(1, math.floor(tx / dt)), math.ceil(tx / dt))
             near = " or ".join(dict.fromkeys(f"{k * dt:.6g}" for k in ks))
-            raise ConfigError(f"{source}: [run] exchange_period_s = {tx!r}: not an integer multiple (>= 1) of the EMT "
-                              f"step [{section}] {sa_key}dt_s = {dt!r} (the EMT advances whole steps per exchange); "
-                              f"fix: set run.exchange_period_s = {near}, or an EMT dt_s that divides it")
+            raise ConfigError(source=source, section="run", key="exchange_period_s", value=tx,
+                              problem=f"is not an integer multiple (>= 1) of the EMT step [{section}] {sa_key}dt_s = "
+                                      f"{dt!r} (the EMT advances whole steps per exchange)",
+                              allowed=f"a multiple of {dt!r} s, e.g. {near}",
+                              fix=f"set {{key}} = {near}, or an EMT dt_s that divides it")
         if params["controller"]:
             node_ref(cfg, source, section, "controller", params["controller"], kind="controller")
         if params["boundary_model"] != "fdne":
@@ -228,33 +237,39 @@ class EmtNode(ClockNode):
             bnd = eq["boundary"]
             if sorted(ports.values()) != sorted(bnd):
                 wrong = [v for v in ports.values() if v not in bnd]
-                what = f"bus {wrong[0]} is not a boundary bus" if wrong else "the buses do not match the boundary buses"
+                what = f"names bus {wrong[0]}, not a boundary bus" if wrong else "names other buses than the boundary " \
+                    "buses"
                 if len(bnd) == len(bnames):
-                    fix = "ports = {" + ", ".join(f"{b} = {v}" for b, v in zip(bnames, bnd)) + "}"
+                    fix = "set {key} = {" + ", ".join(f"{b} = {v}" for b, v in zip(bnames, bnd)) + "}"
                 else:
                     fix = f"the study area needs one boundary per boundary bus {bnd} (it has {bnames})"
-                raise ConfigError(f"{source}: [{section}] ports = {ports}: {what} of the external equivalent of "
-                                  f"[{osec}] ({eq['where']}: boundary buses {bnd}); fix: {fix}")
+                raise ConfigError(source=source, section=section, key="ports", value=ports,
+                                  problem=f"{what} of the external equivalent of [{osec}] ({eq['where']}: boundary "
+                                          f"buses {bnd})",
+                                  allowed=f"the study-area boundaries {bnames} onto the boundary buses {bnd}, one to "
+                                          "one", fix=fix)
             for i, b in enumerate(sa["boundaries"]):
                 kv = eq["base_kv"].get(ports[b["name"]])
                 if kv is not None and abs(float(b["kv"]) - kv) > 1e-6 * kv:
-                    raise ConfigError(f"{source}: [{section}] {sa_key}boundaries[{i}].kv = {b['kv']!r}: boundary "
-                                      f"{b['name']} is bus {ports[b['name']]} of case {eq['case']!r}, a {kv:g} kV bus "
-                                      f"({eq['where']} of [{osec}]); fix: set kv = {kv:g} (the EMT and the equivalent "
-                                      "share the per-unit base)")
+                    raise sa_error(f"boundaries[{i}].kv", b["kv"],
+                                   f"is not the base of bus {ports[b['name']]} of case {eq['case']!r} (boundary "
+                                   f"{b['name']}), a {kv:g} kV bus ({eq['where']} of [{osec}])",
+                                   f"{kv:g} (the EMT and the equivalent share the per-unit base)", f"set {{key}} = {kv:g}")
             if key != "fdne":
                 continue
             for fdt in eq["fdne_dt_s"]:
                 if abs(fdt - dt) > 1e-9 * dt:
-                    raise ConfigError(f"{source}: [{section}] {sa_key}dt_s = {dt!r}: the FDNE of [{osec}] "
-                                      f"({eq['where']}) is a discrete-time model identified at dt_s = {fdt!r}, and the "
-                                      f"EMT runs it at its own step; fix: set the EMT dt_s = {fdt!r}, or [fdne] dt_s = "
-                                      f"{dt!r} in the reduction config")
+                    raise sa_error("dt_s", dt, f"is not the step of the FDNE of [{osec}] ({eq['where']}), a "
+                                   f"discrete-time model identified at dt_s = {fdt!r} that the EMT runs at its own step",
+                                   f"{fdt!r} (the FDNE's step)", f"set {{key}} = {fdt!r}, or [fdne] dt_s = {dt!r} in "
+                                   "the reduction config")
             if other["reply_every"] != params["fdne_reply_every"]:
-                raise ConfigError(f"{source}: [{section}] fdne_reply_every = {params['fdne_reply_every']} differs from "
-                                  f"[{osec}] reply_every = {other['reply_every']} (the EMT sends the v/i samples and "
-                                  "waits for the FDNE's status every fdne_reply_every exchanges); fix: set both to the "
-                                  "same number of exchange steps")
+                raise ConfigError(source=source, section=section, key="fdne_reply_every",
+                                  value=params["fdne_reply_every"],
+                                  problem=f"is not [{osec}] reply_every = {other['reply_every']} (the EMT sends "
+                                          "the v/i samples and waits for the FDNE's status every fdne_reply_every "
+                                          "exchanges)", allowed=f"{other['reply_every']} (the FDNE node's reply_every)",
+                                  fix="set both to the same number of exchange steps")
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)

@@ -405,3 +405,25 @@ def test_the_runtime_config_knows_no_kind():
     assert not hasattr(config, "check_nested") and not hasattr(config, "_check_controller_params")
     for kind in ('"emt"', '"controller"', "'emt'", "'controller'"):
         assert f"== {kind}" not in text and f"kind={kind}" not in text, kind
+
+
+CROSS = [   # the node kinds' cross-node checks (check_run): the same shape; (id, --set override, dotted key, problem)
+    ("exchange-period", "run.exchange_period_s=1e-5", "run.exchange_period_s", None),
+    ("ports-bus", "nodes.emt.ports={B10 = 99}", "nodes.emt.ports", None),
+    ("boundary-kv", "nodes.emt.study_area.boundaries=[{name = 'B10', kv = 345.0, equivalent = 'fdne'}]",
+     "nodes.emt.study_area.boundaries[0].kv", None),
+    ("fdne-dt", "nodes.emt.study_area.dt_s=2e-05", "nodes.emt.study_area.dt_s", None),
+    ("fdne-reply-every", "nodes.emt.fdne_reply_every=20", "nodes.emt.fdne_reply_every", None),
+    ("controller-turbines", 'nodes.controller.turbines=["wt9"]', "nodes.controller.turbines", None),
+    ("controller-ts", "nodes.emt.controller_period_steps=20", "nodes.controller.params.ts_s", None),
+    ("controller-ts-by", "nodes.controller.params_by_controller.str.ts_s=0.02",
+     "nodes.controller.params_by_controller.str.ts_s", None),
+]
+
+
+@pytest.mark.parametrize("override, path, problem", [c[1:] for c in CROSS], ids=[c[0] for c in CROSS])
+def test_the_node_kinds_cross_checks_refuse_in_the_common_shape(override, path, problem):
+    k = str(CONFIGS / "kundur_two_area.toml")
+    with pytest.raises(ConfigError) as ei:
+        config.load(k, [override])
+    assert_shape(ei.value, k, path, problem)

@@ -140,7 +140,7 @@ def test_controller_turbines_must_be_the_study_areas():
     ('nodes.fdne.emt="em"', ["[nodes.fdne] emt = 'em'", "no node"]),
     ('nodes.controller.emt="tsa"', ["[nodes.controller] emt = 'tsa'", "not the clock node"]),
     ("nodes.emt.fdne_reply_every=20", ["[nodes.emt] fdne_reply_every = 20", "reply_every = 10"]),
-    ("nodes.emt.controller_period_steps=20", ["[nodes.controller] params ts_s = 0.01", "0.02 s"]),
+    ("nodes.emt.controller_period_steps=20", ["[nodes.controller] params.ts_s = 0.01", "0.02 s"]),
     ("nodes.emt.study_area.dt_s=2e-05", ["[nodes.emt] study_area.dt_s = 2e-05", "identified at dt_s = 5e-05"]),
     ("nodes.emt.study_area.boundaries=[{name = 'B10', kv = 345.0, equivalent = 'fdne'}]",
      ["[nodes.emt] study_area.boundaries[0].kv = 345.0", "230 kV"]),
