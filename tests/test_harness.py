@@ -24,7 +24,7 @@ def _plain(m):
 def test_the_harness_gives_the_payloads_of_a_lockstep_run_bit_for_bit(tmp_path, run_id):
     rec = tmp_path / "k.mcap"
     r = hil("run", KUNDUR, "--duration", "1.5", "--mode", "lockstep", "--record", str(rec), "--run-id", run_id,
-            timeout=400)
+            "--set", "run.sched_fifo=false", timeout=400)
     assert r.returncode == 0, r.stderr[-3000:]
     cfg = config.load(KUNDUR, ["run.duration_s=1.5", 'run.mode="lockstep"', f'run.id="{run_id}"'])
     h = Harness(cfg).run()
@@ -53,3 +53,45 @@ def test_a_reply_that_never_comes_stops_the_harness_naming_the_input_and_the_ste
     with pytest.raises(HarnessError, match="step 205: no reply on controller/pitch/wt1 for step 200"):
         h.run()
     assert h.k == 205 and np.isclose(h.messages["controller/pitch/wt1"][-1].t_s, 0.19)
+
+
+def test_the_clock_and_the_harness_share_one_schedule_of_inputs():
+    """hil.runtime.node._Due (ClockNode's loop and the harness): at step k an input reads the replies to step k - delay
+    (its own delay, else run.delay_steps), due on its period, the newest reply with k <= that step."""
+    from types import SimpleNamespace as NS
+
+    from hil.runtime.node import Input, _Due, _Mailbox
+
+    ins = [Input("tsa/norton", "norton"), Input("controller/pitch/wt1", "pitch_cmd", period=10, delay=5)]
+    boxes = {i.key: _Mailbox(None, i.key.split("/")[0], i.period, 1e-3) for i in ins}
+    due = _Due(ins, boxes, 1)
+    assert due.at(0) == []
+    assert [(i.key, m, d) for i, _, _, m, d in due.at(5)] == [("tsa/norton", 4, True), ("controller/pitch/wt1", 0, True)]
+    assert [(i.key, m, d) for i, _, _, m, d in due.at(7)] == [("tsa/norton", 6, True), ("controller/pitch/wt1", 2,
+                                                                                          False)]
+    due.begin(20)
+    box = boxes["controller/pitch/wt1"]
+    for k in (0, 10):
+        assert box.put(NS(k=k, t_s=k * 1e-3, src="controller")) == ""
+    assert box.put(NS(k=30, t_s=0.03, src="controller")).startswith("k=30, clock at step 20")   # a future step
+    held = {"controller/pitch/wt1": None}
+    assert due.read(box, 12, held, "controller/pitch/wt1").k == 10 and held["controller/pitch/wt1"].k == 10
+    assert due.read(box, 14, held, "controller/pitch/wt1") is None and held["controller/pitch/wt1"].k == 10
+
+
+def test_a_lost_node_ends_the_run_as_in_lockstep_unless_keep_going():
+    """Harness.lose: as a node whose process died in a lockstep run over the bus (ClockNode._lost_in_lockstep)."""
+    from hil.runtime.node import NodeError
+
+    h = Harness(config.load(KUNDUR, ["run.duration_s=0.3"]))
+    h.run(100)
+    h.lose("fdne")
+    with pytest.raises(NodeError, match="lockstep: node 'fdne' lost at step 100"):
+        h.step()
+    h = Harness(config.load(KUNDUR, ["run.duration_s=0.3", "run.keep_going=true"]))
+    h.run(100)
+    h.lose("fdne")
+    h.run()
+    assert h.k == 300 and h.rt["emt"].stats.nondeterministic_from_k == 100
+    assert [c for _, _, c, _ in h.events["emt"]] == ["node_lost", "nondeterministic"]
+    assert max(m.k for m in h.messages["fdne/status"]) < 100      # it answered nothing once lost

@@ -3,13 +3,18 @@
 The node objects are the real ones (built from the registry, as `hil node` builds them); only the bus is replaced by
 a router of plain function calls that keeps lockstep's order: the clock steps k, its outputs are encoded and decoded
 as on the wire and handed to every responder that reads them, whose replies go back the same way into the clock's
-mailboxes (the ClockNode's own _Mailbox: newest reply with k <= the due step, at each input's period and declared
-latency). A lockstep run in the harness therefore gives the payloads of a lockstep run over the bus, bit for bit
-(tests/test_harness.py checks it against `hil run`), in a fraction of the time and with no process to start: node
-logic can be tested step by step, while the integration tests keep real processes and real zenoh sessions.
+mailboxes, read on ClockNode's own schedule (_Mailbox and _Due of hil/runtime/node.py: the newest reply with k <= the
+due step, at each input's period and declared latency). A lockstep run in the harness therefore gives the payloads
+of a lockstep run over the bus, bit for bit (tests/test_harness.py checks it against `hil run`), in a fraction of the
+time and with no process to start: node logic can be tested step by step, while the integration tests keep real
+processes and real zenoh sessions.
 
-Not modelled: realtime pacing, lost or late messages, liveliness, the recorder and the viewer (their nodes are
-skipped), nodes of other languages (kind `external`: give the harness a stand-in node of yours instead).
+A node lost (its process gone) is `lose(name)`, and `back(name)` when it returns: the clock is told as by its
+liveliness token, and goes on (run.keep_going) or ends the run as in lockstep over the bus.
+
+Not modelled: realtime pacing, lost or late messages, liveliness tokens themselves, the Responders' stream gates
+(_StreamGate), the recorder and the viewer (their nodes are skipped), nodes of other languages (kind `external`: give
+the harness a stand-in node of yours instead).
 """
 from __future__ import annotations
 
@@ -19,13 +24,21 @@ from dataclasses import replace
 
 from hil.runtime import messages  # noqa: F401  (registers the runtime's message types)
 from hil.runtime import registry, wire
-from hil.runtime.node import ClockNode, Context, NodeError, Responder, Stats, _Mailbox
+from hil.runtime.node import ClockNode, Context, NodeError, Responder, Stats, _Due, _Mailbox
 
 SKIPPED_KINDS = ("recorder", "viewer", "external")
 
 
 class HarnessError(RuntimeError):
     """A node refused a message or a query could not be answered in the harness; the text names the node and why."""
+
+
+class _NoWait:
+    """The clock's reply waiter where nothing blocks: the harness never waits for a reply (ClockNode._on_alive wakes
+    it when a node is lost or back)."""
+
+    def wake(self) -> None:
+        pass
 
 
 class _Rejects:
@@ -131,11 +144,15 @@ class Harness:
             self._pubs[name] = rt.publishers(node.outputs())
             node.setup(rt)
         ins = self.clock.inputs()
-        self._inputs = ins
         self._boxes = {i.key: _Mailbox(None, i.key.split("/")[0], i.period, self.ctx.exchange_period_s) for i in ins}
+        self._due = _Due(ins, self._boxes, self.ctx.delay_steps)   # ClockNode's own schedule of its inputs
         self._held = {i.key: None for i in ins}
-        self._dly = {i.key: (i.delay if i.delay is not None else self.ctx.delay_steps) for i in ins}
         self._started = False
+        self.lost: set[str] = set()        # nodes made lost (lose()): they get nothing and answer nothing
+        # what the clock's process gives it (ClockNode.run): the required nodes it watches, a waiter to wake
+        self.clock._others = {n for n in self.nodes if n != self.clock.name
+                              and cfg["nodes"][n].get("required", True)}
+        self.clock._waiter = _NoWait()
 
     @property
     def events(self) -> dict[str, list]:
@@ -157,6 +174,8 @@ class Harness:
             if why:
                 self.rt[self.clock.name].bus.rejects.reject(wire.WireError("bad_step", why), f"hil/{run}/{rel}")
         for name, pats in self._routes.items():
+            if name in self.lost:
+                continue
             if any(fnmatch.fnmatchcase(rel, p.replace("**", "*")) for p in pats):
                 node, rt = self.responders[name], self.rt[name]
                 got = wire.decode(data, expect_type=mtype, run=run)   # each reader its own copy, as on the bus
@@ -177,23 +196,48 @@ class Harness:
             self.clock.start(self.rt[self.clock.name])
             self._started = True
 
+    def lose(self, name: str) -> None:
+        """Node `name` is gone, as when its process dies: from now on it gets no message and answers nothing, and the
+        clock is told as by its liveliness token (its `node_lost` event). As in a lockstep run over the bus, the next
+        step then ends the run naming it (NodeError), unless run.keep_going: the clock goes on with its inputs held,
+        marked not deterministic from that step, and never waits for that node again."""
+        if name not in self.nodes or name == self.clock.name:
+            raise HarnessError(f"lose({name!r}): not a responder of this harness (nodes: {', '.join(self.nodes)})")
+        self.start()
+        self.lost.add(name)
+        self.clock._on_alive(self.rt[self.clock.name], name, False)
+
+    def back(self, name: str, node=None) -> None:
+        """Node `name` alive again (its `node_back` event): it gets the clock's messages again. node: a new object
+        for it (a restarted process starts afresh), else the same one goes on."""
+        if name not in self.lost:
+            raise HarnessError(f"back({name!r}): not a lost node (lost: {', '.join(sorted(self.lost)) or 'none'})")
+        if node is not None:
+            rt = self.rt[name] = _Runtime(self, name)
+            node.stats = rt.stats
+            rt.stats.state = "run"
+            self.nodes[name] = self.responders[name] = node
+            self._routes[name] = list(node.subscriptions())
+            self._pubs[name] = rt.publishers(node.outputs())
+            node.setup(rt)
+        self.lost.discard(name)
+        self.clock._on_alive(self.rt[self.clock.name], name, True)
+
     def step(self) -> dict:
         """One exchange k of the clock (inputs due at k, its step, its outputs delivered); returns its outputs."""
         self.start()
         k, dt = self.k, self.ctx.exchange_period_s
-        for inp in self._inputs:
-            box = self._boxes[inp.key]
-            box.current_k = k
-            m = k - self._dly[inp.key]
-            if m < 0:
-                continue
-            if m % inp.period == 0 and box.max_k < m:
-                raise HarnessError(f"step {k}: no reply on {inp.key} for step {m} (its node did not answer the "
-                                   f"request; its refusals: {self.rejects.get(inp.key.split('/')[0])})")
-            msg = box.take_upto(m) if box.msgs else None
-            if msg is not None:
-                self._held[inp.key] = msg
         rt = self.rt[self.clock.name]
+        clk = self.clock
+        if len(rt.stats.lost) > len(clk._lost_seen):
+            clk._lost_in_lockstep(rt, k)     # ends the run naming the node, or goes on degraded (run.keep_going)
+        self._due.begin(k)
+        for inp, box, src, m, due in self._due.at(k):
+            if due and box.max_k < m and src not in clk._lost_seen:
+                raise HarnessError(f"step {k}: no reply on {inp.key} for step {m} (its node did not answer the "
+                                   f"request; its refusals: {self.rejects.get(src)})")
+            if self._due.read(box, m, self._held, inp.key) is None and due and inp.required:
+                rt.stats.stale_inputs += 1
         t0 = time.perf_counter_ns()
         out = self.clock.step(k, k * dt, self._held)
         rt.stats.compute_us.add((time.perf_counter_ns() - t0) / 1e3)

@@ -243,6 +243,9 @@ class _Mailbox:
         return ""
 
     def take_upto(self, m: int):
+        """The newest reply with k <= m (None if there is none); it and the older ones are dropped."""
+        if not self.msgs:
+            return None
         ks = [k for k in self.msgs if k <= m]
         if not ks:
             return None
@@ -251,6 +254,37 @@ class _Mailbox:
         for k in ks:
             del self.msgs[k]
         self.taken_k = top
+        return msg
+
+
+class _Due:
+    """Which of the clock's inputs are due at step k, and what the clock reads of them: the one schedule of ClockNode's
+    loop and of the in-process harness (hil/runtime/harness.py), so that both read the same replies at the same steps.
+
+    At step k an input reads the replies to step m = k - delay (delay: the input's, else run.delay_steps; nothing
+    while m < 0); m is `due` when it is on the input's period (a request was sent at m, so its reply must be there in
+    lockstep, or is stale in realtime); the clock takes the newest reply with k <= m (`read`), else holds its last."""
+
+    def __init__(self, ins: list, boxes: dict, delay_steps: int):
+        self.boxes = list(boxes.values())
+        self.rows = [(i, boxes[i.key], i.key.split("/")[0], i.delay if i.delay is not None else delay_steps)
+                     for i in ins]
+
+    def begin(self, k: int) -> None:
+        """The clock is at step k: a reply for a later step is refused from now on (_Mailbox.put)."""
+        for box in self.boxes:
+            box.current_k = k
+
+    def at(self, k: int) -> list:
+        """[(input, its mailbox, its node, m, due)] of the inputs that read at step k (m = k - delay >= 0)."""
+        return [(inp, box, src, k - d, (k - d) % inp.period == 0) for inp, box, src, d in self.rows if k >= d]
+
+    @staticmethod
+    def read(box: "_Mailbox", m: int, held: dict, key: str):
+        """The newest reply with k <= m into held[key] (returned); None and held[key] kept if there is none."""
+        msg = box.take_upto(m)
+        if msg is not None:
+            held[key] = msg
         return msg
 
 
@@ -551,11 +585,10 @@ class ClockNode(NodeBase):
     def _loop(self, rt, ins, boxes, held, pacer, realtime) -> str:
         ctx = self.ctx
         drain, wait_for = self._waiter.drain, self._waiter.wait_for
-        dly = {i.key: (i.delay if i.delay is not None else ctx.delay_steps) for i in ins}
-        src_of = {i.key: i.key.split("/")[0] for i in ins}
+        due_at, read = (sched := _Due(ins, boxes, ctx.delay_steps)).at, sched.read
         dt = ctx.exchange_period_s
         stats = rt.stats
-        blist = list(boxes.values())
+        blist = sched.boxes
         perf_ns, mono_ns = time.perf_counter_ns, time.monotonic_ns
         pacer.start(0.001)
         for k in range(ctx.n_steps):
@@ -565,25 +598,16 @@ class ClockNode(NodeBase):
                 stats.lateness_us.add(pacer.wait(k) / 1e3)
             elif len(stats.lost) > len(self._lost_seen):
                 self._lost_in_lockstep(rt, k)
+            sched.begin(k)
             for box in blist:
-                box.current_k = k
                 drain(box)
-            for inp in ins:
-                m = k - dly[inp.key]
-                if m < 0:
-                    continue
-                due = m % inp.period == 0
-                box = boxes[inp.key]
-                src = src_of[inp.key]
+            for inp, box, src, m, due in due_at(k):
                 if due and not realtime and box.max_k < m and src not in self._lost_seen and not wait_for(
                         box, m, inp.key, src):
                     if rt.stop.is_set():
                         break
                     self._lost_in_lockstep(rt, k)   # lost while waiting: ends the run, or goes on degraded
-                msg = box.take_upto(m) if box.msgs else None
-                if msg is not None:
-                    held[inp.key] = msg
-                elif due and inp.required:
+                if read(box, m, held, inp.key) is None and due and inp.required:
                     stats.stale_inputs += 1
             if rt.stop.is_set():
                 return "interrupted"
