@@ -10,10 +10,10 @@ import json
 import numpy as np
 import pytest
 
-from hil.runtime import mcapio
+from hil.runtime import config
 from hil.runtime import messages  # noqa: F401  registers the runtime types
 from hil.runtime import wire
-from tests.runtime.conftest import hil
+from hil.runtime.harness import Harness
 
 KUNDUR = "configs/kundur_two_area.toml"
 T_X = 1e-3
@@ -106,7 +106,8 @@ def test_the_emt_sends_the_new_admittance_and_corrects_a_reply_made_for_the_old_
     assert abs(swap.i_norton_fallback["B10"] - (ib0 - y1[0, 0] * vb[0])) < 1e-9
 
 
-# --- a whole run: Kundur in lockstep, the study area a fixed P + jQ injection (no turbine, no controller: its steady
+# --- a whole run (in the in-process harness: the node objects of `hil run`, its lockstep payloads bit for bit,
+# tests/test_harness.py): Kundur in lockstep, the study area a fixed P + jQ injection (no turbine, no controller: its steady
 # state is the network's alone), an FDNE update at 1 s to the same network's FDNE scaled by 1.3 (every numerator
 # coefficient: residues and direct term), a different fast model whose 60 Hz part the TSA has to cancel
 FIXED = "configs/validation/kundur_fixed_injection.toml"
@@ -126,13 +127,12 @@ def _scaled_equivalent(path):
     return Equivalent.load(str(path))
 
 
-def _boundary_of(rec):
-    out = {m.k: m.body for _, _, m in mcapio.iter_messages(rec, topics="*/emt/boundary")}
+def _boundary_of(h):
+    out = {m.k: m.body for m in h.messages["emt/boundary"]}
     return [out[k] for k in sorted(out)]
 
 
-@pytest.mark.integration
-def test_after_an_fdne_update_the_boundary_returns_to_the_network_steady_state(tmp_path, run_id):
+def test_after_an_fdne_update_the_boundary_returns_to_the_network_steady_state(tmp_path):
     """Reference: the same lockstep run without the update. After the switch transient (t >= 2 s, 1 s after it)
     |V_b|, P_b and Q_b at the boundary equal the reference's within 2e-4 pu: the TSA network alone defines the
     steady state, and what is left is the decay of the transient the switch starts (the FDNE recursion restarting
@@ -143,14 +143,13 @@ def test_after_an_fdne_update_the_boundary_returns_to_the_network_steady_state(t
     |Y_old / Y_new| = 1/1.3 of the TSA's, a 23 % (0.23 pu) drop, 1000 times the tolerance (an old-code run with a
     turbine measured 0.985 -> 0.75 pu)."""
     eq_new = _scaled_equivalent(tmp_path / "scaled.equivalent.json")
-    recs = {}
-    for name, extra in (("ref", []), ("upd", ["--set", f"nodes.fdne.updates=[{{t_s = {SWITCH_S}, equivalent = "
-                                                      f"'{tmp_path / 'scaled.equivalent.json'}'}}]"])):
-        recs[name] = tmp_path / f"{name}.mcap"
-        r = hil("run", FIXED, "--duration", str(RUN_S), "--record", str(recs[name]), "--run-id", f"{run_id}{name}",
-                "--set", "run.sched_fifo=false", "--set", "nodes.tsa.events=[]", *extra, timeout=600)
-        assert r.returncode == 0, r.stderr[-3000:]
-    ref, upd = _boundary_of(recs["ref"]), _boundary_of(recs["upd"])
+    runs = {}
+    for name, extra in (("ref", []), ("upd", [f"nodes.fdne.updates=[{{t_s = {SWITCH_S}, equivalent = "
+                                              f"'{tmp_path / 'scaled.equivalent.json'}'}}]"])):
+        cfg = config.load(FIXED, [f"run.duration_s={RUN_S}", "nodes.tsa.events=[]", *extra])
+        runs[name] = Harness(cfg).run()
+        assert runs[name].rejects == {n: {} for n in runs[name].rt}, runs[name].rejects
+    ref, upd = _boundary_of(runs["ref"]), _boundary_of(runs["upd"])
     assert len(ref) == len(upd) == int(RUN_S / T_X)
     k_new = next(k for k, b in enumerate(upd) if "y_fdne_pu" in b)
     assert SWITCH_S / T_X <= k_new <= SWITCH_S / T_X + 10      # the status at 1 s, used 5 exchanges later

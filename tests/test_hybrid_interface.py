@@ -1,6 +1,7 @@
 """Hybrid-interface validation (issue 7, item 5): the Kundur co-simulation with the wind farm replaced by a fixed power
-injection (configs/validation/kundur_fixed_injection.toml: 200 MW, 0 Mvar at the PCC, bus 12; all node processes over
-the bus, lockstep, recorded to MCAP) against the full-system TSA run of the same case and event (hil.grid, the farm as
+injection (configs/validation/kundur_fixed_injection.toml: 200 MW, 0 Mvar at the PCC, bus 12; lockstep, the node
+objects of `hil run` in the in-process harness, whose payloads are those of a run over the bus bit for bit:
+tests/test_harness.py) against the full-system TSA run of the same case and event (hil.grid, the farm as
 a constant-power injection of the same value, 1 ms, exciters as in the case, PSS on as configs/reduce/kundur.toml).
 Event: three-phase bolted fault at bus 8 at 1.0 s for 0.1 s, 10 s (docs/reduction.md section 4's event, at 1.0 s).
 
@@ -29,10 +30,11 @@ import numpy as np
 import pytest
 
 from hil.hybrid_validation import (CONFIG, EVENT, FARM, T_CLEAR, T_END, T_FAULT, TOL_REL, TOL_V, TOL_ZETA,  # noqa: F401
-                                   TOL_F, _at, compare, coi_rel, figures, fit_mode, full_reference, read_cosim)
-from tests.runtime.conftest import hil
+                                   TOL_F, _at, compare, coi_rel, figures, fit_mode, full_reference)
+from hil.runtime import config
+from hil.runtime.harness import Harness
 
-pytestmark = [pytest.mark.integration, pytest.mark.reference]
+pytestmark = pytest.mark.reference
 
 DT = 0.001                 # the phasor-domain emulation's exchange (emulate below)
 # The run's exchange period: 1 ms (the default, as in CI). HIL_HYBRID_EXCHANGE_MS=2 (5, 8.35, ...) runs the same
@@ -41,21 +43,33 @@ DT = 0.001                 # the phasor-domain emulation's exchange (emulate bel
 TX = float(os.environ.get("HIL_HYBRID_EXCHANGE_MS", "1")) / 1e3
 
 
-# ------------------------------------------------------------------------------------------------- the real run
+# ----------------------------------------------------------------------------------- the co-simulation run
+def _read_harness(h, exchange_s):
+    """hil.hybrid_validation.read_cosim on the harness's messages instead of a recording's (the same arrays: the TSA
+    node's retained-bus voltages and aggregate speeds, t = t_k + one exchange, nothing after T_END)."""
+    buses, machines = h.messages["tsa/buses"], h.messages["tsa/machines"]
+    t = np.array([m.t_s for m in buses]) + exchange_s
+    names = buses[0].body["names"].split(",")
+    v = {b: np.array([m.body["v_mag_pu"][names.index(str(b))] for m in buses]) for b in (7, 8, 9)}
+    mn = machines[0].body["names"].split(",")
+    sp = np.array([m.body["speed_pu"] for m in machines])
+    rel = sp[:, mn.index("G3+G4")] - sp[:, mn.index("G1+G2")]
+    keep = t <= T_END + 1e-9
+    return t[keep], {b: x[keep] for b, x in v.items()}, rel[keep]
+
+
 @pytest.fixture(scope="module")
-def cosim(tmp_path_factory):
-    rec = tmp_path_factory.mktemp("hybrid") / "kundur_fixed.mcap"
-    run_id = f"hyb{os.getpid()}"
-    extra = ["--set", f"nodes.tsa.interface={os.environ['HIL_HYBRID_INTERFACE']}"] \
+def cosim():
+    extra = [f"nodes.tsa.interface={os.environ['HIL_HYBRID_INTERFACE']}"] \
         if os.environ.get("HIL_HYBRID_INTERFACE") else []
     if os.environ.get("HIL_HYBRID_EXCHANGE_MS"):
         from hil.runtime.period_study import period_settings
 
-        extra += [a for o in period_settings(CONFIG, TX)[0] for a in ("--set", o)]
-    r = hil("run", CONFIG, "--duration", str(T_END), "--record", str(rec), "--run-id", run_id, *extra, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
+        extra += list(period_settings(CONFIG, TX)[0])
+    h = Harness(config.load(CONFIG, [f"run.duration_s={T_END}", *extra])).run()
+    assert h.k == h.ctx.n_steps and h.rejects == {n: {} for n in h.rt}, h.rejects
     # the TSA node's reply to exchange k (stamped t_k) is its state at t_k + 1 exchange (TX)
-    t, v, rel = read_cosim(rec, TX)
+    t, v, rel = _read_harness(h, TX)
     sim, tr = full_reference()
     figs = figures(t, v, rel, (sim, tr), TX)
     print(json.dumps(figs, indent=1))

@@ -1,4 +1,6 @@
-"""The controller node (str | pi | none) and the external-controller template, over the real bus."""
+"""The controller node (str | pi | none) in the in-process harness (the node objects of `hil run`, its lockstep payloads
+bit for bit: tests/test_harness.py), and the external-controller template and a controller lost mid-run over the
+real bus (real processes, real zenoh)."""
 import subprocess
 import sys
 
@@ -6,10 +8,10 @@ import numpy as np
 import pytest
 
 from hil.runtime import bus as busmod
-from hil.runtime import mcapio
-from tests.runtime.conftest import hil, popen_hil
+from hil.runtime import config, mcapio
+from hil.runtime.harness import Harness
+from tests.runtime.conftest import popen_hil
 
-pytestmark = pytest.mark.integration
 TURB = "tests/runtime/turbine_fixture.toml"
 
 
@@ -25,13 +27,21 @@ def _series(path, run_id, wtg="wt1"):
     return meas, cmd, tel
 
 
+def _harness_series(h, wtg):
+    """_series of the harness's messages."""
+    meas = [(m.k, m.body["omega_r_pu"], m.body["pitch_deg"]) for m in h.messages[f"emt/turbine/{wtg}"]]
+    cmd = [(m.k, m.body["pitch_cmd_deg"], m.src) for m in h.messages[f"controller/pitch/{wtg}"]]
+    tel = [m.body for m in h.messages[f"controller/telemetry/{wtg}"]]
+    return meas, cmd, tel
+
+
 @pytest.mark.parametrize("ctrl", ["str", "pi", "none"])
-def test_builtin_controllers_reply_to_every_measurement_within_limits(tmp_path, run_id, ctrl):
-    rec = tmp_path / f"{ctrl}.mcap"
-    r = hil("run", TURB, "--controller", ctrl, "--duration", "2", "--record", str(rec), "--run-id", run_id)
-    assert r.returncode == 0, r.stderr
+def test_builtin_controllers_reply_to_every_measurement_within_limits(ctrl):
+    """As `hil run TURB --controller CTRL --duration 2` (lockstep)."""
+    h = Harness(config.load(TURB, [f'nodes.controller.controller="{ctrl}"', "run.duration_s=2"])).run()
+    assert h.k == 2000
     for wtg in ("wt1", "wt2"):
-        meas, cmd, tel = _series(rec, run_id, wtg)
+        meas, cmd, tel = _harness_series(h, wtg)
         assert [k for k, *_ in meas] == [k for k, *_ in cmd] == list(range(0, 2000, 10))  # one reply per request
         c = np.array([x[1] for x in cmd])
         assert np.all((c >= 0.0) & (c <= 27.0))
@@ -44,6 +54,7 @@ def test_builtin_controllers_reply_to_every_measurement_within_limits(tmp_path, 
         assert {t["mode"] for t in tel} != {"hold"}
 
 
+@pytest.mark.integration
 def test_controller_template_runs_as_the_external_controller(tmp_path, run_id):
     port = busmod.free_tcp_port()
     rec = tmp_path / "ext.mcap"
@@ -62,6 +73,7 @@ def test_controller_template_runs_as_the_external_controller(tmp_path, run_id):
     assert c.max() > 0.5 and np.all((c >= 0) & (c <= 27))
 
 
+@pytest.mark.integration
 def test_the_documented_external_controller_commands_work_as_written(tmp_path):
     """docs/protocol.md section 5, verbatim (plus a short duration and a recording to check): `hil run CONFIG
     --controller external` listens on tcp/127.0.0.1:7447, where `python nodes/controller_template.py --run kundur`
@@ -87,6 +99,7 @@ def test_the_documented_external_controller_commands_work_as_written(tmp_path):
     assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}
 
 
+@pytest.mark.integration
 def test_a_controller_lost_mid_run_is_in_the_summary(tmp_path, run_id):
     """Realtime, the controller killed mid-run: the launcher ends the run naming it (a node died: exit 1), and the
     summary says what the EMT did meanwhile (node lost, safety pitch on: count, first time, text), not only the
