@@ -353,6 +353,14 @@ def _str_params():
                              choices=("eq34", "error")),
         "rls_prefilter_hz": Param(0.0, "low-pass (2nd order, critically damped) applied to both y and u before the "
                                        "RLS, below the drive-train mode (0: off) [Hz]", lo=0.0, hi=20.0),
+        "id_freeze_v_pu": Param(0.0, "no RLS update (and no forgetting) while |V_pcc| is below this, and for "
+                                     "id_freeze_hold_s after: a grid fault moves the speed through P_e, not through "
+                                     "the pitch, so its data say nothing of the plant [pu] (0: off)", lo=0.0, hi=1.0),
+        "id_freeze_hold_s": Param(1.0, "identification paused this long after the voltage is back [s]", lo=0.0,
+                                  hi=60.0),
+        "id_freeze_at_limit": Param(False, "no RLS update (and no forgetting) while the command is held at a pitch "
+                                           "position limit: a constant input carries no information on B, and "
+                                           "forgetting would only inflate the covariance", kind="bool"),
         "k_p_pu": Param(1.0, "MPPT constant k_p: P_m = k_p (w / r_gear)^3 [pu]", lo=0.0, lo_open=True),
         "r_gear": Param(1.2, "gear ratio / rated-speed scaling of the MPPT curve (paper: 1.2)", lo=0.0,
                         lo_open=True),
@@ -452,6 +460,9 @@ class STRController(PitchController):
         self.w_filt = None
         self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
         self._pf_u = None
+        self._freeze_until_s = -math.inf
+        self._frozen = False
+        self._last_pos_limited = False
 
     def _on_invalid(self):
         self.y_hist.clear()
@@ -545,6 +556,9 @@ class STRController(PitchController):
                 phi = phi[:2] + [phi[2] + phi[3]]
             if p["rls_offset"]:
                 phi.append(1.0)
+        if self._frozen:
+            flags.add("id_frozen")
+            return
         eps = self.rls.update(phi, target)
         flags.update(f"rls_{f}" for f in self.rls.flags)
         self.err_var = self.rls.err_var
@@ -604,6 +618,10 @@ class STRController(PitchController):
             self.w_hist.extend([w, w, w])
         self.e_hist.appendleft(e)
         self.w_hist.appendleft(w)
+        v = m.get("v_pcc_mag_pu")
+        if p["id_freeze_v_pu"] > 0.0 and v is not None and v < p["id_freeze_v_pu"]:
+            self._freeze_until_s = m["t_s"] + p["id_freeze_hold_s"]
+        self._frozen = m["t_s"] < self._freeze_until_s or (p["id_freeze_at_limit"] and self._last_pos_limited)
         self._identify(y / p["y_scale_pu"], flags)
 
         n_dec = p["rls_decimation"]
@@ -694,6 +712,7 @@ class STRController(PitchController):
 
     def _applied(self, cmd, m, flags):
         self._last_clamped = "clamped" in flags
+        self._last_pos_limited = "pos_limited" in flags
         d = self.dither if "clamped" not in flags else 0.0
         self.uc_hist.appendleft(cmd - d)
         u_id = cmd

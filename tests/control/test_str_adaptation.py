@@ -127,3 +127,66 @@ def test_decimated_identification_recovers_the_model(n, tol_a, tol_b):
     assert o["mode"] == "adaptive"
     assert abs(o["a1"] / a1 - 1) < tol_a and abs(o["a2"] / a2 - 1) < tol_a
     assert abs((o["b1"] + o["b2"]) / (b1 + b2) - 1) < tol_b
+
+
+def _dip_run(freeze_v_pu):
+    """10 s on the linearised plant at 16 m/s (the STR adaptive), then a 0.1 s voltage dip to 0.2 pu at the PCC
+    with the speed pushed by a wind step (the disturbance a fault brings: not made by the pitch), then 2 s more.
+    Returns the controller, the RLS estimate and covariance just before the dip, and every sample's (t, flags,
+    theta, P) after it."""
+    lin = LinearPlant(16.0)
+    c = build_controller("str", {"id_freeze_v_pu": freeze_v_pu, "id_freeze_hold_s": 0.5})
+    run_linear(c, lin, lambda t: 0.0, 10.0)
+    theta0, P0 = c.rls.theta.copy(), c.rls.P.copy()
+    after = []
+    meas = lin.measurements()
+    for k in range(200):
+        t = lin.t_s
+        if t < 10.1:
+            meas = dict(meas, v_pcc_mag_pu=0.2)
+        out = c.step(meas)
+        after.append((t, set(out["flags"]), c.rls.theta.copy(), c.rls.P.copy()))
+        meas = lin.step(out["pitch_cmd_deg"], 2.0 if t < 10.3 else 0.0)
+    return c, theta0, P0, after
+
+
+def test_identification_pauses_through_a_voltage_dip_and_its_hold():
+    # id_freeze_v_pu: while |V_pcc| < 0.9 pu and for id_freeze_hold_s (0.5 s) after it is back, no RLS update and
+    # no forgetting: the estimate and its covariance are exactly those before the dip (a fault's speed excursion
+    # comes from P_e, not from the pitch). From 0.5 s after the dip the RLS updates again. Without the option the
+    # same dip moves the estimate within the first samples.
+    c, theta0, P0, after = _dip_run(0.9)
+    frozen = [a for a in after if a[0] < 10.1 + 0.5 - 1e-9]
+    assert len(frozen) == 60 and all("id_frozen" in f for _, f, _, _ in frozen)
+    assert all(np.array_equal(th, theta0) and np.array_equal(P, P0) for _, _, th, P in frozen)
+    later = [a for a in after if a[0] > 10.6 + 0.02]
+    assert later and all("id_frozen" not in f for _, f, _, _ in later)
+    assert not np.array_equal(later[-1][2], theta0)
+    assert c.adaptive
+    _, theta0, _, free = _dip_run(0.0)
+    assert not any("id_frozen" in f for _, f, _, _ in free)
+    assert not np.array_equal(free[5][2], theta0)
+
+
+def test_identification_pauses_while_the_command_is_at_a_position_limit():
+    # id_freeze_at_limit: a command held at a pitch position limit (here the upper one, set 1 deg above the trim
+    # pitch, with a +2 m/s wind step pushing the command there) carries no information on B; the RLS neither
+    # updates nor forgets (covariance unchanged) while it stays there.
+    lin = LinearPlant(16.0)
+    c = build_controller("str", {"id_freeze_at_limit": True, "pitch_max_deg": lin.pitch0_deg + 1.0})
+    run_linear(c, lin, lambda t: 0.0, 5.0)
+    n0 = c.rls.n_updates
+    meas = lin.measurements()
+    P_seen = []
+    for k in range(300):
+        out = c.step(meas)
+        P_seen.append((("pos_limited" in out["flags"]), c.rls.P.copy(), c.rls.n_updates))
+        meas = lin.step(out["pitch_cmd_deg"], 2.0)
+    at_limit = [i for i, (lim, _, _) in enumerate(P_seen) if lim]
+    assert len(at_limit) > 20
+    i0 = at_limit[0]
+    # the samples after one at the limit: no update, P exactly unchanged
+    frozen = [i for i in at_limit[:-1] if i + 1 in at_limit]
+    assert frozen and all(P_seen[i + 1][2] == P_seen[i][2] and np.array_equal(P_seen[i + 1][1], P_seen[i][1])
+                          for i in frozen)
+    assert P_seen[i0][2] > n0
