@@ -43,28 +43,49 @@ def cache_path(params: dict) -> Path:
     return Path(params["cache_dir"]) / f"{Path(params['reduce_config']).stem}-{h}.equivalent.json"
 
 
+def _no_file(path: str) -> str | None:
+    return None if not path or Path(path).is_file() else "names no file"
+
+
+# The file keys as check() checks them (PARAMS: their types): the one in use names a file; '' is "not given".
+FILES = {
+    "equivalent": Spec(str, "", PARAMS["equivalent"].doc, test=_no_file,
+                       allowed_text="'' or an equivalent file written by `hil reduce`"),
+    "reduce_config": Spec(str, "", PARAMS["reduce_config"].doc, test=_no_file, eg="reduce/kundur.toml",
+                          allowed_text="a reduction config (TOML, docs/reduction.md)"),
+}
+
+
 def check(params: dict, source: str, section: str) -> dict:
     """The file checks of a TSA/FDNE node; returns what its equivalent has at the boundary (hil.reduce.equivalent.declared:
-    the reduction config and the case's topology, nothing built)."""
+    the reduction config and the case's topology, nothing built). Errors in the common shape in [section]; one in
+    the reduction config's keys is placed in that file, its fix naming the config and node that read it."""
     from hil.reduce.equivalent import declared
+    from hil.validate import check_table
 
-    if params["equivalent"]:
-        if not Path(params["equivalent"]).exists():
-            raise ConfigError(f"{source}: [{section}] equivalent = {params['equivalent']!r}: no such file; fix: run "
-                              f"`hil reduce CONFIG --out {params['equivalent']}` or set equivalent = '' to build it")
-    elif not params["reduce_config"]:
-        raise ConfigError(f"{source}: [{section}] needs reduce_config (the reduction config its external equivalent "
-                          "is built from) or equivalent (a file from `hil reduce`); fix: e.g. reduce_config = "
-                          "'reduce/kundur.toml' in a config beside the shipped ones (`hil configs DIR` copies them)")
-    elif not Path(params["reduce_config"]).exists():
-        raise ConfigError(f"{source}: [{section}] reduce_config = {params['reduce_config']!r}: no such file; fix: "
-                          "give a reduction config, relative to the config file, e.g. 'reduce/kundur.toml' beside "
-                          "configs/kundur_two_area.toml")
+    key = "equivalent" if params["equivalent"] else "reduce_config"
+    hint = {"equivalent": f"`hil reduce CONFIG --out {params['equivalent']}` writes it, or set equivalent = '' to "
+                          "build it from reduce_config",
+            "reduce_config": "or set equivalent to a file from `hil reduce`; `hil configs DIR` copies the shipped "
+                             "configs with their reduce/ folder"}
+    try:
+        if not params[key]:     # neither file given
+            f = FILES[key]
+            raise ConfigError(key=key, value=params[key], problem="is empty and so is equivalent: the node has no "
+                              "external equivalent", allowed=f.allowed(), doc=f.doc, fix=f.fix(hint[key]))
+        check_table({key: params[key]}, {key: FILES[key]}, fill=False, hints=hint)
+    except ConfigError as e:
+        raise e.within(source, section) from None
     try:
         return declared(params["reduce_config"], params["equivalent"])
     except (OSError, ValueError) as e:    # ReductionError, EquivalentError, CaseError
-        key = "equivalent" if params["equivalent"] else "reduce_config"
-        raise ConfigError(f"{source}: [{section}] {key} = {params[key]!r}: {e}") from None
+        if isinstance(e, ConfigError) and e.structured:     # a key of the reduction config (check_raw): in that file
+            e.fix = f"{e.fix} (the {key} of [{section}] in {source})"
+            raise e.within(cls=ConfigError) from None
+        what = "equivalent file" if key == "equivalent" else "reduction config"
+        raise ConfigError(key=key, value=params[key], problem=f"is not a usable {what} ({e})",
+                          allowed=FILES[key].allowed(), doc=FILES[key].doc,
+                          fix="correct that file, or set {key} to another one").within(source, section) from None
 
 
 def load(params: dict, log=print):

@@ -427,3 +427,47 @@ def test_the_node_kinds_cross_checks_refuse_in_the_common_shape(override, path, 
     with pytest.raises(ConfigError) as ei:
         config.load(k, [override])
     assert_shape(ei.value, k, path, problem)
+
+
+# --- issue 18, the leftovers: the equivalent's files, the replay's recording, plurals, a list item's fix
+KUNDUR = CONFIGS / "kundur_two_area.toml"
+
+
+def _refused(path: Path, overrides: list[str]) -> ValidationError:
+    with pytest.raises(ConfigError) as ei:
+        config.load(path, overrides)
+    return ei.value
+
+
+def test_the_equivalents_file_errors_have_the_common_shape(tmp_path):
+    """nodes/equivalent_cache.check (the TSA and FDNE nodes): no file given, a file that is not there, a reduction
+    config that cannot be used: each in [nodes.<name>] at its key, in the common shape."""
+    k = str(KUNDUR)
+    e = _refused(KUNDUR, ['nodes.tsa.reduce_config=""'])
+    m = assert_shape(e, k, "nodes.tsa.reduce_config", "is empty and so is equivalent: the node has no external "
+                                                      "equivalent")
+    assert e.value == "" and "reduce/kundur.toml" in m["fix"] and "equivalent" in m["fix"], str(e)
+    e = _refused(KUNDUR, [f'nodes.fdne.reduce_config="{tmp_path / "none.toml"}"'])
+    assert_shape(e, k, "nodes.fdne.reduce_config", "names no file")
+    e = _refused(KUNDUR, [f'nodes.tsa.equivalent="{tmp_path / "none.json"}"'])
+    m = assert_shape(e, k, "nodes.tsa.equivalent", "names no file")
+    assert f"hil reduce CONFIG --out {tmp_path / 'none.json'}" in m["fix"], str(e)
+    (tmp_path / "case.toml").write_text('case = "nope"\n[study_area]\nbuses = [12]\n')
+    e = _refused(KUNDUR, [f'nodes.tsa.reduce_config="{tmp_path / "case.toml"}"'])
+    assert_shape(e, k, "nodes.tsa.reduce_config")
+    assert e.problem.startswith("is not a usable reduction config (") and "nope" in e.problem, str(e)
+    (tmp_path / "eq.json").write_text('{"x": 1}')
+    e = _refused(KUNDUR, [f'nodes.fdne.equivalent="{tmp_path / "eq.json"}"'])
+    assert_shape(e, k, "nodes.fdne.equivalent")
+    assert e.problem.startswith("is not a usable equivalent file ("), str(e)
+
+
+def test_a_reduction_configs_mistake_is_refused_in_that_file(tmp_path):
+    """A reduce_config's own key is refused in that file (it has no sections), its fix naming the config and node that
+    read it (as a study_area_file's)."""
+    rc = tmp_path / "r.toml"
+    rc.write_text('case = "kundur"\n[study_area]\nbuses = [12]\n[fdne]\norder = 0\n')
+    e = _refused(KUNDUR, [f'nodes.tsa.reduce_config="{rc}"'])
+    m = assert_shape(e, str(rc), "fdne.order", "is not allowed")
+    assert m["section"] is None and f"the reduce_config of [nodes.tsa] in {KUNDUR}" in m["fix"], str(e)
+
