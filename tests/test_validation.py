@@ -471,3 +471,20 @@ def test_a_reduction_configs_mistake_is_refused_in_that_file(tmp_path):
     m = assert_shape(e, str(rc), "fdne.order", "is not allowed")
     assert m["section"] is None and f"the reduce_config of [nodes.tsa] in {KUNDUR}" in m["fix"], str(e)
 
+
+def test_the_replays_recording_errors_have_the_common_shape(tmp_path):
+    """hil/runtime/replay.py check_params: a recording that is not there, not an MCAP file or cut short is refused at
+    [nodes.<name>] path, in the common shape (a file that is no MCAP at all included: no reader exception escapes)."""
+    ex = CONFIGS / "examples" / "replay.toml"
+    rec = ROOT / "tests" / "runtime" / "data" / "turbine_str.mcap"
+    assert config.load(ex, [f'nodes.emt.path="{rec}"'])["nodes"]["emt"]["path"] == str(rec)
+    e = _refused(ex, [f'nodes.emt.path="{tmp_path / "none.mcap"}"'])
+    m = assert_shape(e, str(ex), "nodes.emt.path", "names no file")
+    assert "hil recover FILE" in m["fix"], str(e)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    (tmp_path / "cut.mcap").write_bytes(rec.read_bytes()[: rec.stat().st_size // 2])
+    for name in ("junk.mcap", "cut.mcap"):
+        e = _refused(ex, [f'nodes.emt.path="{tmp_path / name}"'])
+        assert_shape(e, str(ex), "nodes.emt.path")
+        assert e.problem.startswith("is not a readable recording ("), str(e)
+

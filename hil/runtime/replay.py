@@ -106,10 +106,28 @@ class ReplayClockNode(ClockNode):
 
     @classmethod
     def check_params(cls, params, source, section):
+        """`path` names a recording whose summary can be read; errors in the common shape in [section]."""
+        import os
+
+        from hil.validate import check_value
+
+        def unreadable(path) -> str | None:
+            if not os.path.isfile(path):
+                return "names no file"
+            try:
+                mcapio.channel_counts(path)
+            except mcapio.RecordingError as e:
+                return f"is not a readable recording ({str(e).removeprefix(f'{path}: ')})"
+            except Exception as e:      # a corrupt file can fail inside the MCAP reader (e.g. struct.error)
+                return f"is not a readable recording ({type(e).__name__}: {e})"
+            return None
+
+        recording = Spec(str, None, cls.PARAMS["path"].doc, test=unreadable,
+                         allowed_text="a finished MCAP recording (`hil run --record`)")
         try:
-            mcapio.channel_counts(params["path"])
-        except mcapio.RecordingError as e:
-            raise ConfigError(f"{source}: [{section}] path: {e}") from None
+            check_value(recording, params["path"], "path", "`hil recover FILE` finishes one the recorder did not")
+        except ConfigError as e:
+            raise e.within(source, section) from None
 
     def __init__(self, name, params, ctx):
         super().__init__(name, params, ctx)
