@@ -488,3 +488,14 @@ def test_the_replays_recording_errors_have_the_common_shape(tmp_path):
         assert_shape(e, str(ex), "nodes.emt.path")
         assert e.problem.startswith("is not a readable recording ("), str(e)
 
+
+def test_an_unknown_section_is_placed_with_within():
+    """hil.runtime.config: an unknown top-level section, the same message as before, the error placed with
+    ValidationError.within (no fields copied by hand)."""
+    e = _refused(KUNDUR, ["runn.id=1"])
+    assert str(e) == (f"{KUNDUR}: runn = {{'id': 1}} is an unknown section (allowed: sections bus, meta, nodes, run); "
+                      "fix: remove runn or correct its spelling. Did you mean [run]?")
+    assert_shape(e, str(KUNDUR), "runn", "is an unknown section")
+    text = (ROOT / "hil" / "runtime" / "config.py").read_text()
+    assert "problem=e.problem" not in text and "allowed=e.allowed" not in text
+

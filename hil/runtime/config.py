@@ -332,8 +332,8 @@ def validate(raw: dict, source: str = "<config>") -> dict:
     for top in raw:
         if top not in TOP:
             e = unknown_key(top, raw[top], TOP, what="section")
-            raise ValidationError(source=source, key=top, value=raw[top], problem=e.problem, allowed=e.allowed,
-                                  fix=e.fix.replace("Did you mean '", "Did you mean [").replace("'?", "]?"))
+            e.fix = e.fix.replace("Did you mean '", "Did you mean [").replace("'?", "]?")    # a section: [name]
+            raise e.within(source, cls=ConfigError)
     for top in ("run", "bus", "nodes"):
         if top in raw and not isinstance(raw[top], dict):
             raise not_a_table(top, raw[top], RUN_SPEC if top == "run" else BUS_SPEC if top == "bus" else None,
