@@ -499,3 +499,11 @@ def test_an_unknown_section_is_placed_with_within():
     text = (ROOT / "hil" / "runtime" / "config.py").read_text()
     assert "problem=e.problem" not in text and "allowed=e.allowed" not in text
 
+
+def test_the_governors_dead_key_set_is_gone():
+    """hil.grid.governors.KEYS was used nowhere: a case's governor keys are each model's (Device.keys)."""
+    from hil.grid import governors
+
+    assert not hasattr(governors, "KEYS")
+    assert all(cls.keys() for cls in governors.MODELS.values())
+

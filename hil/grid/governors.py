@@ -140,7 +140,6 @@ class Ieeeg1(Governor):
 
 MODELS = registry_of(Tgov1, Ieeeg1)
 DEFAULT = "tgov1"
-KEYS = set().union(*(c.keys() for c in MODELS.values()))
 
 
 def governor_class(gv: dict, where: str):
