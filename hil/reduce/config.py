@@ -104,7 +104,11 @@ SECTION_FIELDS = {
             ("weight_hz", "sections only: weighting corner [Hz]"))},
     },
     "tsa": {
-        "dt_s": Field(object, 0.001, "TSA integration step [s]"),
+        # the default step of the equivalent's TsaEquivalent (the TSA node passes its own dt_s, nodes/tsa.py, capped
+        # at the exchange period): the same upper bound as the node's
+        "dt_s": Field(float, 0.001, "TSA integration step [s]; at most 0.02 s, as the TSA node's dt_s: a longer "
+                      "phasor step does not resolve the 0.1-2 Hz electromechanical swings", lo=0.0, lo_open=True,
+                      hi=0.02),
         "excitation": Field(str, "case", "exciters as the case gives them, or manual (constant field voltage)",
                             choices=("case", "manual")),
         "pss": Field(str, "case", "power-system stabilisers: as the case gives them, on or off",

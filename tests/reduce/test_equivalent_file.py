@@ -147,3 +147,28 @@ def test_emt_port_layout_reproduces_the_recursion(kundur_built):
         y = fdne_admittance(c["a"], c["b"], c["b0"], 2 * np.pi * f, fd.dt_s)
         # rel 1e-8: the two evaluations differ in rounding order only (direct form is sensitive near z = 1)
         assert y == pytest.approx(complex(fd.response([f])[0, 0, 0]), rel=1e-8)
+
+
+@pytest.mark.parametrize("dt_s, problem", [(-0.001, "is out of range"), (0, "is out of range"),
+                                           (0.05, "is out of range"), ("0.001", "has type str, expected float"),
+                                           (True, "has type bool, expected float")])
+def test_tsa_dt_s_is_a_positive_step_of_at_most_20_ms(dt_s, problem):
+    """[tsa] dt_s, the TSA step [s]: a float in (0, 0.02] (the TSA node's own bound), refused in the common shape."""
+    from hil.validate import ValidationError
+
+    with pytest.raises(ReductionError) as ei:
+        ReduceConfig({"case": "kundur", "study_area": {"buses": [12]}, "tsa": {"dt_s": dt_s}}, "cfg.toml")
+    e = ei.value
+    assert isinstance(e, ValidationError) and e.key == "tsa.dt_s" and e.problem == problem, str(e)
+    assert str(e).startswith("cfg.toml: tsa.dt_s = ") and "(allowed: float in (0.0, 0.02]" in str(e), str(e)
+
+
+def test_tsa_dt_s_takes_the_shipped_values_and_its_range_ends_only():
+    """The shipped reduction configs' [tsa] dt_s and the range up to 0.02 s are taken, as float; beyond, refused."""
+    for name in ("kundur.toml", "ieee39.toml"):
+        assert 0 < ReduceConfig.load(os.path.join(CONFIGS, name)).tsa_options["dt_s"] <= 0.02
+    for dt_s in (1e-5, 1e-4, 0.001, 0.005, 0.02):
+        cfg = ReduceConfig({"case": "kundur", "study_area": {"buses": [12]}, "tsa": {"dt_s": dt_s}}, "cfg.toml")
+        assert cfg.tsa_options["dt_s"] == dt_s
+    with pytest.raises(ReductionError, match=r"tsa\.dt_s = 0\.020001 is out of range"):
+        ReduceConfig({"case": "kundur", "study_area": {"buses": [12]}, "tsa": {"dt_s": 0.020001}}, "cfg.toml")
