@@ -119,6 +119,8 @@ def error_class(base: type | None) -> type:
 
 _NAMES = {bool: "true or false", str: "a string", dict: "a table", list: "a list", object: "any value"}
 _TYPES = {bool: "bool", str: "str", dict: "table", list: "list", int: "int", float: "float"}
+_WHAT = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
+         dict: "a table"}     # what a fix sets a value of that type to
 
 
 @dataclass(frozen=True)
@@ -165,8 +167,7 @@ class Field:
     def fix(self, hint: str = "") -> str:
         """The default fix of a bad value ('{key}' is the full dotted key), e.g. 'set run.duration_s to a number in
         [0.0, 1000000.0], e.g. run.duration_s = 10.0'."""
-        what = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
-                dict: "a table"}.get(self.type, "an allowed value")
+        what = _WHAT.get(self.type, "an allowed value")
         if self.allowed_text or self.test is not None:
             what = self.allowed()
         elif self.choices and self.type in (int, float):
@@ -204,9 +205,9 @@ def _type_name(v: Any) -> str:
 def check_value(f: Field, value: Any, key: str, hint: str = "") -> Any:
     """Check one value against its Field; return it (an int given for a float as float, an integral float for a
     `whole` int as int). ValidationError with `key` (relative: the caller places it)."""
-    def bad(problem: str, k: str = "", v: Any = MISSING):       # value: as read so far (an int as float)
+    def bad(problem: str, k: str = "", v: Any = MISSING, fix: str = ""):     # value: as read so far (an int as float)
         return ValidationError(key=k or key, value=value if v is MISSING else v, problem=problem,
-                               allowed=f.allowed(), doc=f.doc, fix=f.fix(hint))
+                               allowed=f.allowed(), doc=f.doc, fix=fix or f.fix(hint))
 
     if value is None and f.nullable:
         return value
@@ -253,9 +254,19 @@ def check_value(f: Field, value: Any, key: str, hint: str = "") -> Any:
     if t is list and f.item is not None:
         for i, v in enumerate(value):
             if not isinstance(v, f.item) or (f.item in (int, float) and isinstance(v, bool)):
+                what = _WHAT.get(f.item, f"a {_TYPES.get(f.item, f.item.__name__)}")    # the item's, not the list's
                 raise bad(f"has type {_type_name(v)}, expected {_TYPES.get(f.item, f.item.__name__)}",
-                          k=f"{key}[{i}]", v=v)
+                          k=f"{key}[{i}]", v=v, fix=f"set {{key}} to {what}" + (f"; {hint}" if hint else ""))
     return value
+
+
+def plural(word: str) -> str:
+    """The plural of an English noun as the messages use them: boundary -> boundaries, bus -> buses, key -> keys."""
+    if len(word) > 1 and word[-1] == "y" and word[-2] not in "aeiou":
+        return word[:-1] + "ies"
+    if word.endswith(("s", "x", "z", "ch", "sh")):
+        return word + "es"
+    return word + "s"
 
 
 def unknown_key(key: str, value: Any, allowed: Any, prefix: str = "", what: str = "key") -> ValidationError:
@@ -264,7 +275,7 @@ def unknown_key(key: str, value: Any, allowed: Any, prefix: str = "", what: str 
     close = difflib.get_close_matches(key, allowed, n=1)
     did = f". Did you mean {close[0]!r}?" if close else ""
     return ValidationError(key=prefix + key, value=value, problem=f"is an unknown {what}",
-                           allowed=f"{what}s " + ", ".join(allowed) if allowed else f"no {what}s",
+                           allowed=f"{plural(what)} " + ", ".join(allowed) if allowed else f"no {plural(what)}",
                            fix=f"remove {{key}} or correct its spelling{did}")
 
 

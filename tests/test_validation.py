@@ -507,3 +507,45 @@ def test_the_governors_dead_key_set_is_gone():
     assert not hasattr(governors, "KEYS")
     assert all(cls.keys() for cls in governors.MODELS.values())
 
+
+def test_the_plural_of_an_unknown_names_kind():
+    """unknown_key's allowed text: 'boundaries', not 'boundarys'; the other words as before."""
+    from hil.validate import unknown_key
+
+    assert unknown_key("B1", 1, ["B10"], what="boundary").allowed == "boundaries B10"
+    assert unknown_key("B1", 1, [], what="boundary").allowed == "no boundaries"
+    assert unknown_key("kk", 1, ["k"]).allowed == "keys k"
+    assert unknown_key("x", 1, ["bus"], what="bus").allowed == "buses bus"
+    from hil.validate import plural
+
+    assert [plural(w) for w in ("key", "section", "controller", "boundary", "day", "bus", "switch")] == \
+        ["keys", "sections", "controllers", "boundaries", "days", "buses", "switches"]
+
+
+@pytest.mark.parametrize("override, path, fix", [
+    ("nodes.emt.study_area.boundaries=[3]", "nodes.emt.study_area.boundaries[0]",
+     "set nodes.emt.study_area.boundaries[0] to a table"),
+    ("nodes.emt.study_area.meters=[3]", "nodes.emt.study_area.meters[0]",
+     "set nodes.emt.study_area.meters[0] to a string"),
+    ("bus.connect=[3]", "bus.connect[0]", "set bus.connect[0] to a string"),
+    ("nodes.controller.turbines=[1]", "nodes.controller.turbines[0]", "set nodes.controller.turbines[0] to a string"),
+])
+def test_a_list_items_wrong_type_is_fixed_by_the_items_type(override, path, fix):
+    """A list item of the wrong type: the fix says what the item should be (the list's own text was 'to a list')."""
+    e = _refused(KUNDUR, [override])
+    m = assert_shape(e, str(KUNDUR), path)
+    assert m["fix"] == fix and e.problem.startswith("has type int, expected "), str(e)
+
+
+def test_a_list_items_fix_with_a_described_list():
+    """The item's type, not the list's allowed text, in the fix of a bad item; the allowed text stays the list's."""
+    from hil.validate import Field, check_value
+
+    f = Field(list, [], "bus ids", item=int, allowed_text="a list of integer bus ids")
+    with pytest.raises(ValidationError) as ei:
+        check_value(f, [1, "x"], "buses")
+    assert str(ei.value) == ("buses[1] = 'x' has type str, expected int (allowed: a list of integer bus ids; bus ids); "
+                             "fix: set buses[1] to an integer")
+    with pytest.raises(ValidationError) as ei:
+        check_value(Field(list, [], item=float), [1.0, True], "x", hint="see docs")
+    assert ei.value.fix == "set {key} to a number; see docs"
