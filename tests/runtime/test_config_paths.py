@@ -66,7 +66,8 @@ def test_shipped_configs_by_short_name_and_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_tsa_without_reduce_config_is_an_error_not_kundur():
-    with pytest.raises(ConfigError, match=r"\[nodes.tsa\] needs reduce_config .* fix: e.g. reduce_config = "):
+    with pytest.raises(ConfigError, match=r"\[nodes.tsa\] reduce_config = '' is empty and so is equivalent.*"
+                                          r"fix: set nodes.tsa.reduce_config to .*reduce/kundur\.toml"):
         config.load(KUNDUR, ['nodes.tsa.reduce_config=""'])
 
 
