@@ -102,8 +102,13 @@ def read_cosim(rec, exchange_s: float):
     T_END at 8.35 ms has 1198 exchanges, up to 10.003 s."""
     from hil.runtime import mcapio
 
-    buses = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")]
-    machines = [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/machines")]
+    return cosim_arrays([m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/buses")],
+                        [m for _, _, m in mcapio.iter_messages(rec, topics="*/tsa/machines")], exchange_s)
+
+
+def cosim_arrays(buses, machines, exchange_s: float):
+    """read_cosim's arrays from the TSA node's `buses` and `machines` messages (decoded, in order): from a recording,
+    or from the in-process harness (`Harness.messages["tsa/buses"]`, tests/test_hybrid_interface.py)."""
     t = np.array([m.t_s for m in buses]) + exchange_s
     names = buses[0].body["names"].split(",")
     v = {b: np.array([m.body["v_mag_pu"][names.index(str(b))] for m in buses]) for b in (7, 8, 9)}

@@ -30,7 +30,8 @@ import numpy as np
 import pytest
 
 from hil.hybrid_validation import (CONFIG, EVENT, FARM, T_CLEAR, T_END, T_FAULT, TOL_REL, TOL_V, TOL_ZETA,  # noqa: F401
-                                   TOL_F, _at, compare, coi_rel, figures, fit_mode, full_reference)
+                                   TOL_F, _at, compare, coi_rel, cosim_arrays, figures, fit_mode,
+                                   full_reference)
 from hil.runtime import config
 from hil.runtime.harness import Harness
 
@@ -45,17 +46,8 @@ TX = float(os.environ.get("HIL_HYBRID_EXCHANGE_MS", "1")) / 1e3
 
 # ----------------------------------------------------------------------------------- the co-simulation run
 def _read_harness(h, exchange_s):
-    """hil.hybrid_validation.read_cosim on the harness's messages instead of a recording's (the same arrays: the TSA
-    node's retained-bus voltages and aggregate speeds, t = t_k + one exchange, nothing after T_END)."""
-    buses, machines = h.messages["tsa/buses"], h.messages["tsa/machines"]
-    t = np.array([m.t_s for m in buses]) + exchange_s
-    names = buses[0].body["names"].split(",")
-    v = {b: np.array([m.body["v_mag_pu"][names.index(str(b))] for m in buses]) for b in (7, 8, 9)}
-    mn = machines[0].body["names"].split(",")
-    sp = np.array([m.body["speed_pu"] for m in machines])
-    rel = sp[:, mn.index("G3+G4")] - sp[:, mn.index("G1+G2")]
-    keep = t <= T_END + 1e-9
-    return t[keep], {b: x[keep] for b, x in v.items()}, rel[keep]
+    """hil.hybrid_validation.read_cosim on the harness's messages instead of a recording's."""
+    return cosim_arrays(h.messages["tsa/buses"], h.messages["tsa/machines"], exchange_s)
 
 
 @pytest.fixture(scope="module")
