@@ -176,7 +176,8 @@ class TsaNode(Responder):
             names = list(res.speed_pu)
             out["machines"] = {"names": ",".join(names), "speed_pu": np.array([res.speed_pu[n] for n in names]),
                                "delta_rad": np.array([res.delta_rad[n] for n in names]),
-                               "p_e_pu": np.zeros(len(names))}
+                               "p_e_pu": np.array([res.p_e_pu[n] for n in names]),
+                               "efd_pu": np.array([res.efd_pu[n] for n in names])}
             buses = list(res.v_retained_pu)
             v = np.array([res.v_retained_pu[b] for b in buses])
             out["buses"] = {"names": ",".join(map(str, buses)), "v_mag_pu": np.abs(v), "v_ang_rad": np.angle(v)}

@@ -18,7 +18,7 @@ the full case in the same engine).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +49,8 @@ class ExchangeResult:
     v_retained_pu: dict
     speed_pu: dict
     delta_rad: dict
+    p_e_pu: dict = field(default_factory=dict)       # electrical power of each machine (system base)
+    efd_pu: dict = field(default_factory=dict)       # field voltage of each machine (0 for a classical model)
 
 
 class TsaEquivalent:
@@ -151,11 +153,13 @@ class TsaEquivalent:
         V = self._inner_voltages()
         ms = self.sim.x.reshape(-1, K.NS)
         names = self.sim.names
+        st = self.sim.machine_states()
         return ExchangeResult(self.sim.t_s, dict(zip(self.boundary, map(complex, iN))),
                               dict(zip(self.boundary, map(complex, ib))),
                               {b: complex(v) for b, v in zip(self.inner, V)},
                               {n: float(ms[k, 1]) for k, n in enumerate(names)},
-                              {n: float(ms[k, 0]) for k, n in enumerate(names)})
+                              {n: float(ms[k, 0]) for k, n in enumerate(names)},
+                              {n: st[n]["pe_pu"] for n in names}, {n: st[n]["efd_pu"] for n in names})
 
     # events on retained buses
     def apply_event(self, ev: dict):

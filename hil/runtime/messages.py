@@ -156,6 +156,8 @@ TSA_MACHINES = register(MessageType("tsa_machines", {
     "speed_pu": Field("f64[]", "pu", "rotor speeds", shape=(None,)),
     "delta_rad": Field("f64[]", "rad", "rotor angles", shape=(None,)),
     "p_e_pu": Field("f64[]", "pu", "electrical power on the system base", shape=(None,)),
+    "efd_pu": Field("f64[]", "pu", "field voltage (exciter output; 0 for a classical machine)", shape=(None,),
+                    optional=True),
 }, "TSA machine states at the controller rate, on hil/<run>/tsa/machines"))
 
 TSA_BUSES = register(MessageType("tsa_buses", {

@@ -101,6 +101,9 @@ class Converter:
         elif msg.type == "tsa_machines":
             for n, w in zip(b["names"].split(","), b["speed_pu"]):
                 self._put(f"/tsa_speed/{n.replace('+', '_')}", t, w)
+            for n, pe, efd in zip(b["names"].split(","), b["p_e_pu"], b.get("efd_pu", ())):
+                self._put(f"/tsa_pe/{n.replace('+', '_')}", t, pe)
+                self._put(f"/tsa_efd/{n.replace('+', '_')}", t, efd)
         elif msg.type == "tsa_buses":
             for n, v in zip(b["names"].split(","), b["v_mag_pu"]):
                 self._put(f"/tsa_voltage/bus{n}", t, v)
