@@ -353,6 +353,10 @@ def _str_params():
                              choices=("eq34", "error")),
         "rls_prefilter_hz": Param(0.0, "low-pass (2nd order, critically damped) applied to both y and u before the "
                                        "RLS, below the drive-train mode (0: off) [Hz]", lo=0.0, hi=20.0),
+        "law_speed_filter_s": Param(0.0, "first-order low-pass on the speed of eq. 34's S path only (the proportional "
+                                         "and derivative action on the measured speed; the identification and the "
+                                         "integral on the error see the speed unfiltered): keeps the derivative off "
+                                         "the drive-train ripple [s] (0: off)", lo=0.0, hi=1.0),
         "id_freeze_v_pu": Param(0.0, "no RLS update (and no forgetting) while |V_pcc| is below this, and for "
                                      "id_freeze_hold_s after: a grid fault moves the speed through P_e, not through "
                                      "the pitch, so its data say nothing of the plant [pu] (0: off)", lo=0.0, hi=1.0),
@@ -458,6 +462,7 @@ class STRController(PitchController):
         self._dither_sign = 1.0
         self._last_clamped = False
         self.w_filt = None
+        self._w_law = None
         self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
         self._pf_u = None
         self._freeze_until_s = -math.inf
@@ -617,7 +622,13 @@ class STRController(PitchController):
             self.w_hist.clear()
             self.w_hist.extend([w, w, w])
         self.e_hist.appendleft(e)
-        self.w_hist.appendleft(w)
+        w_law = w
+        if p["law_speed_filter_s"] > 0.0:
+            if self._w_law is None or not self.initialised:
+                self._w_law = w
+            self._w_law += (1.0 - math.exp(-ts / p["law_speed_filter_s"])) * (w - self._w_law)
+            w_law = self._w_law
+        self.w_hist.appendleft(w_law)
         v = m.get("v_pcc_mag_pu")
         if p["id_freeze_v_pu"] > 0.0 and v is not None and v < p["id_freeze_v_pu"]:
             self._freeze_until_s = m["t_s"] + p["id_freeze_hold_s"]

@@ -190,3 +190,18 @@ def test_identification_pauses_while_the_command_is_at_a_position_limit():
     assert frozen and all(P_seen[i + 1][2] == P_seen[i][2] and np.array_equal(P_seen[i + 1][1], P_seen[i][1])
                           for i in frozen)
     assert P_seen[i0][2] > n0
+
+
+def test_law_speed_filter_acts_on_the_proportional_path_only():
+    # Reference: the fallback gains and the exact discretisation of a first-order low-pass (tau 0.05 s, Ts 0.01 s).
+    # A speed step of 0.005 pu at a constant reference: the integral on the (unfiltered) error moves the command by
+    # Ki Ts 0.005 at once, the proportional action on the filtered speed by Kp (1 - exp(-Ts/tau)) 0.005; one
+    # sample later the filtered speed has moved by exp(-Ts/tau) (1 - exp(-Ts/tau)) 0.005 more. 1e-9 deg.
+    c = build_controller("str", {"dither_deg": 0.0, "min_updates": 10 ** 9, "pe_source": "measured",
+                                 "error_mode": "paper", "pitch_rate_max_deg_s": 100.0, "law_speed_filter_s": 0.05})
+    u = [c.step(_meas(TS * k, 1.20, 2.0))["pitch_cmd_deg"] for k in range(5)]
+    u += [c.step(_meas(TS * k, 1.205, 2.0))["pitch_cmd_deg"] for k in (5, 6)]
+    du = np.diff(u)
+    g = 1.0 - np.exp(-TS / 0.05)
+    assert abs(du[-2] - (KI * TS + KP * g) * 0.005) < 1e-9
+    assert abs(du[-1] - (KI * TS + KP * g * (1.0 - g)) * 0.005) < 1e-9
