@@ -466,7 +466,6 @@ class STRController(PitchController):
         self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
         self._pf_u = None
         self._freeze_until_s = -math.inf
-        self._frozen = False
         self._last_pos_limited = False
 
     def _on_invalid(self):
@@ -475,6 +474,12 @@ class STRController(PitchController):
         self._u_fast.clear()
         self._dec = [0, 0.0, 0.0]
         self._pf_y = self._pf_u = None
+
+    def _lowpass(self, state, x, tau_s):
+        """One step of a first-order low-pass (time constant tau_s, exact discretisation at ts_s), started at x."""
+        if state is None or not self.initialised:
+            return x
+        return state + (1.0 - math.exp(-self.ts_s / tau_s)) * (x - state)
 
     def _prefilter(self, state, x):
         """Same critically damped 2nd-order low-pass on y and u (identical LTI filters keep A y = B u)."""
@@ -521,7 +526,7 @@ class STRController(PitchController):
         return omega_ref_closed_form(pe_pu, **kw)
 
     # identification ---------------------------------------------------------------------------------------------
-    def _identify(self, y_n, flags):
+    def _identify(self, y_n, flags, frozen: bool = False):
         p = self.params
         self._pf_y, y_n = self._prefilter(self._pf_y, y_n)
         n_dec = p["rls_decimation"]
@@ -561,7 +566,7 @@ class STRController(PitchController):
                 phi = phi[:2] + [phi[2] + phi[3]]
             if p["rls_offset"]:
                 phi.append(1.0)
-        if self._frozen:
+        if frozen:
             flags.add("id_frozen")
             return
         eps = self.rls.update(phi, target)
@@ -605,10 +610,7 @@ class STRController(PitchController):
         w_ref = self.omega_ref(pe)
         w = m["omega_r_pu"]
         if p["speed_filter_s"] > 0.0:  # first-order low-pass (drive-train mode), exact discretisation
-            if self.w_filt is None or not self.initialised:
-                self.w_filt = w
-            self.w_filt += (1.0 - math.exp(-ts / p["speed_filter_s"])) * (w - self.w_filt)
-            w = self.w_filt
+            self.w_filt = w = self._lowpass(self.w_filt, w, p["speed_filter_s"])
         if p["error_mode"] == "paper":
             y = w - w_ref
         else:  # two-sided: overspeed w.r.t. the sensorless reference, underspeed w.r.t. rated speed
@@ -622,18 +624,14 @@ class STRController(PitchController):
             self.w_hist.clear()
             self.w_hist.extend([w, w, w])
         self.e_hist.appendleft(e)
-        w_law = w
-        if p["law_speed_filter_s"] > 0.0:
-            if self._w_law is None or not self.initialised:
-                self._w_law = w
-            self._w_law += (1.0 - math.exp(-ts / p["law_speed_filter_s"])) * (w - self._w_law)
-            w_law = self._w_law
-        self.w_hist.appendleft(w_law)
+        if p["law_speed_filter_s"] > 0.0:        # the S path's speed only (eq. 34 below)
+            self._w_law = self._lowpass(self._w_law, w, p["law_speed_filter_s"])
+        self.w_hist.appendleft(self._w_law if p["law_speed_filter_s"] > 0.0 else w)
         v = m.get("v_pcc_mag_pu")
         if p["id_freeze_v_pu"] > 0.0 and v is not None and v < p["id_freeze_v_pu"]:
             self._freeze_until_s = m["t_s"] + p["id_freeze_hold_s"]
-        self._frozen = m["t_s"] < self._freeze_until_s or (p["id_freeze_at_limit"] and self._last_pos_limited)
-        self._identify(y / p["y_scale_pu"], flags)
+        frozen = m["t_s"] < self._freeze_until_s or (p["id_freeze_at_limit"] and self._last_pos_limited)
+        self._identify(y / p["y_scale_pu"], flags, frozen)
 
         n_dec = p["rls_decimation"]
         sc = p["y_scale_pu"]

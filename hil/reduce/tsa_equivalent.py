@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil.grid import kernels as K
 from hil.grid.tsa import LoadSpec, MachineSpec, Network, TransientSimulator
 
 from .partition import ReductionError
@@ -151,15 +150,12 @@ class TsaEquivalent:
         ib = self.boundary_current() if self.interface == "voltage" else self._ib
         iN = ib - self.y_fdne0 @ self._vb
         V = self._inner_voltages()
-        ms = self.sim.x.reshape(-1, K.NS)
-        names = self.sim.names
         st = self.sim.machine_states()
         return ExchangeResult(self.sim.t_s, dict(zip(self.boundary, map(complex, iN))),
                               dict(zip(self.boundary, map(complex, ib))),
                               {b: complex(v) for b, v in zip(self.inner, V)},
-                              {n: float(ms[k, 1]) for k, n in enumerate(names)},
-                              {n: float(ms[k, 0]) for k, n in enumerate(names)},
-                              {n: st[n]["pe_pu"] for n in names}, {n: st[n]["efd_pu"] for n in names})
+                              *({n: d[key] for n, d in st.items()} for key in ("omega_pu", "delta_rad", "pe_pu",
+                                                                               "efd_pu")))
 
     # events on retained buses
     def apply_event(self, ev: dict):
