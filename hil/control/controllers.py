@@ -20,6 +20,7 @@ import numpy as np
 from hil.validate import ValidationError
 
 from .params import Param, validate
+from .plant import TurbineParams, prior_arx
 from .pole_placement import design, resample_arx, rs_to_pid
 from .rls import RLS
 from .speed_ref import omega_ref_closed_form, omega_ref_ge, omega_ref_iterative, pe_from_phasors
@@ -49,7 +50,8 @@ TELEMETRY_KEYS = ("pitch_cmd_deg", "omega_ref_pu", "speed_error_pu", "p_e_pu", "
 COMMON_PARAMS = {
     "ts_s": Param(0.01, "controller period [s]", lo=1e-4, hi=1.0),
     "pitch_min_deg": Param(0.0, "lower pitch limit [deg]", lo=-5.0, hi=90.0),
-    "pitch_max_deg": Param(27.0, "upper pitch limit [deg] (GE 1.5 MW: 27)", lo=0.0, hi=90.0),
+    "pitch_max_deg": Param(27.0, "upper pitch limit [deg] (GE 1.5 MW with GE's Cp: 27; the shipped configs give "
+                                           "the EMT servo's 45, docs/control.md 5)", lo=0.0, hi=90.0),
     "pitch_rate_max_deg_s": Param(10.0, "pitch rate limit [deg/s]", lo=0.0, hi=100.0, lo_open=True),
     "max_age_s": Param(0.05, "measurements older than this (t_now_s - t_s) are stale [s]", lo=0.0, lo_open=True),
     "max_jump_s": Param(1.0, "a t_s more than this (or 10 ts_s) after the last accepted one is held as a jump, unless "
@@ -365,6 +367,21 @@ def _str_params():
         "id_freeze_at_limit": Param(False, "no RLS update (and no forgetting) while the command is held at a pitch "
                                            "position limit: a constant input carries no information on B, and "
                                            "forgetting would only inflate the covariance", kind="bool"),
+        "rls_prior": Param("none", "starting estimate of the RLS: 'turbine': the ARX of the one-mass turbine model "
+                                   "(servo, rotor, eq. 3 Cp, the MPPT torque law up to rom_p_max_pu) linearised at the "
+                                   "first sample's speed, pitch and power (the wind read from P_m = P_e), with the "
+                                   "covariance rls_prior_p0; the adaptive law runs on it from the first sample. "
+                                   "'none': zero, covariance p0, fixed-gain fallback until converged", kind="choice",
+                            choices=("none", "turbine")),
+        "rls_prior_p0": Param(1e-2, "RLS covariance of the 'turbine' prior (scaled units; smaller: trusted longer)",
+                              lo=0.0, lo_open=True),
+        "rom_h_s": Param(4.95, "inertia constant of the prior's one-mass rotor, turbine + generator [s] (GE 1.5 MW "
+                               "4.94 s: the EMT turbine's H_t 4.33 + H_g 0.62)", lo=0.01, hi=100.0),
+        "rom_servo_tau_s": Param(0.3, "pitch servo time constant of the prior [s]", lo=0.0, lo_open=True, hi=10.0),
+        "rom_v_rated_mps": Param(12.0, "rated wind speed of the prior's Cp scaling [m/s] (paper Table 1)", lo=1.0,
+                                 hi=50.0),
+        "rom_p_max_pu": Param(1.1, "power limit of the prior's torque law [pu of the rating] (the EMT turbine's "
+                                   "p_max_over_rated)", lo=0.1, hi=2.0),
         "k_p_pu": Param(1.0, "MPPT constant k_p: P_m = k_p (w / r_gear)^3 [pu]", lo=0.0, lo_open=True),
         "r_gear": Param(1.2, "gear ratio / rated-speed scaling of the MPPT curve (paper: 1.2)", lo=0.0,
                         lo_open=True),
@@ -600,6 +617,26 @@ class STRController(PitchController):
             return math.inf
         return math.sqrt(max(var, 0.0)) / abs(bs)
 
+    def _start_from_turbine(self, m, w, pe, flags):
+        """RLS estimate and covariance from the turbine model at this operating point (rls_prior = 'turbine')."""
+        p = self.params
+        tp = TurbineParams(h_s=p["rom_h_s"], omega_rated_pu=p["r_gear"], v_base_mps=p["rom_v_rated_mps"],
+                           p_base_wind_pu=p["k_p_pu"], p_rated_pu=p["rom_p_max_pu"], tau_servo_s=p["rom_servo_tau_s"])
+        pitch = m.get("pitch_deg")
+        try:
+            a1, a2, b1, b2 = prior_arx(tp, w, self.last_cmd_deg if pitch is None else pitch, pe,
+                                       self.ts_s * p["rls_decimation"])
+        except ValueError:
+            flags.add("prior_failed")   # no wind fits the measured power: start from zero as with 'none'
+            return
+        sc = p["y_scale_pu"]
+        b = [0.5 * (b1 + b2) / sc] if self._nb == 1 else [b1 / sc, b2 / sc]
+        theta = [a1, a2] + b + ([0.0] if p["rls_offset"] else [])
+        self.rls.theta = np.array(theta, dtype=float)
+        self.rls.P = p["rls_prior_p0"] * np.eye(self.rls.n)
+        self.adaptive = True
+        flags.add("prior_turbine")
+
     # control ----------------------------------------------------------------------------------------------------
     def _compute(self, m, flags):
         p = self.params
@@ -617,6 +654,8 @@ class STRController(PitchController):
             y = max(w - w_ref, 0.0) + min(w - p["omega_rated_pu"], 0.0)
         e = -y
         if not self.initialised:
+            if p["rls_prior"] == "turbine" and self.rls.n_updates == 0:
+                self._start_from_turbine(m, w, pe, flags)
             self.uc_hist.clear()
             self.uc_hist.extend([self.last_cmd_deg, self.last_cmd_deg])
             self.e_hist.clear()

@@ -89,6 +89,30 @@ class TurbinePlant:
         p = self.p
         return self.p_e_scale * min(p.p_rated_pu, p.p_base_wind_pu * (max(omega_r_pu, 0.0) / p.omega_rated_pu) ** 3)
 
+    def wind_from_power(self, omega_r_pu: float, pitch_deg: float, p_e_pu: float) -> float:
+        """Wind speed [m/s] at which P_m(omega_r, pitch) = p_e_pu: the rotor in balance, its wind read from its power
+        (no anemometer). Raises ValueError when no wind in [1, 60] m/s gives that power."""
+        from scipy.optimize import brentq
+
+        f = lambda v: self.p_mech_pu(omega_r_pu, pitch_deg, v) - p_e_pu  # noqa: E731
+        if not f(1.0) < 0.0 < f(60.0):
+            raise ValueError(f"no wind in [1, 60] m/s gives P_m = {p_e_pu:.3f} pu at {omega_r_pu:.3f} pu, "
+                             f"{pitch_deg:.1f} deg")
+        return float(brentq(f, 1.0, 60.0, xtol=1e-9))
+
+    def linearize_at(self, omega_r_pu: float, pitch_deg: float, wind_mps: float, eps: float = 1e-6):
+        """(A, B) of ``dx/dt = A x + B u`` at any operating point (x = [d_omega_r_pu, d_pitch_deg], u =
+        d_pitch_cmd_deg), P_e from the torque law (MPPT cubic or its power limit), the servo unlimited."""
+        p = self.p
+
+        def f(w, b):
+            return (self.p_mech_pu(w, b, wind_mps) - self.p_elec_pu(w)) / w / (2.0 * p.h_s)
+
+        w0, b0 = omega_r_pu, pitch_deg
+        a11 = (f(w0 + eps, b0) - f(w0 - eps, b0)) / (2 * eps)
+        a12 = (f(w0, b0 + eps) - f(w0, b0 - eps)) / (2 * eps)
+        return np.array([[a11, a12], [0.0, -1.0 / p.tau_servo_s]]), np.array([[0.0], [1.0 / p.tau_servo_s]])
+
     def derivatives(self, omega_r_pu, pitch_deg, pitch_cmd_deg, wind_mps):
         p = self.p
         w = max(omega_r_pu, 0.05)
@@ -217,3 +241,15 @@ def arx_from_ss(Ad, Bd, C):
     b1 = C @ Bd
     b2 = C @ ((Ad + a1 * np.eye(2)) @ Bd)
     return float(a1), float(a2), float(b1), float(b2)
+
+
+def prior_arx(params: TurbineParams, omega_r_pu: float, pitch_deg: float, p_e_pu: float,
+              ts_s: float) -> tuple[float, float, float, float]:
+    """Second-order ARX (a1, a2, b1, b2) from the pitch command to the rotor speed [pu/deg], sampled at ts_s, of the
+    one-mass model linearised where the turbine runs (wind from P_e = P_m): a starting estimate for the STR's RLS.
+    ValueError when no wind fits the measured power."""
+    plant = TurbinePlant(params, omega_r_pu, pitch_deg)
+    wind = plant.wind_from_power(omega_r_pu, pitch_deg, p_e_pu)
+    A, B = plant.linearize_at(omega_r_pu, pitch_deg, wind)
+    Ad, Bd = discretize(A, B, ts_s)
+    return arx_from_ss(Ad, Bd, [1.0, 0.0])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hil.control import build_controller
-from hil.control.plant import TurbineParams, TurbinePlant, arx_from_ss, discretize
+from hil.control.plant import TurbineParams, TurbinePlant, arx_from_ss, discretize, prior_arx
 from hil.control.pole_placement import resample_arx
 from hil.control.sim import LinearPlant, run_linear
 
@@ -205,3 +205,58 @@ def test_law_speed_filter_acts_on_the_proportional_path_only():
     g = 1.0 - np.exp(-TS / 0.05)
     assert abs(du[-2] - (KI * TS + KP * g) * 0.005) < 1e-9
     assert abs(du[-1] - (KI * TS + KP * g * (1.0 - g)) * 0.005) < 1e-9
+
+
+# --- the turbine prior (rls_prior = "turbine") ------------------------------------------------------------------
+def _prior_params():
+    return TurbineParams(h_s=4.95, p_rated_pu=1.1)
+
+
+def test_wind_from_power_inverts_the_rotor_power():
+    # Reference: P_m = Cp(lambda, beta) / Cp(8.1, 0) (v / 12)^3 at lambda = 8.1 (w / 1.2) / (v / 12): at 10 m/s,
+    # 1.0 pu and 0 deg the rotor is at lambda_opt and P_m = (10/12)^3 = 0.5787 pu; the estimate finds 10 m/s back
+    # (1e-6 m/s), and each (speed, pitch, wind) of a grid its own wind.
+    plant = TurbinePlant(_prior_params())
+    assert plant.wind_from_power(1.0, 0.0, (10.0 / 12.0) ** 3) == pytest.approx(10.0, abs=1e-6)
+    for w, b, v in [(1.2, 18.8, 18.0), (1.15, 3.0, 13.0), (1.24, 26.0, 24.5)]:
+        assert plant.wind_from_power(w, b, plant.p_mech_pu(w, b, v)) == pytest.approx(v, abs=1e-6)
+    with pytest.raises(ValueError, match="no wind"):
+        plant.wind_from_power(1.2, 0.0, 50.0)          # 50 pu: no wind up to 60 m/s gives it
+
+
+def test_prior_arx_on_the_mppt_branch_matches_the_analytic_linearisation():
+    # Reference, by hand: at lambda_opt (dCp/dlambda = 0) and in balance (P_m = P_e) on the MPPT law
+    # P_e = k w^3 (k = 1/1.2^3), d(dw/dt)/dw = -3 k w / (2 H) = -0.17536 /s at w = 1.0 pu (10 m/s, 0 deg, H 4.95 s);
+    # with the 0.3 s servo the ZOH model at 10 ms has its poles at exp(-0.17536 Ts) and exp(-Ts / 0.3) (1e-6) and
+    # the static gain of the continuous model, a12 / -a11 (1e-6 relative); a11 itself within 1e-4.
+    tp = _prior_params()
+    a1, a2, b1, b2 = prior_arx(tp, 1.0, 0.0, (10.0 / 12.0) ** 3, 0.01)
+    a11 = -3.0 / 1.2 ** 3 * 1.0 / (2 * 4.95)
+    poles = np.sort(np.roots([1.0, a1, a2]).real)
+    np.testing.assert_allclose(poles, np.sort([np.exp(-0.01 / 0.3), np.exp(a11 * 0.01)]), atol=1e-6)
+    A, _ = TurbinePlant(tp).linearize_at(1.0, 0.0, 10.0)
+    assert A[0, 0] == pytest.approx(a11, rel=1e-4)     # 8.1 is eq. 3's lambda_opt to 3 digits: 3e-5 from dCp/dlambda
+    assert (b1 + b2) / (1 + a1 + a2) == pytest.approx(A[0, 1] / -A[0, 0], rel=1e-6)
+
+
+def _prior_meas(t=0.0, p_mw=2.0):
+    # above rated: 1.2 pu, 18.8 deg, rated power (the 18 m/s trim of the one-mass model)
+    return {"t_s": t, "omega_r_pu": 1.2, "p_e_mw": p_mw, "rated_mw": 2.0, "pitch_deg": 18.8}
+
+
+def test_turbine_prior_starts_the_rls_and_the_adaptive_law_at_the_first_sample():
+    # With rls_prior = "turbine" the first sample's estimate is prior_arx at its operating point (the sampling-zero
+    # numerator: b1 = b2 = their mean; 1e-12) and the mode is adaptive; without it the STR starts in its fallback
+    # with a zero estimate; with a power no wind gives, the prior is skipped (flag prior_failed) and the STR falls back.
+    common = {"pe_source": "measured", "b_structure": "sampling_zero", "dither_deg": 0.0}
+    c = build_controller("str", dict(common, rls_prior="turbine"))
+    out = c.step(_prior_meas())
+    a1, a2, b1, b2 = prior_arx(_prior_params(), 1.2, 18.8, 1.0, 0.01)
+    assert out["mode"] == "adaptive" and "prior_turbine" in out["flags"]
+    np.testing.assert_allclose([out["a1"], out["a2"], out["b1"], out["b2"]],
+                               [a1, a2, 0.5 * (b1 + b2), 0.5 * (b1 + b2)], rtol=1e-12)
+    assert out["kp"] > 0.0                              # the pole-shifting design of the prior, not the fallback's
+    plain = build_controller("str", common).step(_prior_meas())
+    assert plain["mode"] == "fallback" and plain["a1"] == 0.0
+    bad = build_controller("str", dict(common, rls_prior="turbine")).step(_prior_meas(p_mw=100.0))
+    assert bad["mode"] == "fallback" and "prior_failed" in bad["flags"]
