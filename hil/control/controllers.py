@@ -74,6 +74,29 @@ def _check_limits(p: dict, where: str):
                               fix="set it inside the pitch limits")
 
 
+class Notch:
+    """Second-order notch ``(s^2 + w0^2) / (s^2 + 2 zeta w0 s + w0^2)`` discretised by the bilinear transform prewarped
+    at w0 (zero gain exactly at f0_hz, unit gain at DC): one sample in, one out. ``reset`` starts it in steady state."""
+
+    def __init__(self, f0_hz: float, zeta: float, ts_s: float):
+        w0 = 2.0 * math.pi * f0_hz
+        if not 0.0 < w0 * ts_s < math.pi:
+            raise ValueError(f"notch at {f0_hz} Hz is not below the Nyquist frequency {0.5 / ts_s} Hz")
+        k = w0 / math.tan(0.5 * w0 * ts_s)
+        a0 = k * k + 2.0 * zeta * w0 * k + w0 * w0
+        self.b = ((k * k + w0 * w0) / a0, 2.0 * (w0 * w0 - k * k) / a0, (k * k + w0 * w0) / a0)
+        self.a = (2.0 * (w0 * w0 - k * k) / a0, (k * k - 2.0 * zeta * w0 * k + w0 * w0) / a0)
+        self.x = self.y = (0.0, 0.0)
+
+    def step(self, x: float, reset: bool = False) -> float:
+        if reset:
+            self.x = self.y = (x, x)
+        b, a = self.b, self.a
+        y = b[0] * x + b[1] * self.x[0] + b[2] * self.x[1] - a[0] * self.y[0] - a[1] * self.y[1]
+        self.x, self.y = (x, self.x[0]), (y, self.y[0])
+        return y
+
+
 class PitchController:
     """Common machinery: parameter validation, measurement checks, hold, limits, telemetry."""
 
@@ -359,6 +382,11 @@ def _str_params():
                                          "and derivative action on the measured speed; the identification and the "
                                          "integral on the error see the speed unfiltered): keeps the derivative off "
                                          "the drive-train ripple [s] (0: off)", lo=0.0, hi=1.0),
+        "law_speed_notch_hz": Param(0.0, "notch on the speed of eq. 34's S path at this frequency, after the low-pass: "
+                                         "keeps the drive-train mode (GE 1.5 MW: 1.8 Hz) out of the command (0: off) "
+                                         "[Hz]", lo=0.0, hi=20.0),
+        "law_speed_notch_zeta": Param(0.5, "damping of the notch's poles (its width: the band where the gain is below "
+                                           "0.7 is 2 zeta f wide)", lo=0.01, hi=2.0),
         "id_freeze_v_pu": Param(0.0, "no RLS update (and no forgetting) while |V_pcc| is below this, and for "
                                      "id_freeze_hold_s after: a grid fault moves the speed through P_e, not through "
                                      "the pitch, so its data say nothing of the plant [pu] (0: off)", lo=0.0, hi=1.0),
@@ -427,6 +455,11 @@ class STRController(PitchController):
                                   problem=f"must be < omega_rated_pu ({p['omega_rated_pu']})",
                                   allowed=f"float in [0.0, {p['omega_rated_pu']}) (below omega_rated_pu)",
                                   fix="lower omega_min_pu")
+        nyq = 0.5 / p["ts_s"]
+        if p["law_speed_notch_hz"] >= nyq:
+            raise ValidationError(key="law_speed_notch_hz", value=p["law_speed_notch_hz"],
+                                  problem=f"must be below the controller's Nyquist frequency 0.5 / ts_s = {nyq:g} Hz",
+                                  allowed=f"float in [0.0, {nyq:g}) (0: off)", fix="lower it, or shorten ts_s")
 
     def required_keys(self):
         keys = ["t_s", "omega_r_pu"]
@@ -480,6 +513,8 @@ class STRController(PitchController):
         self._last_clamped = False
         self.w_filt = None
         self._w_law = None
+        self._notch = Notch(p["law_speed_notch_hz"], p["law_speed_notch_zeta"], self.ts_s) \
+            if p["law_speed_notch_hz"] > 0.0 else None
         self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
         self._pf_u = None
         self._freeze_until_s = -math.inf
@@ -663,9 +698,12 @@ class STRController(PitchController):
             self.w_hist.clear()
             self.w_hist.extend([w, w, w])
         self.e_hist.appendleft(e)
-        if p["law_speed_filter_s"] > 0.0:        # the S path's speed only (eq. 34 below)
-            self._w_law = self._lowpass(self._w_law, w, p["law_speed_filter_s"])
-        self.w_hist.appendleft(self._w_law if p["law_speed_filter_s"] > 0.0 else w)
+        w_law = w                                # the S path's speed only (eq. 34 below)
+        if p["law_speed_filter_s"] > 0.0:
+            self._w_law = w_law = self._lowpass(self._w_law, w, p["law_speed_filter_s"])
+        if self._notch is not None:
+            w_law = self._notch.step(w_law, reset=not self.initialised)
+        self.w_hist.appendleft(w_law)
         v = m.get("v_pcc_mag_pu")
         if p["id_freeze_v_pu"] > 0.0 and v is not None and v < p["id_freeze_v_pu"]:
             self._freeze_until_s = m["t_s"] + p["id_freeze_hold_s"]

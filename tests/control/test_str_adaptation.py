@@ -260,3 +260,53 @@ def test_turbine_prior_starts_the_rls_and_the_adaptive_law_at_the_first_sample()
     assert plain["mode"] == "fallback" and plain["a1"] == 0.0
     bad = build_controller("str", dict(common, rls_prior="turbine")).step(_prior_meas(p_mw=100.0))
     assert bad["mode"] == "fallback" and "prior_failed" in bad["flags"]
+
+
+# --- the drive-train notch on eq. 34's S path (law_speed_notch_hz) ----------------------------------------------
+def test_notch_is_the_prewarped_bilinear_notch():
+    # Reference: scipy.signal.bilinear of the analog notch (s^2 + wa^2) / (s^2 + 2 zeta wa s + wa^2) at the prewarped
+    # wa = 2/Ts tan(w0 Ts / 2) (1e-12); a 1.8 Hz sine is removed (steady amplitude < 1e-6 of its input), a constant
+    # passes unchanged (1e-12), a 0.2 Hz sine with the analog gain at its prewarped frequency (1e-3).
+    from scipy import signal
+
+    from hil.control.controllers import Notch
+    ts, f0, zeta = 0.01, 1.8, 0.5
+    n = Notch(f0, zeta, ts)
+    wa = 2.0 / ts * np.tan(np.pi * f0 * ts)
+    b, a = signal.bilinear([1.0, 0.0, wa * wa], [1.0, 2 * zeta * wa, wa * wa], fs=1.0 / ts)
+    np.testing.assert_allclose(n.b, b, atol=1e-12)
+    np.testing.assert_allclose(n.a, a[1:], atol=1e-12)
+    t = np.arange(4000) * ts
+
+    def through(x):
+        f = Notch(f0, zeta, ts)
+        return np.array([f.step(v, reset=(i == 0)) for i, v in enumerate(x)])
+    assert np.abs(through(np.sin(2 * np.pi * f0 * t))[-500:]).max() < 1e-6
+    np.testing.assert_allclose(through(np.full(100, 1.2)), 1.2, atol=1e-12)
+    w = 2.0 / ts * np.tan(np.pi * 0.2 * ts)
+    gain = (wa * wa - w * w) / np.hypot(wa * wa - w * w, 2 * zeta * wa * w)
+    assert np.abs(through(np.sin(2 * np.pi * 0.2 * t))[-1000:]).max() == pytest.approx(gain, rel=1e-3)
+    with pytest.raises(ValueError, match="Nyquist"):
+        Notch(60.0, 0.5, ts)
+
+
+def test_notch_keeps_the_drive_train_mode_out_of_the_command():
+    # The fallback's eq. 34 law (Kp 150 deg/pu, Ki 25 deg/(pu s)) on a speed with a 1.8 Hz ripple of 1e-3 pu: without
+    # the notch the command ripples by about Kp x 1e-3 = 0.15 deg; with it by the integral's Ki Ts x 1e-3 / (2 sin(pi f
+    # Ts)) = 2.2e-3 deg only (below 5 % of it).
+    def ripple(notch_hz):
+        c = build_controller("str", {"dither_deg": 0.0, "min_updates": 10 ** 9, "pe_source": "measured",
+                                     "error_mode": "paper", "law_speed_notch_hz": notch_hz, "omega_ref_method": "fixed",
+                                     "omega_ref_fixed_pu": 1.2})
+        u = [c.step({"t_s": k * TS, "omega_r_pu": 1.2 + 1e-3 * np.sin(2 * np.pi * 1.8 * k * TS), "p_e_mw": 2.0,
+                     "rated_mw": 2.0, "pitch_deg": 10.0})["pitch_cmd_deg"] for k in range(3000)]
+        return np.ptp(u[-500:]) / 2
+    plain, notched = ripple(0.0), ripple(1.8)
+    assert plain == pytest.approx(KP * 1e-3, rel=0.1)
+    assert notched < 0.05 * plain
+
+
+def test_notch_above_nyquist_is_a_clear_config_error():
+    from hil.validate import ValidationError
+    with pytest.raises(ValidationError, match="Nyquist"):
+        build_controller("str", {"ts_s": 0.1, "law_speed_notch_hz": 5.0})
