@@ -659,11 +659,13 @@ class STRController(PitchController):
                            p_base_wind_pu=p["k_p_pu"], p_rated_pu=p["rom_p_max_pu"], tau_servo_s=p["rom_servo_tau_s"])
         pitch = m.get("pitch_deg")
         try:
-            a1, a2, b1, b2 = prior_arx(tp, w, self.last_cmd_deg if pitch is None else pitch, pe,
-                                       self.ts_s * p["rls_decimation"])
-        except ValueError:
-            flags.add("prior_failed")   # no wind fits the measured power: start from zero as with 'none'
+            arx = prior_arx(tp, w, self.last_cmd_deg if pitch is None else pitch, pe, self.ts_s * p["rls_decimation"])
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            arx = None   # no wind fits the measured power (or a rotor at standstill): start from zero as with 'none'
+        if arx is None or not all(math.isfinite(x) for x in arx):
+            flags.add("prior_failed")
             return
+        a1, a2, b1, b2 = arx
         sc = p["y_scale_pu"]
         b = [0.5 * (b1 + b2) / sc] if self._nb == 1 else [b1 / sc, b2 / sc]
         theta = [a1, a2] + b + ([0.0] if p["rls_offset"] else [])

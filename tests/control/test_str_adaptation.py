@@ -262,6 +262,17 @@ def test_turbine_prior_starts_the_rls_and_the_adaptive_law_at_the_first_sample()
     assert bad["mode"] == "fallback" and "prior_failed" in bad["flags"]
 
 
+@pytest.mark.parametrize("omega", [0.0, 1e-6, 0.05, 0.7, 1.2, 2.9])
+def test_turbine_prior_on_any_first_sample_gives_a_finite_command(omega):
+    # Whatever the first sample (a rotor at standstill with a little power, negative or huge power, pitch at the
+    # ends of its range): the prior is taken or skipped (prior_failed), never an internal error or a held command.
+    for p_pu, pitch in [(-1.0, 0.0), (0.0, 27.0), (1e-4, 0.0), (1e-3, 27.0), (0.5, 90.0), (1.0, -10.0), (1e4, 10.0)]:
+        c = build_controller("str", {"pe_source": "measured", "rls_prior": "turbine"})
+        out = c.step({"t_s": 0.0, "omega_r_pu": omega, "p_e_mw": 2.0 * p_pu, "rated_mw": 2.0, "pitch_deg": pitch})
+        assert np.isfinite(out["pitch_cmd_deg"]) and not out["held"], (omega, p_pu, pitch, out["flags"])
+        assert ("prior_turbine" in out["flags"]) != ("prior_failed" in out["flags"])
+
+
 # --- the drive-train notch on eq. 34's S path (law_speed_notch_hz) ----------------------------------------------
 def test_notch_is_the_prewarped_bilinear_notch():
     # Reference: scipy.signal.bilinear of the analog notch (s^2 + wa^2) / (s^2 + 2 zeta wa s + wa^2) at the prewarped
