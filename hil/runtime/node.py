@@ -623,7 +623,22 @@ class ClockNode(NodeBase):
                 stats.run_start_ns = stats.run_end_ns
             if realtime and mono_ns() > pacer.deadline_ns(k + 1):
                 stats.deadline_misses += 1
+        if not realtime:
+            self._await_last_replies(rt, sched, ctx.n_steps)
         return "duration reached"
+
+    def _await_last_replies(self, rt, sched: "_Due", k_end: int) -> None:
+        """Lockstep, after the last step: wait for the replies that step k_end would read (the answers to the last
+        requests) before the stop goes out. Without it a reply raced the stop, and two runs of the same config could
+        differ by the last TSA or controller message in their recordings."""
+        sched.begin(k_end)
+        for box in sched.boxes:
+            self._waiter.drain(box)
+        for inp, box, src, m, due in sched.at(k_end):
+            if due and box.max_k < m and src not in self._lost_seen and not self._waiter.wait_for(box, m, inp.key, src):
+                if rt.stop.is_set():
+                    return
+                self._lost_in_lockstep(rt, k_end)
 
 
 class _StreamGate:
