@@ -20,7 +20,6 @@ import numpy as np
 from hil.validate import ValidationError
 
 from .params import Param, validate
-from .plant import TurbineParams, prior_arx
 from .pole_placement import design, resample_arx, rs_to_pid
 from .rls import RLS
 from .speed_ref import omega_ref_closed_form, omega_ref_ge, omega_ref_iterative, pe_from_phasors
@@ -515,6 +514,14 @@ class STRController(PitchController):
         self._w_law = None
         self._notch = Notch(p["law_speed_notch_hz"], p["law_speed_notch_zeta"], self.ts_s) \
             if p["law_speed_notch_hz"] > 0.0 else None
+        self._prior = None
+        if p["rls_prior"] == "turbine":
+            # imported here, at construction: the plant model pulls numba and scipy (~0.2-0.9 s), which neither a
+            # controller without the prior nor the first control step should pay
+            from .plant import TurbineParams, prior_arx
+            self._prior = (prior_arx, TurbineParams(
+                h_s=p["rom_h_s"], omega_rated_pu=p["r_gear"], v_base_mps=p["rom_v_rated_mps"], p_base_wind_pu=p["k_p_pu"],
+                p_rated_pu=p["rom_p_max_pu"], tau_servo_s=p["rom_servo_tau_s"]))
         self._pf_y = None   # prefilter states (two first-order stages) of y and u for the RLS
         self._pf_u = None
         self._freeze_until_s = -math.inf
@@ -655,8 +662,7 @@ class STRController(PitchController):
     def _start_from_turbine(self, m, w, pe, flags):
         """RLS estimate and covariance from the turbine model at this operating point (rls_prior = 'turbine')."""
         p = self.params
-        tp = TurbineParams(h_s=p["rom_h_s"], omega_rated_pu=p["r_gear"], v_base_mps=p["rom_v_rated_mps"],
-                           p_base_wind_pu=p["k_p_pu"], p_rated_pu=p["rom_p_max_pu"], tau_servo_s=p["rom_servo_tau_s"])
+        prior_arx, tp = self._prior
         pitch = m.get("pitch_deg")
         try:
             arx = prior_arx(tp, w, self.last_cmd_deg if pitch is None else pitch, pe, self.ts_s * p["rls_decimation"])
@@ -691,7 +697,7 @@ class STRController(PitchController):
             y = max(w - w_ref, 0.0) + min(w - p["omega_rated_pu"], 0.0)
         e = -y
         if not self.initialised:
-            if p["rls_prior"] == "turbine" and self.rls.n_updates == 0:
+            if self._prior is not None and self.rls.n_updates == 0:
                 self._start_from_turbine(m, w, pe, flags)
             self.uc_hist.clear()
             self.uc_hist.extend([self.last_cmd_deg, self.last_cmd_deg])

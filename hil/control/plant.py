@@ -25,6 +25,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import brentq
 
 from hil.emt.aero import CP_COEFFS, cp_ufunc  # the one Cp formula (leaf module: math + numba)
 
@@ -92,26 +94,29 @@ class TurbinePlant:
     def wind_from_power(self, omega_r_pu: float, pitch_deg: float, p_e_pu: float) -> float:
         """Wind speed [m/s] at which P_m(omega_r, pitch) = p_e_pu: the rotor in balance, its wind read from its power
         (no anemometer). Raises ValueError when no wind in [1, 60] m/s gives that power."""
-        from scipy.optimize import brentq
-
         f = lambda v: self.p_mech_pu(omega_r_pu, pitch_deg, v) - p_e_pu  # noqa: E731
         if not f(1.0) < 0.0 < f(60.0):
             raise ValueError(f"no wind in [1, 60] m/s gives P_m = {p_e_pu:.3f} pu at {omega_r_pu:.3f} pu, "
                              f"{pitch_deg:.1f} deg")
         return float(brentq(f, 1.0, 60.0, xtol=1e-9))
 
-    def linearize_at(self, omega_r_pu: float, pitch_deg: float, wind_mps: float, eps: float = 1e-6):
-        """(A, B) of ``dx/dt = A x + B u`` at any operating point (x = [d_omega_r_pu, d_pitch_deg], u =
-        d_pitch_cmd_deg), P_e from the torque law (MPPT cubic or its power limit), the servo unlimited."""
+    def linearize_at(self, omega_r_pu: float, pitch_deg: float, wind_mps: float, eps: float = 1e-6,
+                     p_e_pu: float | None = None):
+        """(A, B, E) of ``dx/dt = A x + B u + E d`` at any operating point (x = [d_omega_r_pu, d_pitch_deg], u =
+        d_pitch_cmd_deg, d = d_wind_mps), the servo unlimited; P_e from the torque law (MPPT cubic or its power
+        limit), or held at p_e_pu (a saturated torque controller)."""
         p = self.p
 
-        def f(w, b):
-            return (self.p_mech_pu(w, b, wind_mps) - self.p_elec_pu(w)) / w / (2.0 * p.h_s)
+        def f(w, b, v):
+            pe = self.p_elec_pu(w) if p_e_pu is None else p_e_pu
+            return (self.p_mech_pu(w, b, v) - pe) / w / (2.0 * p.h_s)
 
-        w0, b0 = omega_r_pu, pitch_deg
-        a11 = (f(w0 + eps, b0) - f(w0 - eps, b0)) / (2 * eps)
-        a12 = (f(w0, b0 + eps) - f(w0, b0 - eps)) / (2 * eps)
-        return np.array([[a11, a12], [0.0, -1.0 / p.tau_servo_s]]), np.array([[0.0], [1.0 / p.tau_servo_s]])
+        w0, b0, v0 = omega_r_pu, pitch_deg, wind_mps
+        a11 = (f(w0 + eps, b0, v0) - f(w0 - eps, b0, v0)) / (2 * eps)
+        a12 = (f(w0, b0 + eps, v0) - f(w0, b0 - eps, v0)) / (2 * eps)
+        e1 = (f(w0, b0, v0 + eps) - f(w0, b0, v0 - eps)) / (2 * eps)
+        A = np.array([[a11, a12], [0.0, -1.0 / p.tau_servo_s]])
+        return A, np.array([[0.0], [1.0 / p.tau_servo_s]]), np.array([[e1], [0.0]])
 
     def derivatives(self, omega_r_pu, pitch_deg, pitch_cmd_deg, wind_mps):
         p = self.p
@@ -183,8 +188,6 @@ class TurbinePlant:
     # --- operating points and linearisation ----------------------------------------------------------------------
     def trim_pitch_deg(self, wind_mps: float, omega_r_pu: float | None = None) -> float:
         """Pitch [deg] that balances P_m = P_e at omega_r (default rated) for wind_mps (0 if below rated)."""
-        from scipy.optimize import brentq
-
         p = self.p
         w = p.omega_rated_pu if omega_r_pu is None else omega_r_pu
         pe = self.p_elec_pu(w)
@@ -204,24 +207,13 @@ class TurbinePlant:
         p = self.p
         w0 = p.omega_rated_pu if omega_r_pu is None else omega_r_pu
         b0 = self.trim_pitch_deg(wind_mps, w0)
-        pe0 = self.p_elec_pu(w0)
-
-        def f_omega(w, b, v):  # constant electrical power at the trim point (saturated torque controller)
-            return (self.p_mech_pu(w, b, v) - pe0) / w / (2.0 * p.h_s)
-
-        a11 = (f_omega(w0 + eps, b0, wind_mps) - f_omega(w0 - eps, b0, wind_mps)) / (2 * eps)
-        a12 = (f_omega(w0, b0 + eps, wind_mps) - f_omega(w0, b0 - eps, wind_mps)) / (2 * eps)
-        e1 = (f_omega(w0, b0, wind_mps + eps) - f_omega(w0, b0, wind_mps - eps)) / (2 * eps)
-        A = np.array([[a11, a12], [0.0, -1.0 / p.tau_servo_s]])
-        B = np.array([[0.0], [1.0 / p.tau_servo_s]])
-        E = np.array([[e1], [0.0]])
+        # constant electrical power at the trim point (saturated torque controller)
+        A, B, E = self.linearize_at(w0, b0, wind_mps, eps, p_e_pu=self.p_elec_pu(w0))
         return A, B, E, b0
 
 
 def discretize(A, B, ts_s: float):
     """Zero-order-hold discretisation (Ad, Bd) of dx/dt = A x + B u."""
-    from scipy.linalg import expm
-
     n, m = A.shape[0], B.shape[1]
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A * ts_s
@@ -250,6 +242,6 @@ def prior_arx(params: TurbineParams, omega_r_pu: float, pitch_deg: float, p_e_pu
     ValueError when no wind fits the measured power."""
     plant = TurbinePlant(params, omega_r_pu, pitch_deg)
     wind = plant.wind_from_power(omega_r_pu, pitch_deg, p_e_pu)
-    A, B = plant.linearize_at(omega_r_pu, pitch_deg, wind)
+    A, B, _ = plant.linearize_at(omega_r_pu, pitch_deg, wind)
     Ad, Bd = discretize(A, B, ts_s)
     return arx_from_ss(Ad, Bd, [1.0, 0.0])

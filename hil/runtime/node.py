@@ -584,7 +584,7 @@ class ClockNode(NodeBase):
 
     def _loop(self, rt, ins, boxes, held, pacer, realtime) -> str:
         ctx = self.ctx
-        drain, wait_for = self._waiter.drain, self._waiter.wait_for
+        drain, wait_reply = self._waiter.drain, self._wait_reply
         due_at, read = (sched := _Due(ins, boxes, ctx.delay_steps)).at, sched.read
         dt = ctx.exchange_period_s
         stats = rt.stats
@@ -602,11 +602,8 @@ class ClockNode(NodeBase):
             for box in blist:
                 drain(box)
             for inp, box, src, m, due in due_at(k):
-                if due and not realtime and box.max_k < m and src not in self._lost_seen and not wait_for(
-                        box, m, inp.key, src):
-                    if rt.stop.is_set():
-                        break
-                    self._lost_in_lockstep(rt, k)   # lost while waiting: ends the run, or goes on degraded
+                if due and not realtime and not wait_reply(rt, box, m, inp.key, src, k):
+                    break
                 if read(box, m, held, inp.key) is None and due and inp.required:
                     stats.stale_inputs += 1
             if rt.stop.is_set():
@@ -627,6 +624,16 @@ class ClockNode(NodeBase):
             self._await_last_replies(rt, sched, ctx.n_steps)
         return "duration reached"
 
+    def _wait_reply(self, rt, box, m: int, key: str, src: str, k: int) -> bool:
+        """Lockstep at step k: block until the reply to step m is in its mailbox (unless it is there or its node is
+        lost). False when the run is stopped; a node lost while waiting ends the run, or goes on degraded."""
+        if box.max_k >= m or src in self._lost_seen or self._waiter.wait_for(box, m, key, src):
+            return True
+        if rt.stop.is_set():
+            return False
+        self._lost_in_lockstep(rt, k)
+        return True
+
     def _await_last_replies(self, rt, sched: "_Due", k_end: int) -> None:
         """Lockstep, after the last step: wait for the replies that step k_end would read (the answers to the last
         requests) before the stop goes out. Without it a reply raced the stop, and two runs of the same config could
@@ -635,10 +642,8 @@ class ClockNode(NodeBase):
         for box in sched.boxes:
             self._waiter.drain(box)
         for inp, box, src, m, due in sched.at(k_end):
-            if due and box.max_k < m and src not in self._lost_seen and not self._waiter.wait_for(box, m, inp.key, src):
-                if rt.stop.is_set():
-                    return
-                self._lost_in_lockstep(rt, k_end)
+            if due and not self._wait_reply(rt, box, m, inp.key, src, k_end):
+                return
 
 
 class _StreamGate:

@@ -234,7 +234,7 @@ def test_prior_arx_on_the_mppt_branch_matches_the_analytic_linearisation():
     a11 = -3.0 / 1.2 ** 3 * 1.0 / (2 * 4.95)
     poles = np.sort(np.roots([1.0, a1, a2]).real)
     np.testing.assert_allclose(poles, np.sort([np.exp(-0.01 / 0.3), np.exp(a11 * 0.01)]), atol=1e-6)
-    A, _ = TurbinePlant(tp).linearize_at(1.0, 0.0, 10.0)
+    A, _, _ = TurbinePlant(tp).linearize_at(1.0, 0.0, 10.0)
     assert A[0, 0] == pytest.approx(a11, rel=1e-4)     # 8.1 is eq. 3's lambda_opt to 3 digits: 3e-5 from dCp/dlambda
     assert (b1 + b2) / (1 + a1 + a2) == pytest.approx(A[0, 1] / -A[0, 0], rel=1e-6)
 
