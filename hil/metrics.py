@@ -13,6 +13,12 @@ Per turbine (from hil/<run>/emt/turbine/<wtg>, the controller's telemetry and th
   speed_error_rms_pu        RMS of omega_r - omega_ref (the controller's reference; 1.2 pu rated if none recorded)
   shaft_del_pu              shaft-torque damage-equivalent load, rainflow counted, Wöhler exponent m = 4,
                             equivalent to N_eq = duration [s] cycles (1 Hz) [pu]
+Fault ride-through, per clearing and (the figures) the worst over the run's clearings (none: 0; see fault_recovery):
+  p_recovery_s              from clearing until p_e is back within 10 % of its pre-fault value (mean over the 1 s
+                            before the fault) and stays there to clearing + 2 s [s] (inf: never)
+  post_fault_osc_pct        half the peak-to-peak of p_e in any 1 s window from clearing + 2 s to clearing + 10 s
+                            (or the next fault, or the end), in % of the rating
+  v_pcc_recovery_s          from clearing until |V_pcc| is >= 0.9 pu and stays there to clearing + 2 s [s] (inf: never)
 Timing (from the nodes' final stats): per node deadline_misses, stale_inputs, latency_us_p50/p99.
 Synchronous machines (from hil/<run>/tsa/machines, when present): damping ratio of the relative speeds after the
 last fault is cleared (a damped-sinusoid fit).
@@ -31,6 +37,11 @@ OMEGA_LIMIT_PU = 1.25
 RATED_OMEGA_PU = 1.2
 WOEHLER_M = 4.0
 FAULT_TAIL_S = 1.0
+# fault ride-through figures (issue 27): the recovery band, how long a recovery must hold, the oscillation windows
+P_BAND = 0.10
+HOLD_S = 2.0
+OSC_FROM_S, OSC_TO_S, OSC_WINDOW_S = 2.0, 10.0, 1.0
+V_RECOVERED_PU = 0.9
 
 
 def time_above(t_s: np.ndarray, y: np.ndarray, limit: float) -> float:
@@ -90,8 +101,64 @@ def fault_windows(events: list[tuple[float, str]]) -> list[tuple[float, float]]:
     return wins
 
 
+def fault_clearings(events: list[tuple[float, str]]) -> list[tuple[float, float]]:
+    """[(t_on, t_clear)] of every fault that was cleared, from 'fault_applied' / 'fault_cleared' events."""
+    return [(a, z - FAULT_TAIL_S) for a, z in fault_windows(events) if math.isfinite(z)]
+
+
+def settle_time(t: np.ndarray, ok: np.ndarray, t0: float, t1: float) -> float:
+    """Seconds from t0 to the first sample after which `ok` holds at every sample up to t1 (inf: it does not hold at
+    t1's last sample, or there are no samples in [t0, t1])."""
+    sel = (t >= t0) & (t <= t1)
+    ts, good = t[sel], ok[sel]
+    if not len(ts) or not good[-1]:
+        return math.inf
+    bad = np.flatnonzero(~good)
+    return 0.0 if not len(bad) else float(ts[bad[-1] + 1] - t0)
+
+
+def max_half_ptp(t: np.ndarray, y: np.ndarray, t0: float, t1: float, window_s: float = OSC_WINDOW_S) -> float:
+    """Largest half peak-to-peak of y over the 1 s windows [a, a + window_s] in [t0, t1], windows started at every
+    sample (0 when no window fits)."""
+    sel = (t >= t0) & (t <= t1)
+    ts, ys = t[sel], y[sel]
+    worst = 0.0
+    for i in range(len(ts)):
+        if ts[i] + window_s > t1 + 1e-9:
+            break
+        w = ys[i:np.searchsorted(ts, ts[i] + window_s + 1e-9)]
+        worst = max(worst, 0.5 * float(np.ptp(w)))
+    return worst
+
+
+def ride_through(t: np.ndarray, pe_mw: np.ndarray, v_pcc_pu: np.ndarray, rated_mw: float,
+                 clearings: list[tuple[float, float]]) -> list[dict]:
+    """Per cleared fault (t_on, t_clear): the pre-fault power, the power and PCC-voltage recovery times and the
+    post-fault oscillation (module docstring; issue 27's acceptance: recovery <= 1 s, oscillation <= 5 % of rating,
+    voltage <= 0.5 s)."""
+    out = []
+    for i, (t_on, t_clear) in enumerate(clearings):
+        pre = (t >= t_on - 1.0) & (t < t_on)
+        p_pre = float(np.mean(pe_mw[pre])) if pre.any() else math.nan
+        end = clearings[i + 1][0] if i + 1 < len(clearings) else math.inf
+        hold = min(t_clear + HOLD_S, end)
+        band = P_BAND * abs(p_pre) if math.isfinite(p_pre) else math.nan
+        p_ok = np.abs(pe_mw - p_pre) <= band
+        t_last = float(t[-1]) if len(t) else t_clear
+        osc_to = min(t_clear + OSC_TO_S, end, t_last)
+        out.append({"t_on_s": t_on, "t_clear_s": t_clear, "p_pre_mw": p_pre,
+                    "p_recovery_s": settle_time(t, p_ok, t_clear, hold) if hold <= t_last + 1e-9 else math.nan,
+                    "v_pcc_recovery_s": (settle_time(t, v_pcc_pu >= V_RECOVERED_PU, t_clear, hold)
+                                         if hold <= t_last + 1e-9 else math.nan),
+                    "post_fault_osc_pct": (100.0 * max_half_ptp(t, pe_mw, t_clear + OSC_FROM_S, osc_to) / rated_mw
+                                           if osc_to >= t_clear + OSC_FROM_S + OSC_WINDOW_S else math.nan)})
+    return out
+
+
 def turbine_metrics(t: np.ndarray, b: dict[str, np.ndarray], rated_mw: float, omega_ref: np.ndarray | None,
-                    windows: list[tuple[float, float]]) -> dict:
+                    windows: list[tuple[float, float]], clearings: list[tuple[float, float]] | None = None) -> dict:
+    """The per-turbine figures (module docstring) of one turbine's samples t (s) and fields b; clearings: the cleared
+    faults (t_on, t_clear) for the ride-through figures."""
     om, pe, pitch = b["omega_r_pu"], b["p_e_mw"], b["pitch_deg"]
     dt = np.diff(t)
     rate = np.abs(np.diff(pitch)) / np.where(dt > 0, dt, np.inf) if len(t) > 1 else np.zeros(1)
@@ -101,7 +168,7 @@ def turbine_metrics(t: np.ndarray, b: dict[str, np.ndarray], rated_mw: float, om
     err = om - (omega_ref if omega_ref is not None and len(omega_ref) == len(om) else RATED_OMEGA_PU)
     torque = b.get("t_shaft_pu", b["t_mech_pu"])
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    return {
+    out = {
         "omega_r_max_pu": float(om.max()), "s_above_1_25_pu": time_above(t, om, OMEGA_LIMIT_PU),
         "p_e_max_mw": float(pe.max()),
         "p_e_max_mw_outside_fault": float(pe[outside].max()) if outside.any() else math.nan,
@@ -114,6 +181,12 @@ def turbine_metrics(t: np.ndarray, b: dict[str, np.ndarray], rated_mw: float, om
         "shaft_del_pu": damage_equivalent_load(torque, duration),
         "rated_mw": rated_mw, "samples": int(len(t)), "duration_s": duration,
     }
+    frt = ride_through(t, pe, b["v_pcc_pu"], rated_mw, clearings or [])
+    for k in ("p_recovery_s", "post_fault_osc_pct", "v_pcc_recovery_s"):
+        vals = [f[k] for f in frt if not math.isnan(f[k])]
+        out[k] = max(vals) if vals else 0.0
+    out["fault_recovery"] = frt
+    return out
 
 
 def metrics(path) -> dict:
@@ -164,7 +237,7 @@ def metrics(path) -> dict:
         om_ref = np.array([r.get(k, math.nan) for k in d["k"]]) if r else None
         if om_ref is not None and np.isnan(om_ref).any():
             om_ref = None
-        out["turbines"][w] = turbine_metrics(t, b, float(b["rated_mw"][0]), om_ref, windows)
+        out["turbines"][w] = turbine_metrics(t, b, float(b["rated_mw"][0]), om_ref, windows, fault_clearings(events))
     for n, st in sorted(final.items()):
         out["timing"][n] = {k: st[k] for k in ("steps", "deadline_misses", "stale_inputs", "latency_us_p50",
                                                 "latency_us_p99", "compute_us_p99", "lateness_us_p99")}
@@ -192,7 +265,13 @@ def cmd_metrics(args) -> int:
         return 0
     print(f"{res['recording']} (controller {res['controller']})")
     for w, m in res["turbines"].items():
-        print(f"  {w}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items()))
+        print(f"  {w}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items()
+                                     if k != "fault_recovery"))
+        for f in m["fault_recovery"]:
+            print(f"  {w} fault {f['t_on_s']:.3f}-{f['t_clear_s']:.3f} s: pre-fault {f['p_pre_mw']:.1f} MW, power back "
+                  f"within {100 * P_BAND:.0f} % after {f['p_recovery_s']:.3f} s, |V_pcc| >= {V_RECOVERED_PU} pu after "
+                  f"{f['v_pcc_recovery_s']:.3f} s, oscillation from +{OSC_FROM_S:g} s {f['post_fault_osc_pct']:.2f} % "
+                  "of rating")
     for n, st in res["timing"].items():
         print(f"  timing {n}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in st.items()))
     for k, v in res.get("sync_machines", {}).items():

@@ -27,7 +27,7 @@ QUANTITIES = [  # (file stem, y label, series key)
 ]
 TABLE_FIELDS = ("omega_r_max_pu", "s_above_1_25_pu", "p_e_max_mw", "p_e_max_mw_outside_fault", "s_above_rated",
                 "pitch_rate_max_deg_s", "pitch_travel_deg", "t_mech_max_pu", "v_pcc_min_pu", "v_pcc_max_pu",
-                "speed_error_rms_pu", "shaft_del_pu")
+                "speed_error_rms_pu", "shaft_del_pu", "p_recovery_s", "post_fault_osc_pct", "v_pcc_recovery_s")
 
 
 def series(path) -> dict:
@@ -125,7 +125,7 @@ def table(mets: dict[str, dict]) -> str:
     for ctrl, m in mets.items():
         for w, tm in m["turbines"].items():
             vals = [tm.get(f) for f in TABLE_FIELDS]
-            rows.append(f"| {ctrl} | {w} | " + " | ".join("" if v is None or (isinstance(v, float) and not math.isfinite(v))
+            rows.append(f"| {ctrl} | {w} | " + " | ".join("" if v is None or (isinstance(v, float) and math.isnan(v))
                                                         else f"{v:.4g}" for v in vals) + " |")
     timing = ["", "| controller | node | deadline misses | stale inputs | latency p50 us | latency p99 us |",
               "|---|---|---|---|---|---|"]

@@ -48,7 +48,8 @@ from hil.validate import MISSING, Field, ValidationError, check_items, check_tab
 CONTROLLERS = ("str", "pi", "none")
 # Per-turbine `hil metrics` figures in the table; all are "larger is worse", so a run's value is the max over turbines
 COLUMNS = ("omega_r_max_pu", "s_above_1_25_pu", "pitch_rate_max_deg_s", "p_e_max_mw_outside_fault", "s_above_rated",
-           "speed_error_rms_pu", "pitch_travel_deg", "shaft_del_pu")
+           "speed_error_rms_pu", "pitch_travel_deg", "shaft_del_pu", "p_recovery_s", "post_fault_osc_pct",
+           "v_pcc_recovery_s")
 LIMIT_RTOL = 1e-6   # a figure at its limit passes (the pitch servo's 10 deg/s rate limit is met up to float rounding)
 
 

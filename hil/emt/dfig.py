@@ -45,6 +45,7 @@ DEFAULTS = {
     "gsc_iq_ref_pu": 0.0, "gsc_frt_k": 2.0,     # GSC reactive current: set point; FRT k (0.9 - V) below 0.9 pu
     "dc_kp": 1.58, "dc_ki": 106.0, "tau_dc_s": 0.012,
     "crowbar_i_on_pu": 2.0, "crowbar_r_pu": 0.1, "crowbar_min_s": 0.06, "crowbar_v_release_pu": 0.85,
+    "crowbar_i_off_pu": 1.8,
     "chopper_v_on_pu": 1.15, "chopper_k_pu": 2.0,
 }
 
@@ -129,6 +130,7 @@ class DfigTurbine:
         p[K.P_CBION], p[K.P_CBR], p[K.P_CBTMIN], p[K.P_CBVREL] = (c["crowbar_i_on_pu"], c["crowbar_r_pu"],
                                                                   c["crowbar_min_s"], c["crowbar_v_release_pu"])
         p[K.P_CHVON], p[K.P_CHK] = c["chopper_v_on_pu"], c["chopper_k_pu"]
+        p[K.P_CBIOFF] = c["crowbar_i_off_pu"]
         p[K.P_C1:K.P_C6 + 1] = CP_COEFFS   # eq. 3's coefficients, written once (hil/emt/aero.py)
         p[K.P_VPINV] = 0.0
         p[K.P_IGQREF], p[K.P_FRTK] = c["gsc_iq_ref_pu"], c["gsc_frt_k"]

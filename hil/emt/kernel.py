@@ -24,8 +24,8 @@ A_RE, A_IM = -0.5, SQ3 / 2.0  # a = exp(j 2 pi / 3)
  P_LOPT, P_CPMAX, P_VRATED, P_PRATED, P_TAUP, P_RATEP, P_BMIN, P_BMAX, P_PLLKP, P_PLLKI, P_KPR, P_KIR,
  P_IRMAX, P_VRMAX, P_QMODE, P_KIQ, P_KPV, P_KIV, P_XF, P_RF, P_KPG, P_KIG, P_IGMAX, P_EGMAX, P_KPDC,
  P_KIDC, P_TAUDC, P_VDCREF, P_CBION, P_CBR, P_CBTMIN, P_CBVREL, P_CHVON, P_CHK, P_C1, P_C2, P_C3, P_C4,
- P_C5, P_C6, P_WTRATED, P_VPINV, P_IGQREF, P_FRTK, P_KIT, P_RS) = range(60)
-N_TP = 60
+ P_C5, P_C6, P_WTRATED, P_VPINV, P_IGQREF, P_FRTK, P_KIT, P_RS, P_CBIOFF) = range(61)
+N_TP = 61
 # ---- turbine state indices (tb_s) ----------------------------------------------------------------
 (S_PSIRD, S_PSIRQ, S_WR, S_WT, S_TW, S_BETA, S_THPLL, S_WPLL, S_XPLL, S_XRD, S_XRQ, S_XQ, S_XV, S_VDC,
  S_XDC, S_XGD, S_XGQ, S_CB, S_CBT, S_CH, S_PSIS, S_VRD, S_VRQ, S_EGD, S_EGQ, S_TE, S_TM, S_TSH, S_PE,
@@ -115,12 +115,15 @@ def _pll(tp, ts, vsr, vsi, vmag, dt):
     vpq = vsi * cp_ - vsr * sp_
     if vmag > 0.1:
         err = vpq / vmag
-        ts[S_XPLL] += tp[P_PLLKI] * err * dt
-        wp = 1.0 + tp[P_PLLKP] * err + ts[S_XPLL]
+        x = ts[S_XPLL] + tp[P_PLLKI] * err * dt
+        wp = 1.0 + tp[P_PLLKP] * err + x
         if wp > 1.2:
             wp = 1.2
+            x = 0.2 - tp[P_PLLKP] * err
         elif wp < 0.8:
             wp = 0.8
+            x = -0.2 - tp[P_PLLKP] * err
+        ts[S_XPLL] = x
         ts[S_WPLL] = wp
     return vpd, vpq, ts[S_WPLL]
 
@@ -165,7 +168,7 @@ def _crowbar(tp, ts, irr, iri, vmag, dt):
             ts[S_CBN] += 1.0
     else:
         ts[S_CBT] += dt
-        if ts[S_CBT] > tp[P_CBTMIN] and vmag > tp[P_CBVREL]:
+        if ts[S_CBT] > tp[P_CBTMIN] and (vmag > tp[P_CBVREL] or (irmag < tp[P_CBIOFF] and ts[S_VDC] < tp[P_CHVON])):
             ts[S_CB] = 0.0
 
 
@@ -534,7 +537,9 @@ def _turbine_step(tp, ts, tin, tacc, va, vb, vc, isa, isb, isc, jga, jgb, jgc, c
         vrr, vri = _rsc_current_pi(tp, ts, ird_ref, irq_ref, ir_sd, ir_sq, ffd, ffq, vdc, dt)
     ts[S_VRD] = vrr
     ts[S_VRQ] = vri
-    p_rotor = vrr * irr + vri * iri          # power into the rotor (drawn from the DC link)
+    # power into the rotor drawn from the DC link; none in crowbar: the RSC is blocked and the crowbar resistor, not
+    # the DC link, takes the rotor's power
+    p_rotor = 0.0 if ts[S_CB] > 0.5 else vrr * irr + vri * iri
     jd_ref, jq_ref = _gsc_current_reference(tp, ts, vpd, vmag, vdc, p_rotor, dt)
     egd, egq, p_gsc = _gsc_current_control(tp, ts, jgr, jgi, jd_ref, jq_ref, vpd, vpq, wp, vdc, dt)
     _dc_link(tp, ts, vdc, p_rotor, p_gsc, dt)
