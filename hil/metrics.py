@@ -15,10 +15,11 @@ Per turbine (from hil/<run>/emt/turbine/<wtg>, the controller's telemetry and th
                             equivalent to N_eq = duration [s] cycles (1 Hz) [pu]
 Fault ride-through, per clearing and (the figures) the worst over the run's clearings (none: 0; see fault_recovery):
   p_recovery_s              from clearing until p_e is back within 10 % of its pre-fault value (mean over the 1 s
-                            before the fault) and stays there to clearing + 2 s [s] (inf: never)
+                            before the fault) and stays there for 1 s [s] (inf: never, before the next fault or
+                            the end)
   post_fault_osc_pct        half the peak-to-peak of p_e in any 1 s window from clearing + 2 s to clearing + 10 s
                             (or the next fault, or the end), in % of the rating
-  v_pcc_recovery_s          from clearing until |V_pcc| is >= 0.9 pu and stays there to clearing + 2 s [s] (inf: never)
+  v_pcc_recovery_s          from clearing until |V_pcc| is >= 0.9 pu and stays there for 1 s [s] (inf: never)
 Timing (from the nodes' final stats): per node deadline_misses, stale_inputs, latency_us_p50/p99.
 Synchronous machines (from hil/<run>/tsa/machines, when present): damping ratio of the relative speeds after the
 last fault is cleared (a damped-sinusoid fit).
@@ -39,7 +40,7 @@ WOEHLER_M = 4.0
 FAULT_TAIL_S = 1.0
 # fault ride-through figures (issue 27): the recovery band, how long a recovery must hold, the oscillation windows
 P_BAND = 0.10
-HOLD_S = 2.0
+HOLD_S = 1.0
 OSC_FROM_S, OSC_TO_S, OSC_WINDOW_S = 2.0, 10.0, 1.0
 V_RECOVERED_PU = 0.9
 
@@ -106,15 +107,25 @@ def fault_clearings(events: list[tuple[float, str]]) -> list[tuple[float, float]
     return [(a, z - FAULT_TAIL_S) for a, z in fault_windows(events) if math.isfinite(z)]
 
 
-def settle_time(t: np.ndarray, ok: np.ndarray, t0: float, t1: float) -> float:
-    """Seconds from t0 to the first sample after which `ok` holds at every sample up to t1 (inf: it does not hold at
-    t1's last sample, or there are no samples in [t0, t1])."""
-    sel = (t >= t0) & (t <= t1)
+def settle_time(t: np.ndarray, ok: np.ndarray, t0: float, t1: float, dwell_s: float = HOLD_S) -> float:
+    """Seconds from t0 to the first sample from which `ok` holds at every sample for dwell_s, within [t0, t1]
+    (inf: it never does before t1)."""
+    sel = t >= t0
     ts, good = t[sel], ok[sel]
-    if not len(ts) or not good[-1]:
-        return math.inf
-    bad = np.flatnonzero(~good)
-    return 0.0 if not len(bad) else float(ts[bad[-1] + 1] - t0)
+    run_end = np.full(len(ts), -np.inf)     # time of the last sample of the run of good samples each sample starts
+    last = -np.inf
+    for i in range(len(ts) - 1, -1, -1):
+        if not good[i]:
+            last = -np.inf
+        elif last == -np.inf:
+            last = ts[i]
+        run_end[i] = last
+    for i in range(len(ts)):
+        if ts[i] + dwell_s > t1 + 1e-9:
+            break
+        if run_end[i] >= ts[i] + dwell_s - 1e-9:
+            return float(ts[i] - t0)
+    return math.inf
 
 
 def max_half_ptp(t: np.ndarray, y: np.ndarray, t0: float, t1: float, window_s: float = OSC_WINDOW_S) -> float:
@@ -140,16 +151,13 @@ def ride_through(t: np.ndarray, pe_mw: np.ndarray, v_pcc_pu: np.ndarray, rated_m
     for i, (t_on, t_clear) in enumerate(clearings):
         pre = (t >= t_on - 1.0) & (t < t_on)
         p_pre = float(np.mean(pe_mw[pre])) if pre.any() else math.nan
-        end = clearings[i + 1][0] if i + 1 < len(clearings) else math.inf
-        hold = min(t_clear + HOLD_S, end)
-        band = P_BAND * abs(p_pre) if math.isfinite(p_pre) else math.nan
-        p_ok = np.abs(pe_mw - p_pre) <= band
         t_last = float(t[-1]) if len(t) else t_clear
-        osc_to = min(t_clear + OSC_TO_S, end, t_last)
+        end = min(clearings[i + 1][0] if i + 1 < len(clearings) else math.inf, t_last)
+        p_ok = np.abs(pe_mw - p_pre) <= P_BAND * abs(p_pre)      # NaN (no pre-fault samples): never
+        osc_to = min(t_clear + OSC_TO_S, end)
         out.append({"t_on_s": t_on, "t_clear_s": t_clear, "p_pre_mw": p_pre,
-                    "p_recovery_s": settle_time(t, p_ok, t_clear, hold) if hold <= t_last + 1e-9 else math.nan,
-                    "v_pcc_recovery_s": (settle_time(t, v_pcc_pu >= V_RECOVERED_PU, t_clear, hold)
-                                         if hold <= t_last + 1e-9 else math.nan),
+                    "p_recovery_s": settle_time(t, p_ok, t_clear, end),
+                    "v_pcc_recovery_s": settle_time(t, v_pcc_pu >= V_RECOVERED_PU, t_clear, end),
                     "post_fault_osc_pct": (100.0 * max_half_ptp(t, pe_mw, t_clear + OSC_FROM_S, osc_to) / rated_mw
                                            if osc_to >= t_clear + OSC_FROM_S + OSC_WINDOW_S else math.nan)})
     return out

@@ -22,7 +22,11 @@ Sweep file (paths relative to its folder; `{}` in a `set` string is replaced by 
     [[axes]]
     name = "fault_bus"
     values = [7, 8]
-    set = ['nodes.tsa.events=[{t_s=13.0,type="fault",bus={},r_pu=0.0,x_pu=0.0,duration_s=0.1}]']
+    set = ['nodes.tsa.events=[{t_s=13.0,type="fault",bus={},r_pu=0.0,x_pu=0.0,duration_s={fault_s}}]']
+    [[axes]]
+    name = "fault_s"                 # '{fault_s}' above: two axes fill one table
+    values = [0.05, 0.1]
+    set = []
 
 Its keys are declared (SWEEP, AXIS, the `hil metrics` figures of [limits]) and checked by hil/validate.py: a mistake is
 refused in the common shape, in the sweep file's name (`s.toml: [limits] omega_max = 1.25 is an unknown key (allowed:
@@ -65,10 +69,14 @@ def _override(v) -> str | None:
     return None if isinstance(v, str) and "=" in v else "is not a 'key=value' override"
 
 
+_AXIS_REF = re.compile(r"\{([A-Za-z][A-Za-z0-9_]*)?\}")
+
+
 def _axis_set(v) -> str | None:
     items = [v] if isinstance(v, str) else v
-    if not isinstance(items, list) or not items or any(not isinstance(x, str) or "{}" not in x for x in items):
-        return "is not a 'key={}' override (or a non-empty list of them)"
+    if not isinstance(items, list) or any(not isinstance(x, str) or "=" not in x or not _AXIS_REF.search(x)
+                                          for x in items):
+        return "is not a 'key={}' override (or a list of them; '{name}' stands for axis name's value)"
     return None
 
 
@@ -100,8 +108,10 @@ AXIS = {
                   test=lambda v: None if isinstance(v, str) and _AXIS_NAME.fullmatch(v) else "is not an identifier",
                   allowed_text="a short identifier (a letter, then letters, digits and _)", eg="fault_bus"),
     "values": Field(list, None, "the axis' values, one variant each", required=True, eg=[7, 8]),
-    "set": Field(object, None, "the overrides of a value: '{}' stands for it (written as TOML)", required=True,
-                 test=_axis_set, allowed_text="a 'key={}' override, or a non-empty list of them",
+    "set": Field(object, None, "the overrides of a value: '{}' stands for it, '{name}' for axis name's value "
+                 "(written as TOML)", required=True,
+                 test=_axis_set, allowed_text="a 'key={}' override, or a list of them ([] when another axis' set "
+                 "writes this one's value as '{name}')",
                  eg="nodes.emt.wind.wt1.mean_mps={}"),
 }
 
@@ -160,6 +170,17 @@ def load(path: str | Path) -> dict:
     axes = raw.get("axes", [])
     for a in axes:
         a["set"] = [a["set"]] if isinstance(a["set"], str) else a["set"]
+    names = [a["name"] for a in axes]
+    refs = {r for a in axes for x in a["set"] for r in _AXIS_REF.findall(x) if r}
+    for i, a in enumerate(axes):
+        for r in sorted({r for x in a["set"] for r in _AXIS_REF.findall(x) if r} - set(names)):
+            raise SweepError(source=src, key=f"axes[{i}].set", value=a["set"], problem=f"names an axis {r!r} that "
+                             "the file does not have", allowed=f"'{{}}' or the name of an axis ({', '.join(names)})",
+                             fix="write '{}' for this axis' value, or the name of another axis in braces")
+        if not a["set"] and a["name"] not in refs:
+            raise SweepError(source=src, key=f"axes[{i}].set", value=[], problem="is empty and no other axis' set "
+                             f"uses {{{a['name']}}}", allowed="a 'key={}' override, or a list of them",
+                             fix=f"give the overrides of its values, or write {{{a['name']}}} in another axis' set")
     seeds, combine = top["seeds"], top["combine"]
     if combine == "zip":
         lengths = {len(seeds)} | {len(a["values"]) for a in axes}
@@ -185,6 +206,12 @@ def _label(v) -> str:
     return re.sub(r"[^A-Za-z0-9.]+", "-", s).strip("-")
 
 
+def _fill(s: str, axis: str, vals: dict) -> str:
+    """An axis' override with its values written in: '{}' is the axis' own value, '{name}' axis name's (so that two
+    axes can fill one table: a fault's bus and its duration)."""
+    return _AXIS_REF.sub(lambda m: _toml(vals[m.group(1) or axis]), s)
+
+
 def variants(sweep: dict) -> list[dict]:
     """The variants of a sweep: {name, seed, values {axis: value}, set [overrides]}, in a fixed order."""
     names = ["seed"] + [a["name"] for a in sweep["axes"]]
@@ -193,7 +220,7 @@ def variants(sweep: dict) -> list[dict]:
     out = []
     for combo in combos:
         seed, vals = combo[0], dict(zip(names[1:], combo[1:]))
-        sets = [s.replace("{}", _toml(vals[a["name"]])) for a in sweep["axes"] for s in a["set"]]
+        sets = [_fill(s, a["name"], vals) for a in sweep["axes"] for s in a["set"]]
         name = "_".join(f"{n}{_label(v)}" for n, v in zip(names, combo))
         out.append({"name": name, "seed": seed, "values": vals, "set": sets})
     seen = set()

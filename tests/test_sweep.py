@@ -10,7 +10,8 @@ from hil import sweep
 from tests.runtime.conftest import hil
 
 FIXTURE = Path("tests/runtime/turbine_fixture.toml").resolve()
-SHIPPED = ["configs/sweeps/kundur.toml", "configs/sweeps/ieee39.toml"]
+SHIPPED = ["configs/sweeps/kundur.toml", "configs/sweeps/ieee39.toml", "configs/sweeps/kundur_faults.toml",
+           "configs/sweeps/ieee39_faults.toml"]
 
 
 def _write(tmp_path, text, name="s.toml"):
@@ -52,8 +53,36 @@ def test_shipped_sweeps_plan_and_their_overrides_load(path):
         for name, v in r["values"].items():
             if name == "fault_bus":
                 assert cfg["nodes"]["tsa"]["events"][0]["bus"] == v
+            if name == "fault_s":
+                assert cfg["nodes"]["tsa"]["events"][0]["duration_s"] == v
             if name == "wind":
                 assert all(w["mean_mps"] == v for w in cfg["nodes"]["emt"]["wind"].values())
+
+
+def test_the_fault_campaigns_cover_every_bus_the_equivalent_keeps():
+    """Issue 27: every retained non-boundary bus of the shipped equivalents (the reduction configs' [retained]) x the
+    four fault durations x the three controllers, with the ride-through limits."""
+    import tomllib
+
+    for case, red in (("kundur", "configs/reduce/kundur.toml"), ("ieee39", "configs/reduce/ieee39.toml")):
+        keeps = tomllib.loads(Path(red).read_text())["retained"]["buses"]
+        p = sweep.plan(sweep.load(f"configs/sweeps/{case}_faults.toml"), Path("/tmp/none"))
+        got = {(r["values"]["fault_bus"], r["values"]["fault_s"], r["controller"]) for r in p["runs"]}
+        assert got == {(b, d, c) for b in keeps for d in (0.05, 0.1, 0.15, 0.2) for c in ("str", "pi", "none")}
+        assert p["limits"] == {"p_recovery_s": 1.0, "post_fault_osc_pct": 5.0, "v_pcc_recovery_s": 0.5}
+
+
+def test_an_axis_value_written_into_another_axis_override(tmp_path):
+    """'{name}' in an axis' set is axis name's value (two axes fill one table); an axis with set = [] must be named
+    so, and a name that is no axis is refused, naming the axes."""
+    two = TINY.replace('set = "nodes.emt.wind_mps={}"', 'set = "nodes.emt.study_area.turbines=[{wind_mps={},pitch_deg={pitch}}]"'
+                       ) + '[[axes]]\nname = "pitch"\nvalues = [0.0, 5.0]\nset = []\n'
+    v = sweep.variants(sweep.load(_write(tmp_path, two)))
+    assert v[1]["set"] == ["nodes.emt.study_area.turbines=[{wind_mps=13.0,pitch_deg=5.0}]"]
+    with pytest.raises(sweep.SweepError, match=r"names an axis 'pitchh'.*fix: write"):
+        sweep.load(_write(tmp_path, two.replace("{pitch}", "{pitchh}")))
+    with pytest.raises(sweep.SweepError, match=r"axes\[1\]\.set = \[\] is empty and no other axis' set uses \{pitch\}"):
+        sweep.load(_write(tmp_path, two.replace("{pitch}", "0.0")))
 
 
 def test_product_and_zip(tmp_path):
@@ -99,8 +128,8 @@ def test_sweep_file_errors_name_the_fix(tmp_path, old, new, words):
     ('name = "wind"', 'name = "1 wind"', "axes[0].name", "is not an identifier", "a short identifier"),
     ('name = "wind"', 'nam = "wind"', "axes[0].nam", "is an unknown key", "Did you mean 'name'?"),
     ('values = [13.0, 15.0, "fast"]', "values = []", "axes[0].values", "is empty", "axes[0].values = [7, 8]"),
-    ('set = "nodes.emt.wind_mps={}"', "set = 3", "axes[0].set", "is not a 'key={}' override (or a non-empty list "
-     "of them)", "e.g. axes[0].set ="),
+    ('set = "nodes.emt.wind_mps={}"', "set = 3", "axes[0].set", "is not a 'key={}' override (or a list of them; "
+     "'{name}' stands for axis name's value)", "e.g. axes[0].set ="),
     (f'base = "{FIXTURE}"', 'base = "nowhere.toml"', "base", "names no file", "relative to the sweep file"),
 ])
 def test_a_bad_sweep_file_is_refused_in_the_common_shape(tmp_path, old, new, key, problem, fix):
