@@ -11,7 +11,8 @@ from tests.runtime.conftest import hil
 
 FIXTURE = Path("tests/runtime/turbine_fixture.toml").resolve()
 SHIPPED = ["configs/sweeps/kundur.toml", "configs/sweeps/ieee39.toml", "configs/sweeps/kundur_faults.toml",
-           "configs/sweeps/ieee39_faults.toml"]
+           "configs/sweeps/ieee39_faults.toml", "configs/sweeps/kundur_faults_study_area.toml",
+           "configs/sweeps/ieee39_faults_study_area.toml"]
 
 
 def _write(tmp_path, text, name="s.toml"):
@@ -42,7 +43,7 @@ def test_shipped_sweeps_plan_and_their_overrides_load(path):
     from hil.runtime import config
 
     p = sweep.plan(sweep.load(path), Path("/tmp/none"))
-    assert len({r["variant"] for r in p["runs"]}) >= (12 if "kundur" in path else 6)
+    assert len({r["variant"] for r in p["runs"]}) >= 6
     assert {r["controller"] for r in p["runs"]} == {"str", "pi", "none"}
     for r in p["runs"][:: max(1, len(p["runs"]) // 6)]:
         cmd = r["cmd"]
@@ -54,22 +55,35 @@ def test_shipped_sweeps_plan_and_their_overrides_load(path):
             if name == "fault_bus":
                 assert cfg["nodes"]["tsa"]["events"][0]["bus"] == v
             if name == "fault_s":
-                assert cfg["nodes"]["tsa"]["events"][0]["duration_s"] == v
+                ev = cfg["nodes"]["tsa"]["events"] or cfg["nodes"]["emt"]["events"]
+                assert ev[0]["duration_s"] == v
+            if name == "fault":
+                assert cfg["nodes"]["emt"]["events"][0]["fault"] == v and cfg["nodes"]["tsa"]["events"] == []
             if name == "wind":
                 assert all(w["mean_mps"] == v for w in cfg["nodes"]["emt"]["wind"].values())
 
 
 def test_the_fault_campaigns_cover_every_bus_the_equivalent_keeps():
-    """Issue 27: every retained non-boundary bus of the shipped equivalents (the reduction configs' [retained]) x the
-    four fault durations x the three controllers, with the ride-through limits."""
+    """Issue 27: every retained non-boundary bus of the shipped equivalents (the reduction configs' [retained]) and
+    every fault of the study area (the boundary buses, the PCCs) x the four fault durations x the three controllers,
+    with the ride-through limits."""
     import tomllib
 
-    for case, red in (("kundur", "configs/reduce/kundur.toml"), ("ieee39", "configs/reduce/ieee39.toml")):
-        keeps = tomllib.loads(Path(red).read_text())["retained"]["buses"]
+    from hil.runtime import config
+
+    limits = {"p_recovery_s": 1.0, "post_fault_osc_pct": 5.0, "v_pcc_recovery_s": 0.5}
+    durations, ctrls = (0.05, 0.1, 0.15, 0.2), ("str", "pi", "none")
+    for case, base in (("kundur", "kundur_two_area"), ("ieee39", "ieee39")):
+        keeps = tomllib.loads(Path(f"configs/reduce/{case}.toml").read_text())["retained"]["buses"]
         p = sweep.plan(sweep.load(f"configs/sweeps/{case}_faults.toml"), Path("/tmp/none"))
         got = {(r["values"]["fault_bus"], r["values"]["fault_s"], r["controller"]) for r in p["runs"]}
-        assert got == {(b, d, c) for b in keeps for d in (0.05, 0.1, 0.15, 0.2) for c in ("str", "pi", "none")}
-        assert p["limits"] == {"p_recovery_s": 1.0, "post_fault_osc_pct": 5.0, "v_pcc_recovery_s": 0.5}
+        assert got == {(b, d, c) for b in keeps for d in durations for c in ctrls}
+        assert p["limits"] == limits
+        faults = [f["name"] for f in config.load(f"configs/{base}.toml")["nodes"]["emt"]["study_area"]["faults"]]
+        p = sweep.plan(sweep.load(f"configs/sweeps/{case}_faults_study_area.toml"), Path("/tmp/none"))
+        got = {(r["values"]["fault"], r["values"]["fault_s"], r["controller"]) for r in p["runs"]}
+        assert got == {(f, d, c) for f in faults for d in durations for c in ctrls}
+        assert p["limits"] == limits and any(f.startswith("F_B") for f in faults)
 
 
 def test_an_axis_value_written_into_another_axis_override(tmp_path):
