@@ -96,37 +96,41 @@ class McapRecorder:
             self._channels[ck] = cid
         return cid
 
-    def write(self, key: str, payload: bytes, recv_ns: int) -> None:
+    def write(self, key: str, payload: bytes, recv_ns: int, in_tap: bool = False) -> None:
         """Record one sample. Only the header is checked here (the type picks the channel and its schema): the
         recorder keeps up with the bus; consumers validate bodies. A tap (a node's exchange messages in one batch)
-        is recorded as the messages it holds, each on hil/<run>/<node>/<signal>."""
+        is recorded as the messages it holds, each on hil/<run>/<node>/<signal>; a tap inside a tap (in_tap: this
+        payload came out of one) is not opened but recorded as sent, counted invalid (a hostile sender nested them
+        1,000 deep and the recursion ended the recorder). Whatever a message holds, it is recorded (as sent, on a
+        channel without schema, when it cannot be read); only the file's own errors (a full disk) are raised."""
         try:
             obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
             mtype, pub_ns, seq, t_s = obj["type"], obj["wall_ns"], obj["seq"], obj["t_s"]
             if obj.get("v") != wire.SCHEMA_VERSION or mtype not in wire.MESSAGE_TYPES or not (
                     isinstance(pub_ns, int) and isinstance(seq, int) and isinstance(t_s, (int, float))
-                    and math.isfinite(t_s)):
+                    and math.isfinite(t_s)) or (mtype == "tap" and in_tap):
                 raise ValueError(mtype)
-        except Exception:  # anything undecodable: recorded as sent, on a channel without schema
-            mtype, pub_ns, seq = None, recv_ns, 0
-            self.invalid += 1
-        else:
             if self.run_id and obj.get("run") == self.run_id and obj.get("src") == key[self._node_at:].split("/", 1)[0]:
                 self._track(key, mtype, obj, seq, float(t_s), payload)
+        except Exception:  # anything undecodable or hostile: recorded as sent, on a channel without schema
+            mtype, pub_ns, seq = None, recv_ns, 0
+            self.invalid += 1
         if mtype == "tap":
             try:
                 body = wire.decode(payload, expect_type="tap").body
                 sigs = body["signals"].split(",") if body["signals"] else []
                 if len(sigs) != len(body["payloads"]):
                     raise wire.WireError("bad_shape", f"{len(sigs)} signals for {len(body['payloads'])} payloads")
-            except wire.WireError:
+            except Exception:   # WireError, or anything else a hostile tap provokes
                 mtype = None   # a broken tap: recorded as sent, without schema (below)
                 self.invalid += 1
             else:
                 base = key.rsplit("/", 1)[0]            # hil/<run>/<node>
                 for sig, data in zip(sigs, body["payloads"]):
-                    self.write(f"{base}/{sig}", data, recv_ns)
+                    self.write(f"{base}/{sig}", data, recv_ns, in_tap=True)
                 return
+        if not (isinstance(pub_ns, int) and 0 <= pub_ns < 2 ** 63 and isinstance(seq, int)):
+            pub_ns, seq = recv_ns, 0        # a header value MCAP cannot hold (a bool, a 70-bit time) is not used
         cid = self._channel(key, mtype)
         self._w.add_message(channel_id=cid, log_time=recv_ns, data=payload, publish_time=max(0, pub_ns),
                             sequence=seq & 0xFFFFFFFF)
