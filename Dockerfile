@@ -1,5 +1,9 @@
 # One image for every hil node; the compose file runs `hil node NAME --config ...` in it.
-FROM python:3.11-slim
+# BASE_IMAGE: any image with Python >= 3.11 as `python` and `pip` on PATH; where Docker Hub is not reachable, a local
+# stand-in (tests/compose/base-image.sh builds one from Debian's archive):
+#   docker build --build-arg BASE_IMAGE=hil-base:bookworm -t hil-cosim:latest .
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /app
 COPY pyproject.toml README.md ./

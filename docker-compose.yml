@@ -1,18 +1,28 @@
 # The Kundur two-area co-simulation as containers: the eclipse/zenoh router and one service per node.
-#   docker compose up                      # run it (100 s in lockstep; the recording lands in ./recordings)
-#   HIL_CONTROLLER=pi docker compose up    # another built-in controller: str | pi | none
-#   docker compose -f docker-compose.yml -f docker-compose.external-controller.yml up
-#                                          # no controller service: bring your own (nodes/controller_template.py)
-#   docker compose -f docker-compose.yml -f docker-compose.secure.yml up
-#                                          # authentication and access control (docs/security.md)
-# Every node service runs `hil node NAME --config CONFIG`, connected to the router through HIL_ZENOH_CONNECT.
+#   docker-compose up --exit-code-from emt     # run it (100 s in lockstep; the recording lands in ./recordings;
+#                                              # HIL_DURATION=15 for a short one); `docker compose` with compose v2
+#   HIL_CONTROLLER=pi docker-compose up --exit-code-from emt     # another built-in controller: str | pi | none
+#   docker-compose -f docker-compose.yml -f docker-compose.external-controller.yml up --exit-code-from emt
+#                                              # no controller service: bring your own (nodes/controller_template.py)
+#   docker-compose -f docker-compose.yml -f docker-compose.secure.yml up --exit-code-from emt
+#                                              # authentication and access control (docs/security.md)
+#   HIL_BASE_IMAGE=hil-base:bookworm docker-compose build        # no Docker Hub: tests/compose/base-image.sh first
+# Tested in containers by tests/compose/run.sh. Every node service runs `hil node NAME --config CONFIG`, a client
+# (HIL_ZENOH_MODE) of the router (HIL_ZENOH_CONNECT).
 # The router is `hil router` from the same image: the same zenoh version as the nodes. Its port is published on the
 # host's loopback only: HIL_ROUTER_BIND=0.0.0.0 opens it to other hosts (then turn authentication on).
+x-build: &build
+  context: .
+  args:
+    BASE_IMAGE: ${HIL_BASE_IMAGE:-python:3.11-slim}   # no Docker Hub: HIL_BASE_IMAGE=hil-base:bookworm (README)
+
 x-hil: &hil
-  build: .
+  build: *build
   image: hil-cosim:latest
   environment:
     HIL_ZENOH_CONNECT: tcp/router:7447
+    HIL_ZENOH_MODE: client                   # every message through the router: a peer in a container advertises
+                                             # only its loopback address, which the other containers cannot reach
     HIL_CONTROLLER: ${HIL_CONTROLLER:-str}   # every service resolves the same config (the recording embeds it)
   volumes:
     - ./recordings:/app/recordings
@@ -26,7 +36,7 @@ volumes:
 
 services:
   router:
-    build: .
+    build: *build
     image: hil-cosim:latest
     command: ["hil", "router", "--listen", "tcp/0.0.0.0:7447"]
     ports:

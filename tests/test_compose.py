@@ -132,3 +132,38 @@ def test_compose_services_run_as_local_processes(tmp_path, secure):
     assert counts["hil/kundur/controller/pitch/wt1"] == 200
     meta = mcapio.run_metadata(tmp_path / "kundur.mcap")
     assert meta["config"]["nodes"]["controller"]["controller"] == "pi"
+
+
+def test_in_containers_every_node_is_a_client_of_the_router(monkeypatch):
+    """Issue 28: run for real, peers in containers advertised only tcp/127.0.0.1 and the EMT never heard the others'
+    liveliness ('nothing heard from controller', measured with docker-compose 1.29); as clients of the compose router
+    (HIL_ZENOH_MODE=client, the config untouched) the Kundur scenario ran to a complete recording in containers, with
+    the default, pi, secure and external-controller variants (tests/compose/run.sh). The router stays a router."""
+    svcs = _services()
+    for name, svc in svcs.items():
+        if name != "router":
+            assert svc["environment"]["HIL_ZENOH_MODE"] == "client", name
+    assert "environment" not in svcs["router"]
+    monkeypatch.setenv(busmod.ENV_MODE, "client")
+    assert busmod.session_mode({"mode": "peer"}) == "client"
+    assert busmod.session_mode({"mode": "peer"}, mode="router") == "router"
+    assert busmod.session_mode({"mode": "peer"}, use_env=False) == "peer"
+    monkeypatch.setenv(busmod.ENV_MODE, "clinet")
+    with pytest.raises(ValueError, match="HIL_ZENOH_MODE='clinet': allowed 'peer' or 'client'; fix:"):
+        busmod.session_mode({})
+
+
+def test_the_image_base_is_a_build_argument_and_the_external_controller_variant_resolves_it_external():
+    """Where Docker Hub is not reachable the base image is a build argument (HIL_BASE_IMAGE in compose); with the
+    external-controller override every service resolves the controller as kind 'external' (the recorder then does
+    not wait for final stats a foreign node does not send: before, that run ended 'incomplete')."""
+    df = Path("Dockerfile").read_text()
+    assert "ARG BASE_IMAGE=python:3.11-slim" in df and "FROM ${BASE_IMAGE}" in df
+    x = yaml.safe_load(COMPOSE.read_text())
+    assert x["x-build"]["args"]["BASE_IMAGE"] == "${HIL_BASE_IMAGE:-python:3.11-slim}"
+    assert all(s["build"] == x["x-build"] for s in x["services"].values() if "build" in s)
+    svcs = _services(override=Path("docker-compose.external-controller.yml"))
+    assert svcs["controller"]["profiles"] == ["disabled"]
+    for name in ("recorder", "tsa", "fdne", "emt", "viewer"):
+        assert svcs[name]["environment"]["HIL_CONTROLLER"] == "external", name
+        assert svcs[name]["environment"]["HIL_ZENOH_MODE"] == "client", name

@@ -21,6 +21,7 @@ from hil.runtime.keys import (EXCHANGE_CHUNK, alive_key, is_exchange, key, keys_
 
 ENV_CONNECT = "HIL_ZENOH_CONNECT"
 ENV_LOWLATENCY = "HIL_ZENOH_LOWLATENCY"   # "1": [bus] lowlatency for this process (docker, external nodes)
+ENV_MODE = "HIL_ZENOH_MODE"   # "client" | "peer": [bus] mode for this process (docker-compose: client of its router)
 DEFAULT_ROUTER_PORT = 7447
 DEFAULT_LEASE_MS = 60000   # [bus] lease_ms: how long a stalled process keeps its links (docs/architecture.md)
 
@@ -46,18 +47,35 @@ def lowlatency(bus_cfg: dict) -> bool:
     return bool(bus_cfg.get("lowlatency", False)) or os.environ.get(ENV_LOWLATENCY, "") == "1"
 
 
+def session_mode(bus_cfg: dict, mode: str | None = None, use_env: bool = True) -> str:
+    """The zenoh mode of this process' session: the caller's (the router's), else HIL_ZENOH_MODE when set, else
+    [bus] mode (default peer). Why the variable: in containers a peer advertises only the addresses it listens on
+    (tcp/127.0.0.1), which the others cannot reach, so compose makes every node a client of its router and leaves
+    the config, which every node must resolve alike, untouched."""
+    if mode:
+        return mode
+    env = os.environ.get(ENV_MODE, "").strip() if use_env else ""
+    if env:
+        if env not in ("peer", "client"):
+            raise ValueError(f"{ENV_MODE}={env!r}: allowed 'peer' or 'client'; fix: export {ENV_MODE}=client (a node "
+                             "behind a router) or unset it")
+        return env
+    return bus_cfg.get("mode", "peer")
+
+
 def zenoh_config(bus_cfg: dict, mode: str | None = None, listen: list[str] | None = None,
                  use_env: bool = True) -> zenoh.Config:
     """Build a zenoh config: mode, endpoints, multicast scouting (off by default), lease and BLOCK wait."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode or bus_cfg.get("mode", "peer")))
+    mode = session_mode(bus_cfg, mode, use_env)
+    conf.insert_json5("mode", json.dumps(mode))
     eps = connect_endpoints(bus_cfg, use_env)
     if eps:
         conf.insert_json5("connect/endpoints", json.dumps(eps))
     lst = listen if listen is not None else list(bus_cfg.get("listen", []))
     if lst:
         conf.insert_json5("listen/endpoints", json.dumps(lst))
-    elif (mode or bus_cfg.get("mode", "peer")) == "peer":
+    elif mode == "peer":
         conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus_cfg.get("multicast_scouting", False))))
     user, pw = security.credentials(bus_cfg)
