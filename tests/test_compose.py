@@ -167,3 +167,15 @@ def test_the_image_base_is_a_build_argument_and_the_external_controller_variant_
     for name in ("recorder", "tsa", "fdne", "emt", "viewer"):
         assert svcs[name]["environment"]["HIL_CONTROLLER"] == "external", name
         assert svcs[name]["environment"]["HIL_ZENOH_MODE"] == "client", name
+
+
+def test_a_node_whose_router_is_unreachable_fails_naming_the_endpoint_and_the_fix(tmp_path):
+    """Bad input (issue 28): a service started with no router at HIL_ZENOH_CONNECT ends with exit code 2 and one line
+    naming the endpoint, the session mode and the fix (compose prefixes it with the service), not a traceback."""
+    env = {**os.environ, "HIL_ZENOH_MODE": "client", "HIL_ZENOH_CONNECT": f"tcp/127.0.0.1:{busmod.free_tcp_port()}"}
+    r = subprocess.run([sys.executable, "-m", "hil", "node", "tsa", "--config", "configs/kundur_two_area.toml"],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert re.search(r"hil node tsa: ERROR cannot open the bus as a client connected to tcp/127\.0\.0\.1:\d+ .*fix: "
+                     r"start the router first", r.stderr), r.stderr[-2000:]

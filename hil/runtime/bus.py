@@ -151,6 +151,11 @@ def open_session(conf_fn, timeout_s: float = 10.0):
             time.sleep(0.2)
 
 
+class BusError(RuntimeError):
+    """The bus could not be opened (no router at the endpoints, a refused link): the text names the endpoints, the
+    session mode and the fix."""
+
+
 class QueryError(RuntimeError):
     """A node's queryable answered with an error (Bus.serve): the text names the node, the signal and the cause."""
 
@@ -209,7 +214,14 @@ class Bus:
                     f"{security.ENV_CREDENTIALS}=<file with this node's user:password line> (`hil run` gives its "
                     f"nodes theirs; `hil secrets CONFIG DIR` writes one per node), or {security.ENV_USER} and "
                     f"{security.ENV_PASSWORD}")
-        self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
+        try:
+            self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
+        except zenoh.ZError as e:
+            eps = connect_endpoints(bus_cfg)
+            raise BusError(f"cannot open the bus as a {session_mode(bus_cfg, mode)} connected to "
+                           f"{', '.join(eps) or 'no endpoint'} ({str(e).split('!')[0]}); fix: start the router first "
+                           f"(docker-compose: the 'router' service; `hil router`), or point {ENV_CONNECT} (or [bus] "
+                           "connect) at a running one") from None
         self.rejects = wire.RejectCounter(node)
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}

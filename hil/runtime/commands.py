@@ -47,18 +47,17 @@ def cmd_run(args) -> int:
 
 
 def cmd_node(args) -> int:
-    from hil.runtime import node, process
+    from hil.runtime import bus, node, process, security
     from hil.runtime.config import ConfigError
     from hil.runtime.security import SecurityError
 
     try:
         cfg = _load(args)
-        from hil.runtime import bus, security
 
         for w in security.warnings(cfg["bus"], [*bus.connect_endpoints(cfg["bus"]), *cfg["bus"]["listen"]]):
             print(f"hil node {args.name}: WARNING {w}", file=sys.stderr)
         return process.run_node(args.name, cfg)
-    except (ConfigError, node.NodeError, SecurityError) as e:
+    except (ConfigError, node.NodeError, SecurityError, bus.BusError) as e:
         print(f"hil node {args.name}: ERROR {e}", file=sys.stderr)
         return 2
 
