@@ -278,8 +278,9 @@ def cmd_metrics(args) -> int:
         for f in m["fault_recovery"]:
             print(f"  {w} fault {f['t_on_s']:.3f}-{f['t_clear_s']:.3f} s: pre-fault {f['p_pre_mw']:.1f} MW, power back "
                   f"within {100 * P_BAND:.0f} % after {f['p_recovery_s']:.3f} s, |V_pcc| >= {V_RECOVERED_PU} pu after "
-                  f"{f['v_pcc_recovery_s']:.3f} s, oscillation from +{OSC_FROM_S:g} s {f['post_fault_osc_pct']:.2f} % "
-                  "of rating")
+                  f"{f['v_pcc_recovery_s']:.3f} s, oscillation from +{OSC_FROM_S:g} s "
+                  + (f"{f['post_fault_osc_pct']:.2f} % of rating" if math.isfinite(f['post_fault_osc_pct']) else
+                     f"not measured (the run ends less than {OSC_FROM_S + OSC_WINDOW_S:g} s after clearing)"))
     for n, st in res["timing"].items():
         print(f"  timing {n}: " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in st.items()))
     for k, v in res.get("sync_machines", {}).items():
