@@ -228,6 +228,7 @@ def test_rogue_sessions_change_nothing_with_authentication_on(tmp_path, run_id):
             p.communicate()
     assert rogue.error is None, rogue.error
     assert p.returncode == 0, err[-3000:]
+    assert not (log_dir / "secrets").exists()               # the identities go with the run (issue 29, item 9)
     assert refused == 3                                     # no session without a valid identity
     assert {"emt", "tsa", "fdne", "controller"} <= seen and "ghost" not in seen
     assert all(rogue.sent.get((c, i), 0) >= 300 for c in Rogue.CLASSES for i in ("router",)), rogue.sent
@@ -255,7 +256,8 @@ def test_an_external_controller_logs_in_with_the_credentials_file_the_launcher_n
     port = busmod.free_tcp_port()
     rec = tmp_path / "ext.mcap"
     run = popen_hil("run", TURB, "--controller", "external", "--duration", "2", "--record", str(rec), "--run-id",
-                    run_id, "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"', "--set", "bus.auth=true")
+                    run_id, "--set", f'bus.router_listen="tcp/127.0.0.1:{port}"', "--set", "bus.auth=true",
+                    "--keep-secrets")
     cred = _wait_for(f"hil-{run_id}-*/secrets/controller.cred", 120)
     assert busmod.wait_listening(f"tcp/127.0.0.1:{port}", 60)
     env = dict(os.environ, HIL_ZENOH_CREDENTIALS=str(cred))
@@ -264,6 +266,7 @@ def test_an_external_controller_logs_in_with_the_credentials_file_the_launcher_n
     out, err = run.communicate(timeout=300)
     tmpl.wait(timeout=30)
     assert run.returncode == 0, err[-3000:]
+    assert cred.exists()                                    # --keep-secrets: left for a user who asked
     assert f"{security.ENV_CREDENTIALS}={cred} python nodes/controller_template.py" in err
     meas, cmd, _ = _series(rec, run_id)
     assert len(cmd) == len(meas) == 200 and {s for *_, s in cmd} == {"controller"}

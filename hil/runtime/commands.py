@@ -43,7 +43,8 @@ def cmd_run(args) -> int:
     except ConfigError as e:
         print(f"hil run: {e}", file=sys.stderr)
         return 2
-    return launcher.launch(cfg, echo=args.verbose, json_summary=args.json)
+    return launcher.launch(cfg, echo=args.verbose, json_summary=args.json,
+                           keep_secrets=getattr(args, "keep_secrets", False))
 
 
 def cmd_node(args) -> int:
@@ -179,6 +180,8 @@ def register(sub):
                    help="live rerun view: a window (default), the web viewer (docker) or an .rrd file")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
     p.add_argument("--verbose", "-v", action="store_true", help="echo every node's log lines")
+    p.add_argument("--keep-secrets", action="store_true", help="with bus.auth: keep the run's identities in its log "
+                   "folder after the run (removed by default)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("node", help="run a single node of a scenario (docker-compose, external setups)")

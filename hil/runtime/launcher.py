@@ -9,6 +9,7 @@ from __future__ import annotations
 import collections
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -114,10 +115,11 @@ def _describe_rc(rc: int | None) -> str:
 
 
 class Launcher:
-    def __init__(self, cfg: dict, echo: bool = False, progress: bool = True):
+    def __init__(self, cfg: dict, echo: bool = False, progress: bool = True, keep_secrets: bool = False):
         self.cfg = cfg
         self.echo = echo
         self.progress = progress
+        self.keep_secrets = keep_secrets   # with authentication: leave the run's identities in its log folder
         self.procs: dict[str, NodeProcess] = {}
         self.router: NodeProcess | None = None
         self.final_stats: dict[str, dict] = {}
@@ -289,7 +291,6 @@ class Launcher:
         acl = None if bus["acl_file"] else make_acl(self.cfg)
         self.secrets = security.write_secrets(self.log_dir / "secrets", {n: passwords[n] for n in names}, acl)
         if bus["acl_file"]:
-            import shutil
             shutil.copyfile(bus["acl_file"], self.secrets / "acl.json5")
 
     def _node_env(self, env: dict, name: str) -> dict:
@@ -322,6 +323,7 @@ class Launcher:
                 if self.router.wait(3.0) is None:
                     self.router.signal(signal.SIGKILL)
                     self.router.wait(2.0)
+            self._remove_secrets()
         self.wall_s = time.monotonic() - t_start
         self.failed = failed
         self.recording_check = self._check_recording()
@@ -329,6 +331,17 @@ class Launcher:
         if failed or (self.recording_check is not None and not self.recording_check.ok and not self.interrupted):
             return 1
         return 130 if self.interrupted else 0
+
+    def _remove_secrets(self) -> None:
+        """With authentication, the run's identities (passwords of every node) go when its processes have ended
+        (issue 29, item 9: they stayed in the log folder, readable by the user's every process), unless
+        --keep-secrets."""
+        if self.secrets is None or self.keep_secrets:
+            return
+        for n in self.procs.values():
+            if n.wait(0.0) is None:       # a node still running (an interrupted run): it keeps its file for now
+                return
+        shutil.rmtree(self.secrets, ignore_errors=True)
 
     def _check_recording(self):
         """The recording's completeness (hil.runtime.integrity), None without a recording."""
@@ -638,8 +651,8 @@ class Launcher:
         print(f"  logs: {self.log_dir}", file=out)
 
 
-def launch(cfg: dict, echo: bool = False, json_summary: bool = False) -> int:
-    la = Launcher(cfg, echo=echo)
+def launch(cfg: dict, echo: bool = False, json_summary: bool = False, keep_secrets: bool = False) -> int:
+    la = Launcher(cfg, echo=echo, keep_secrets=keep_secrets)
     try:
         rc = la.run()
     except RuntimeError as e:
