@@ -1,6 +1,7 @@
 """The controller node (str | pi | none) in the in-process harness (the node objects of `hil run`, its lockstep payloads
 bit for bit: tests/test_harness.py), and the external-controller template and a controller lost mid-run over the
 real bus (real processes, real zenoh)."""
+import re
 import subprocess
 import sys
 
@@ -122,5 +123,7 @@ def test_a_controller_lost_mid_run_is_in_the_summary(tmp_path, run_id):
     assert run.returncode == 1 and "node 'controller'" in err, err[-3000:]
     summary = err[err.index(f"run '{run_id}' (realtime)"):]
     assert "warnings and errors of the nodes:" in summary, err[-3000:]
-    assert "emt safety_pitch_on x1, first at t = " in summary, summary
+    # x1 on an idle machine; in realtime on a loaded one the controller's first command can also come late at the
+    # start (seen in CI: on at 0.100 s, off at 0.156 s, then the kill): the count, whatever it is, and the first time
+    assert re.search(r"emt safety_pitch_on x\d+, first at t = ", summary), summary
     assert "emt node_lost x1" in summary, summary
