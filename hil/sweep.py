@@ -171,9 +171,10 @@ def load(path: str | Path) -> dict:
     for a in axes:
         a["set"] = [a["set"]] if isinstance(a["set"], str) else a["set"]
     names = [a["name"] for a in axes]
-    refs = {r for a in axes for x in a["set"] for r in _AXIS_REF.findall(x) if r}
+    axis_refs = [{r for x in a["set"] for r in _AXIS_REF.findall(x) if r} for a in axes]   # '{name}'s per axis
+    refs = set().union(*axis_refs)
     for i, a in enumerate(axes):
-        for r in sorted({r for x in a["set"] for r in _AXIS_REF.findall(x) if r} - set(names)):
+        for r in sorted(axis_refs[i] - set(names)):
             raise SweepError(source=src, key=f"axes[{i}].set", value=a["set"], problem=f"names an axis {r!r} that "
                              "the file does not have", allowed=f"'{{}}' or the name of an axis ({', '.join(names)})",
                              fix="write '{}' for this axis' value, or the name of another axis in braces")

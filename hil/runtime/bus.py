@@ -215,6 +215,10 @@ class Bus:
                     f"nodes theirs; `hil secrets CONFIG DIR` writes one per node), or {security.ENV_USER} and "
                     f"{security.ENV_PASSWORD}")
         try:
+            session_mode(bus_cfg, mode)       # a bad HIL_ZENOH_MODE is this error too, not a traceback
+        except ValueError as e:
+            raise BusError(str(e)) from None
+        try:
             self.session = open_session(lambda: zenoh_config(bus_cfg, mode=mode))
         except zenoh.ZError as e:
             eps = connect_endpoints(bus_cfg)
